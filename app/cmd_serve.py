@@ -27,24 +27,49 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Serve the dashboard: the UR5 and stage in 3-D with the live 95 % "
         "ellipsoid, pose and sigma sliders, PDF plots, statistics and report bundles.",
     )
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="address to bind (default 127.0.0.1; 0.0.0.0 serves the lab "
-                             "network; there is no authentication)")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
-                        help=f"port (default {DEFAULT_PORT}; a busy port moves to the next "
-                             "free one, the real URL is printed)")
-    parser.add_argument("--backend", choices=("sim", "live"), default="sim",
-                        help="simulated machine (default) or the live UR + Zaber hardware")
-    parser.add_argument("--allow-motion", action="store_true",
-                        help="live backend: allow the dashboard to move the machine")
-    parser.add_argument("--reports-dir", type=Path, default=Path("augur-reports"),
-                        help="where report bundles are saved (default ./augur-reports)")
-    parser.add_argument("--no-png-figures", action="store_true",
-                        help="report bundles: skip the PNG export of the figures (needs a "
-                             "Chrome/Chromium for kaleido); HTML is always written")
-    parser.add_argument("--assets", type=Path, default=None, metavar="DIR",
-                        help="folder with the stage geometry xlsm050a.toml (default: the "
-                             "repository's assets/)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind (default 127.0.0.1; 0.0.0.0 serves the lab "
+        "network; there is no authentication)",
+    )
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"port (default {DEFAULT_PORT}; a busy port moves to the next "
+        "free one, the real URL is printed)",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=("sim", "live"),
+        default="sim",
+        help="simulated machine (default) or the live UR + Zaber hardware",
+    )
+    parser.add_argument(
+        "--allow-motion",
+        action="store_true",
+        help="live backend: allow the dashboard to move the machine",
+    )
+    parser.add_argument(
+        "--reports-dir",
+        type=Path,
+        default=Path("augur-reports"),
+        help="where report bundles are saved (default ./augur-reports)",
+    )
+    parser.add_argument(
+        "--no-png-figures",
+        action="store_true",
+        help="report bundles: skip the PNG export of the figures (needs a "
+        "Chrome/Chromium for kaleido); HTML is always written",
+    )
+    parser.add_argument(
+        "--assets",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="folder with the stage geometry xlsm050a.toml (default: the repository's assets/)",
+    )
     add_hardware_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -120,11 +145,16 @@ def run(args: argparse.Namespace) -> int:
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     dashboard = None
     try:
-        dashboard = Dashboard(server, backend, args.reports_dir,
-                              png_figures=not args.no_png_figures,
-                              live=args.backend == "live", allow_motion=args.allow_motion,
-                              assets_dir=args.assets,
-                              open_backend=opener if live_configured else None)
+        dashboard = Dashboard(
+            server,
+            backend,
+            args.reports_dir,
+            png_figures=not args.no_png_figures,
+            live=args.backend == "live",
+            allow_motion=args.allow_motion,
+            assets_dir=args.assets,
+            open_backend=opener if live_configured else None,
+        )
         port = server.get_port()
         if port != args.port and args.port != 0:
             print(f"port {args.port} was busy; serving on {port}")

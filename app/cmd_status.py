@@ -80,8 +80,10 @@ def run(args: argparse.Namespace) -> int:
                 print(f"  joints: [{degrees}] deg")
                 try:
                     cal = backend.read_ur_calibration()
-                    print(f"  calibration: status {cal.calibration_status}, delta_theta "
-                          f"[{', '.join(f'{v:.3g}' for v in cal.delta_theta)}] rad")
+                    print(
+                        f"  calibration: status {cal.calibration_status}, delta_theta "
+                        f"[{', '.join(f'{v:.3g}' for v in cal.delta_theta)}] rad"
+                    )
                 except BackendError as exc:
                     print(f"  calibration: not read: {exc}")
         if backend.stages is not None:

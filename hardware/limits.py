@@ -43,9 +43,7 @@ def as_limits(limits: ArrayLike, n: int, what: str) -> NDArray[np.float64]:
     bad = np.nonzero(arr[:, 0] >= arr[:, 1])[0]
     if bad.size:
         i = int(bad[0])
-        raise ValueError(
-            f"{what} row {i} must have lower < upper, got [{arr[i, 0]}, {arr[i, 1]}]"
-        )
+        raise ValueError(f"{what} row {i} must have lower < upper, got [{arr[i, 0]}, {arr[i, 1]}]")
     return arr
 
 

@@ -235,10 +235,7 @@ class SimulatedBackend:
         """
         s = np.asarray(stage_m, dtype=np.float64)
         return np.stack(
-            [
-                np.interp(s[..., i], self._knots_m[i], self._knot_errors_m[i])
-                for i in range(3)
-            ],
+            [np.interp(s[..., i], self._knots_m[i], self._knot_errors_m[i]) for i in range(3)],
             axis=-1,
         )
 

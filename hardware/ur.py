@@ -53,11 +53,28 @@ STOP_DECELERATION_RAD_S2 = 4.0
 # ur_rtde's own bounds for moveJ (rtde_control_interface.h, ur-rtde 1.6.5).
 _UR_JOINT_SPEED_MAX = 3.14
 _UR_JOINT_ACC_MAX = 40.0
-_ROBOT_MODES = {-1: "no controller", 0: "disconnected", 1: "confirm safety", 2: "booting",
-                3: "power off", 4: "power on", 5: "idle", 6: "backdrive", 7: "running"}
-_SAFETY_MODES = {1: "normal", 2: "reduced", 3: "protective stop", 4: "recovery",
-                 5: "safeguard stop", 6: "system emergency stop", 7: "robot emergency stop",
-                 8: "violation", 9: "fault"}
+_ROBOT_MODES = {
+    -1: "no controller",
+    0: "disconnected",
+    1: "confirm safety",
+    2: "booting",
+    3: "power off",
+    4: "power on",
+    5: "idle",
+    6: "backdrive",
+    7: "running",
+}
+_SAFETY_MODES = {
+    1: "normal",
+    2: "reduced",
+    3: "protective stop",
+    4: "recovery",
+    5: "safeguard stop",
+    6: "system emergency stop",
+    7: "robot emergency stop",
+    8: "violation",
+    9: "fault",
+}
 
 
 def probe(host: str, port: int, timeout_s: float = _PROBE_TIMEOUT_S) -> str | None:
@@ -97,8 +114,10 @@ def probe_rtde(host: str, timeout_s: float = _PROBE_TIMEOUT_S) -> str | None:
     except ConnectionRefusedError:
         return f"nothing listens on {host}:{RTDE_PORT} (connection refused)"
     except TimeoutError:
-        return (f"{host}:{RTDE_PORT} did not answer the RTDE handshake within "
-                f"{timeout_s:g} s (unreachable, or not a UR controller)")
+        return (
+            f"{host}:{RTDE_PORT} did not answer the RTDE handshake within "
+            f"{timeout_s:g} s (unreachable, or not a UR controller)"
+        )
     except OSError as exc:
         return f"cannot reach {host}:{RTDE_PORT}: {exc.strerror or exc}"
     size, kind, accepted = struct.unpack(">HBB", header)
@@ -136,8 +155,9 @@ def dashboard_command(host: str, command: str, timeout_s: float = 1.0) -> str:
             conn.sendall(command.encode() + b"\n")
             reply = reader.readline().decode(errors="replace").strip()
     except OSError as exc:
-        raise BackendError(f"UR dashboard {host}:{DASHBOARD_PORT}: {command!r} failed: "
-                           f"{exc}") from exc
+        raise BackendError(
+            f"UR dashboard {host}:{DASHBOARD_PORT}: {command!r} failed: {exc}"
+        ) from exc
     if not reply:
         raise BackendError(f"UR dashboard {host}:{DASHBOARD_PORT}: no reply to {command!r}")
     return reply
@@ -157,8 +177,10 @@ def read_calibration(host: str, port: int = PRIMARY_PORT, timeout_s: float = 2.0
                 conn.settimeout(max(0.01, deadline - time.monotonic()))
                 chunk = conn.recv(65536)
                 if not chunk:
-                    raise BackendError(f"UR primary interface {host}:{port} closed the "
-                                       "connection before sending the calibration")
+                    raise BackendError(
+                        f"UR primary interface {host}:{port} closed the "
+                        "connection before sending the calibration"
+                    )
                 messages, buffer = split_primary_messages(buffer + chunk)
                 for kind, body in messages:
                     cal = find_calibration(kind, body)
@@ -170,8 +192,9 @@ def read_calibration(host: str, port: int = PRIMARY_PORT, timeout_s: float = 2.0
         raise BackendError(f"UR primary interface {host}:{port}: {exc}") from exc
     except OSError as exc:
         raise BackendError(f"UR primary interface {host}:{port}: {exc}") from exc
-    raise BackendError(f"UR primary interface {host}:{port}: no KinematicsInfo within "
-                       f"{timeout_s:g} s")
+    raise BackendError(
+        f"UR primary interface {host}:{port}: no KinematicsInfo within {timeout_s:g} s"
+    )
 
 
 @dataclass(frozen=True)
@@ -220,11 +243,14 @@ class URArm:
         joint_acceleration_rad_s2: float = 1.0,
     ) -> None:
         if not 0.0 < joint_speed_rad_s <= _UR_JOINT_SPEED_MAX:
-            raise ValueError(f"joint_speed_rad_s must be in (0, {_UR_JOINT_SPEED_MAX}], "
-                             f"got {joint_speed_rad_s}")
+            raise ValueError(
+                f"joint_speed_rad_s must be in (0, {_UR_JOINT_SPEED_MAX}], got {joint_speed_rad_s}"
+            )
         if not 0.0 < joint_acceleration_rad_s2 <= _UR_JOINT_ACC_MAX:
-            raise ValueError(f"joint_acceleration_rad_s2 must be in (0, {_UR_JOINT_ACC_MAX}], "
-                             f"got {joint_acceleration_rad_s2}")
+            raise ValueError(
+                f"joint_acceleration_rad_s2 must be in (0, {_UR_JOINT_ACC_MAX}], "
+                f"got {joint_acceleration_rad_s2}"
+            )
         if not 1.0 <= frequency_hz <= 500.0:
             raise ValueError(f"frequency_hz must be in [1, 500], got {frequency_hz}")
         self.host = host
@@ -303,8 +329,9 @@ class URArm:
         with self._control_lock:
             control = self._control
             if control is None or not control.isProgramRunning():
-                raise BackendError(f"{self.name}: control script not running "
-                                   f"({self._motion_message}); not moving")
+                raise BackendError(
+                    f"{self.name}: control script not running ({self._motion_message}); not moving"
+                )
             try:
                 accepted = control.moveJ(
                     q.tolist(), self.joint_speed_rad_s, self.joint_acceleration_rad_s2, True
@@ -312,8 +339,9 @@ class URArm:
             except RuntimeError as exc:
                 raise BackendError(f"{self.name}: moveJ failed: {exc}") from exc
         if not accepted:
-            raise BackendError(f"{self.name}: controller did not accept moveJ to "
-                               f"{np.round(q, 6).tolist()} rad")
+            raise BackendError(
+                f"{self.name}: controller did not accept moveJ to {np.round(q, 6).tolist()} rad"
+            )
 
     def stop(self) -> None:
         """Stop the arm: ``stopJ`` through ur_rtde, else the dashboard server's ``stop``.
@@ -371,9 +399,7 @@ class URArm:
         if reason is not None:
             raise BackendError(f"RTDE: {reason}")
         try:
-            self._receiver = rtde_receive.RTDEReceiveInterface(
-                self.host, self.frequency_hz, RECIPE
-            )
+            self._receiver = rtde_receive.RTDEReceiveInterface(self.host, self.frequency_hz, RECIPE)
         except RuntimeError as exc:
             raise BackendError(f"RTDE receive: {exc}") from exc
         if self.allow_motion:
@@ -426,8 +452,10 @@ class URArm:
             q = np.array(receiver.getActualQ(), dtype=np.float64)
             mode = receiver.getRobotMode()
             safety = receiver.getSafetyMode()
-            message = (f"connected; robot {_ROBOT_MODES.get(mode, f'mode {mode}')}, "
-                       f"safety {_SAFETY_MODES.get(safety, f'mode {safety}')}")
+            message = (
+                f"connected; robot {_ROBOT_MODES.get(mode, f'mode {mode}')}, "
+                f"safety {_SAFETY_MODES.get(safety, f'mode {safety}')}"
+            )
             with self._lock:
                 self._q, self._q_time = q, now
                 self._connected, self._message = True, message

@@ -310,7 +310,10 @@ class ZaberStages:
             # NI (interrupted move), so a WR-free reply means the axis is homed.
             homed.append(reply.warning_flag != "WR")
         return StageReading(
-            np.array(positions), tuple(busy), tuple(homed), time.monotonic()  # type: ignore[arg-type]
+            np.array(positions),
+            tuple(busy),
+            tuple(homed),
+            time.monotonic(),  # type: ignore[arg-type]
         )
 
     def _run(self) -> None:

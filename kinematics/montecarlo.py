@@ -109,9 +109,7 @@ def draw(
     n_chunks = (trials + CHUNK - 1) // CHUNK
     # Child k of the seed, built directly (what SeedSequence.spawn would return as its
     # k-th): spawning every earlier child again made adaptive batch h cost O(h).
-    children = [
-        np.random.SeedSequence(seed, spawn_key=(first_child + k,)) for k in range(n_chunks)
-    ]
+    children = [np.random.SeedSequence(seed, spawn_key=(first_child + k,)) for k in range(n_chunks)]
     consts = chain_constants(robot)
     positions = np.empty((trials, 3))
     rotvec = None if rot_ref is None else np.empty((trials, 3))

@@ -104,40 +104,54 @@ class Dashboard:
         self._reframe_at: int | None = None  # reframe the cameras once this version shows
         self.last_error: str | None = None
 
-        server.gui.configure_theme(control_width="large", show_share_button=False,
-                                   dark_mode=False)
+        server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         server.gui.main_panel.dock_right()
         robot = robot_model(initial.robot)
-        self.scene = RobotScene(server, travel_m=robot.stage.travel_m,
-                                geometry=load_stage_geometry(assets_dir))
+        self.scene = RobotScene(
+            server, travel_m=robot.stage.travel_m, geometry=load_stage_geometry(assets_dir)
+        )
         gui = server.gui
         self.machine = MachinePanel(
-            gui, backend, live, allow_motion, self._mirror_pose, self._target_pose,
+            gui,
+            backend,
+            live,
+            allow_motion,
+            self._mirror_pose,
+            self._target_pose,
             on_switch=None if open_backend is None else self.switch_backend,
-            on_dh=self.select_dh if (live or open_backend is not None) else None)
+            on_dh=self.select_dh if (live or open_backend is not None) else None,
+        )
         self.controls: Controls = build_controls(server.gui, robot.limits, initial)
         self.controls.set_pose_editable(not self.machine.mirroring)
         # Encoders, laser tracker and closed loop (paper, section 4) as one more tab.
-        self.next_steps = NextStepsPanel(server, backend, self._current,
-                                         tab_group=self.controls.tabs,
-                                         apply_settings=self.apply_settings)
+        self.next_steps = NextStepsPanel(
+            server,
+            backend,
+            self._current,
+            tab_group=self.controls.tabs,
+            apply_settings=self.apply_settings,
+        )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
-                lambda _e: self.controls.set_pose_editable(not self.machine.mirroring))
+                lambda _e: self.controls.set_pose_editable(not self.machine.mirroring)
+            )
         self.message = gui.add_markdown("")
         with gui.add_folder("Statistics (stage end point, DH base frame)"):
             self.stats = gui.add_markdown("*computing…*")
             self.summary = gui.add_markdown("")
         with gui.add_folder("PDFs (paper Fig. 4)"):
-            self.pdf_plot = gui.add_plotly(go.Figure(), config=plot_config("augur-pdfs"),
-                                           aspect=3.0)
+            self.pdf_plot = gui.add_plotly(
+                go.Figure(), config=plot_config("augur-pdfs"), aspect=3.0
+            )
         with gui.add_folder("Uncertainty budget"):
-            self.budget_plot = gui.add_plotly(go.Figure(), config=plot_config("augur-budget"),
-                                              aspect=0.95)
+            self.budget_plot = gui.add_plotly(
+                go.Figure(), config=plot_config("augur-budget"), aspect=0.95
+            )
         self.command = gui.add_markdown("")
 
         self.worker: CoalescingWorker[AnalysisSettings, Computed] = CoalescingWorker(
-            lambda settings: compute(settings, self._model), self._show)
+            lambda settings: compute(settings, self._model), self._show
+        )
         c = self.controls
         on_any(c.analysis_handles, self.request_update)
         on_any(c.display_handles, self.redraw)
@@ -249,7 +263,8 @@ class Dashboard:
             nominal = robot_model(self.controls.read().robot)
             robot = AugmentedRobot(
                 dh=controller_dh(nominal.dh, cal.delta_theta, cal.a, cal.d, cal.alpha),
-                stage=nominal.stage)
+                stage=nominal.stage,
+            )
             self._model = (robot, build_chain(robot))
             self.machine.message = f"DH model: {robot.dh.name}"
         else:
@@ -339,14 +354,17 @@ class Dashboard:
         """
         index = INPUT_NAMES.index(str(self.controls.pdf_input.value))
         if for_report:
-            pdfs = pdf_figure(computed.result, computed.first_order, index, columns=2,
-                              height=REPORT_PDF_SIZE[1])
+            pdfs = pdf_figure(
+                computed.result, computed.first_order, index, columns=2, height=REPORT_PDF_SIZE[1]
+            )
             pdfs.update_layout(width=REPORT_PDF_SIZE[0])
             budget = budget_figure(computed.first_order, height=REPORT_BUDGET_SIZE[1])
             budget.update_layout(width=REPORT_BUDGET_SIZE[0])
             return {"pdfs": pdfs, "budget": budget}
-        return {"pdfs": pdf_figure(computed.result, computed.first_order, index, columns=1),
-                "budget": budget_figure(computed.first_order)}
+        return {
+            "pdfs": pdf_figure(computed.result, computed.first_order, index, columns=1),
+            "budget": budget_figure(computed.first_order),
+        }
 
     def _draw(self, computed: Computed) -> None:
         factor = self.exaggeration()
@@ -362,8 +380,11 @@ class Dashboard:
         self.budget_plot.figure = figs["budget"]
         self.stats.content = stats_markdown(computed.result)
         self.summary.content = summary_markdown(computed.result, factor) + (
-            "" if meshes else f"\n\n*3-D view: no meshes for the {computed.settings.robot}; "
-            "drawn as its DH skeleton.*")
+            ""
+            if meshes
+            else f"\n\n*3-D view: no meshes for the {computed.settings.robot}; "
+            "drawn as its DH skeleton.*"
+        )
         self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
         command = computed.settings.to_command()
         if self._model is not None:
@@ -383,13 +404,15 @@ class Dashboard:
             shown = self.shown
         if shown is None:
             if client is not None:
-                client.add_notification("No result yet", "Wait for the first analysis.",
-                                        auto_close_seconds=5.0)
+                client.add_notification(
+                    "No result yet", "Wait for the first analysis.", auto_close_seconds=5.0
+                )
             return None
         note = None
         if client is not None:
-            notice = client.add_notification("Saving report…", "Rendering the 3-D view.",
-                                             loading=True, with_close_button=False)
+            notice = client.add_notification(
+                "Saving report…", "Rendering the 3-D view.", loading=True, with_close_button=False
+            )
         view = None
         if client is None:
             note = "requested without a browser"
@@ -400,20 +423,26 @@ class Dashboard:
             except TimeoutError as exc:
                 note = f"the browser did not render in time ({exc})"
         figures = self.figures(shown.computed, for_report=True)
-        bundle = save_report(self.reports_dir, shown.computed, figures,
-                             view, note, png_figures=self.png_figures)
+        bundle = save_report(
+            self.reports_dir, shown.computed, figures, view, note, png_figures=self.png_figures
+        )
         if client is not None:
             notice.remove()
             skipped = f" Skipped: {'; '.join(bundle.notes)}" if bundle.notes else ""
             client.add_notification(
-                "Report saved", f"{bundle.folder.resolve()} ({len(bundle.files)} files).{skipped}",
-                auto_close_seconds=30.0, color="green")
+                "Report saved",
+                f"{bundle.folder.resolve()} ({len(bundle.files)} files).{skipped}",
+                auto_close_seconds=30.0,
+                color="green",
+            )
         self._set_report_note(bundle)
         return bundle
 
     def _set_report_note(self, bundle: ReportBundle) -> None:
-        self.command.content = (f"Report saved to `{bundle.folder.resolve()}`.\n\n"
-                                + self.command.content.split("\n\n")[-1])
+        self.command.content = (
+            f"Report saved to `{bundle.folder.resolve()}`.\n\n"
+            + self.command.content.split("\n\n")[-1]
+        )
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
         """Block until the worker has shown the newest submission; False on timeout."""
@@ -423,4 +452,3 @@ class Dashboard:
         """Stop the worker and the poll thread (the caller stops server and backend)."""
         self.machine.close()
         self.worker.close()
-

@@ -61,8 +61,10 @@ def bench_dashboard(repeats: int = 15) -> list[tuple[str, float]]:
         try:
             for label, settings in (
                 ("linear", DEFAULT_SETTINGS.replace(method="linear")),
-                (f"mc {DASHBOARD_SAMPLES:,} trials", DEFAULT_SETTINGS.replace(
-                    method="mc", samples=DASHBOARD_SAMPLES)),
+                (
+                    f"mc {DASHBOARD_SAMPLES:,} trials",
+                    DEFAULT_SETTINGS.replace(method="mc", samples=DASHBOARD_SAMPLES),
+                ),
             ):
                 dashboard.apply_settings(settings)
                 time_slider_updates(dashboard, 2)  # warm-up: JIT, first figure

@@ -47,8 +47,10 @@ def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
     if count == 0:
         return "lotus needs at least one uncertain input"
     if count > LOTUS_MAX_UNCERTAIN:
-        return (f"lotus takes at most {LOTUS_MAX_UNCERTAIN} uncertain inputs and {count} have "
-                "σ > 0: set the others to 0 or use Monte Carlo")
+        return (
+            f"lotus takes at most {LOTUS_MAX_UNCERTAIN} uncertain inputs and {count} have "
+            "σ > 0: set the others to 0 or use Monte Carlo"
+        )
     return None
 
 
@@ -94,8 +96,9 @@ def check_settings(settings: AnalysisSettings) -> None:
             raise ValueError(reason)
     if settings.method == "mc" and settings.samples < 2000:
         # JCGM 101 7.2.1: M >= 100 / (1 - p) for a 95 % coverage interval.
-        raise ValueError(f"Monte Carlo needs at least 2000 samples for 95 % intervals, "
-                         f"got {settings.samples}")
+        raise ValueError(
+            f"Monte Carlo needs at least 2000 samples for 95 % intervals, got {settings.samples}"
+        )
 
 
 def compute(
@@ -107,15 +110,23 @@ def compute(
     with the DH table a UR controller publishes.
     """
     check_settings(settings)
-    robot, chain = (robot_model(settings.robot), chain_model(settings.robot)) if model is None \
-        else model
+    robot, chain = (
+        (robot_model(settings.robot), chain_model(settings.robot)) if model is None else model
+    )
     inputs = settings.to_inputs(robot)
     result = analyze(
-        robot, inputs, settings.method, samples=settings.samples, seed=settings.seed,
-        adaptive=settings.adaptive, validate=settings.validate, cloud_points=CLOUD_POINTS,
+        robot,
+        inputs,
+        settings.method,
+        samples=settings.samples,
+        seed=settings.seed,
+        adaptive=settings.adaptive,
+        validate=settings.validate,
+        cloud_points=CLOUD_POINTS,
         chain=chain,
     )
-    first_order = (result if settings.method == "linear"
-                   else analyze(robot, inputs, "linear", chain=chain))
+    first_order = (
+        result if settings.method == "linear" else analyze(robot, inputs, "linear", chain=chain)
+    )
     pose = scene_pose(robot, np.asarray(inputs.nominal), chain)
     return Computed(settings=settings, pose=pose, result=result, first_order=first_order)

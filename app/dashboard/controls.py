@@ -41,11 +41,14 @@ uncertain (AksIM +/-0.1 deg read as sigma, X-LSM050A 15 um), Monte Carlo, fixed 
 PRESETS: dict[str, AnalysisSettings] = {
     "dashboard default": DEFAULT_SETTINGS,
     "paper Table 2 (q = 0, stage 25 mm, σ(q1) = 0.1°)": PAPER_TABLE2.replace(
-        samples=DASHBOARD_SAMPLES, seed=1),
-    "paper Table 2 by lotus": PAPER_TABLE2.replace(method="lotus", seed=1,
-                                                  samples=DASHBOARD_SAMPLES),
+        samples=DASHBOARD_SAMPLES, seed=1
+    ),
+    "paper Table 2 by lotus": PAPER_TABLE2.replace(
+        method="lotus", seed=1, samples=DASHBOARD_SAMPLES
+    ),
     "encoders as rectangular ±0.1° (u = 0.0577°)": DEFAULT_SETTINGS.replace(
-        joint_sigma_deg=(0.1 / np.sqrt(3.0),) * 6, joint_dist="uniform"),
+        joint_sigma_deg=(0.1 / np.sqrt(3.0),) * 6, joint_dist="uniform"
+    ),
     "stage only (joints exact)": DEFAULT_SETTINGS.replace(joint_sigma_deg=(0.0,) * 6),
 }
 
@@ -104,9 +107,20 @@ class Controls:
     @property
     def analysis_handles(self) -> list[Any]:
         """Return every handle whose change asks for a new analysis."""
-        return [self.robot, *self.joints, *self.stage, *self.joint_sigma, *self.stage_sigma,
-                self.joint_dist, self.stage_dist, self.method, self.samples, self.seed,
-                self.adaptive, self.validate]
+        return [
+            self.robot,
+            *self.joints,
+            *self.stage,
+            *self.joint_sigma,
+            *self.stage_sigma,
+            self.joint_dist,
+            self.stage_dist,
+            self.method,
+            self.samples,
+            self.seed,
+            self.adaptive,
+            self.validate,
+        ]
 
     @property
     def display_handles(self) -> list[Any]:
@@ -172,8 +186,11 @@ class Controls:
         """Offer lotus in the method list only when it can run (kept while it is selected)."""
         lotus = LABEL_OF_METHOD["lotus"]
         keep = available or self.method.value == lotus
-        options = tuple(METHOD_LABELS) if keep else tuple(
-            label for label in METHOD_LABELS if label != lotus)
+        options = (
+            tuple(METHOD_LABELS)
+            if keep
+            else tuple(label for label in METHOD_LABELS if label != lotus)
+        )
         if tuple(self.method.options) != options:
             self.method.options = options
 
@@ -199,67 +216,119 @@ def build_controls(
     with tabs.add_tab("Pose", viser.Icon.ROBOT):
         gui.add_markdown("Joint angles (°) and stage displacements (mm).")
         joints = [
-            gui.add_slider(f"q{i + 1} (°)", min=round(float(np.degrees(limits[i, 0])), 6),
-                           max=round(float(np.degrees(limits[i, 1])), 6), step=0.1,
-                           initial_value=initial.joints_deg[i])
+            gui.add_slider(
+                f"q{i + 1} (°)",
+                min=round(float(np.degrees(limits[i, 0])), 6),
+                max=round(float(np.degrees(limits[i, 1])), 6),
+                step=0.1,
+                initial_value=initial.joints_deg[i],
+            )
             for i in range(N_JOINTS)
         ]
         stage = [
-            gui.add_slider(f"s{axis} (mm)", min=float(limits[6 + k, 0] * 1e3),
-                           max=float(limits[6 + k, 1] * 1e3), step=0.01,
-                           initial_value=initial.stage_mm[k])
+            gui.add_slider(
+                f"s{axis} (mm)",
+                min=float(limits[6 + k, 0] * 1e3),
+                max=float(limits[6 + k, 1] * 1e3),
+                step=0.01,
+                initial_value=initial.stage_mm[k],
+            )
             for k, axis in enumerate("xyz")
         ]
     with tabs.add_tab("σ", viser.Icon.WAVE_SINE):
-        joint_dist = gui.add_dropdown("joint distribution", DIST_CHOICES,
-                                      initial_value=initial.joint_dist)
-        same_sigma = gui.add_checkbox("same σ for all joints",
-                                      len(set(initial.joint_sigma_deg)) == 1)
+        joint_dist = gui.add_dropdown(
+            "joint distribution", DIST_CHOICES, initial_value=initial.joint_dist
+        )
+        same_sigma = gui.add_checkbox(
+            "same σ for all joints", len(set(initial.joint_sigma_deg)) == 1
+        )
         joint_sigma = [
-            gui.add_number(f"σ q{i + 1} (°)", initial.joint_sigma_deg[i], step=0.001,
-                           hint="standard uncertainty of the joint angle, degrees")
+            gui.add_number(
+                f"σ q{i + 1} (°)",
+                initial.joint_sigma_deg[i],
+                step=0.001,
+                hint="standard uncertainty of the joint angle, degrees",
+            )
             for i in range(N_JOINTS)
         ]
-        stage_dist = gui.add_dropdown("stage distribution", DIST_CHOICES,
-                                      initial_value=initial.stage_dist)
+        stage_dist = gui.add_dropdown(
+            "stage distribution", DIST_CHOICES, initial_value=initial.stage_dist
+        )
         stage_sigma = [
-            gui.add_number(f"σ s{axis} (µm)", initial.stage_sigma_um[k], step=0.1,
-                           hint="standard uncertainty of the stage axis, micrometres")
+            gui.add_number(
+                f"σ s{axis} (µm)",
+                initial.stage_sigma_um[k],
+                step=0.1,
+                hint="standard uncertainty of the stage axis, micrometres",
+            )
             for k, axis in enumerate("xyz")
         ]
     with tabs.add_tab("Method", viser.Icon.CALCULATOR):
-        robot = gui.add_dropdown("robot model", ROBOT_NAMES, initial_value=initial.robot,
-                                 hint="nominal DH table (UR's published values)")
-        method = gui.add_dropdown("method", tuple(METHOD_LABELS),
-                                  initial_value=LABEL_OF_METHOD[initial.method])
+        robot = gui.add_dropdown(
+            "robot model",
+            ROBOT_NAMES,
+            initial_value=initial.robot,
+            hint="nominal DH table (UR's published values)",
+        )
+        method = gui.add_dropdown(
+            "method", tuple(METHOD_LABELS), initial_value=LABEL_OF_METHOD[initial.method]
+        )
         method_note = gui.add_markdown("")
-        samples = gui.add_number("MC samples", initial.samples, step=1000,
-                                 hint="Monte Carlo trials (JCGM 101: at least 2000 for 95 %)")
-        seed = gui.add_number("seed (−1: fresh)", -1 if initial.seed is None else initial.seed,
-                              step=1)
+        samples = gui.add_number(
+            "MC samples",
+            initial.samples,
+            step=1000,
+            hint="Monte Carlo trials (JCGM 101: at least 2000 for 95 %)",
+        )
+        seed = gui.add_number(
+            "seed (−1: fresh)", -1 if initial.seed is None else initial.seed, step=1
+        )
         adaptive = gui.add_checkbox("adaptive MC (GUM S1 7.9)", initial.adaptive)
         validate = gui.add_checkbox("validate first order (GUM S1 §8)", initial.validate)
         preset = gui.add_dropdown("preset", tuple(PRESETS), initial_value=tuple(PRESETS)[0])
         reset = gui.add_button("Reset to defaults", icon=viser.Icon.REFRESH)
     with tabs.add_tab("View", viser.Icon.EYE):
-        exaggeration = gui.add_number("ellipsoid exaggeration ×", 30.0, step=1.0,
-                                      hint="the ellipsoid and cloud are drawn magnified "
-                                           "about the nominal end point")
+        exaggeration = gui.add_number(
+            "ellipsoid exaggeration ×",
+            30.0,
+            step=1.0,
+            hint="the ellipsoid and cloud are drawn magnified about the nominal end point",
+        )
         frame = gui.add_button("Frame arm and end point", icon=viser.Icon.FOCUS_CENTERED)
         show_cloud = gui.add_checkbox("Monte Carlo cloud", False)
         show_frames = gui.add_checkbox("base and tool frames", False)
-        pdf_input = gui.add_dropdown("input in PDF panel (a)", PDF_INPUT_CHOICES,
-                                     initial_value=PDF_INPUT_CHOICES[0])
-    report = gui.add_button("Save report bundle", icon=viser.Icon.FILE_EXPORT,
-                            hint="3-D view, figures, statistics and inputs into the reports "
-                                 "folder")
+        pdf_input = gui.add_dropdown(
+            "input in PDF panel (a)", PDF_INPUT_CHOICES, initial_value=PDF_INPUT_CHOICES[0]
+        )
+    report = gui.add_button(
+        "Save report bundle",
+        icon=viser.Icon.FILE_EXPORT,
+        hint="3-D view, figures, statistics and inputs into the reports folder",
+    )
     return Controls(
-        robot=robot, joints=joints, stage=stage, joint_sigma=joint_sigma,
-        stage_sigma=stage_sigma, same_sigma=same_sigma, joint_dist=joint_dist,
-        stage_dist=stage_dist, method=method, method_note=method_note, samples=samples,
-        seed=seed, adaptive=adaptive, validate=validate, preset=preset, reset=reset,
-        pdf_input=pdf_input, exaggeration=exaggeration, show_cloud=show_cloud,
-        show_frames=show_frames, report=report, frame=frame, tabs=tabs,
+        robot=robot,
+        joints=joints,
+        stage=stage,
+        joint_sigma=joint_sigma,
+        stage_sigma=stage_sigma,
+        same_sigma=same_sigma,
+        joint_dist=joint_dist,
+        stage_dist=stage_dist,
+        method=method,
+        method_note=method_note,
+        samples=samples,
+        seed=seed,
+        adaptive=adaptive,
+        validate=validate,
+        preset=preset,
+        reset=reset,
+        pdf_input=pdf_input,
+        exaggeration=exaggeration,
+        show_cloud=show_cloud,
+        show_frames=show_frames,
+        report=report,
+        frame=frame,
+        tabs=tabs,
     )
 
 

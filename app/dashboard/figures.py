@@ -30,8 +30,15 @@ GAUSS_COLOR = "#d62728"
 INPUT_COLOR = "#2ca02c"
 # Nine inputs: six joints in a sequential-ish palette, three stage axes in greys/browns.
 BUDGET_COLORS: tuple[str, ...] = (
-    "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
-    "#7f7f7f", "#bcbd22", "#17becf",
+    "#1f77b4",
+    "#ff7f0e",
+    "#2ca02c",
+    "#d62728",
+    "#9467bd",
+    "#8c564b",
+    "#7f7f7f",
+    "#bcbd22",
+    "#17becf",
 )
 METHOD_LABELS: dict[str, str] = {
     "linear": "first order (GUM)",
@@ -69,8 +76,9 @@ def panel_domains(columns: int) -> tuple[tuple[float, float, float, float], ...]
         x0 = c * (width + x_gap)
         y1 = 1.0 - r * (height + y_gap)
         # Rounded and clipped: plotly rejects a domain end of -1e-17.
-        x_lo, x_hi, y_lo, y_hi = (min(1.0, max(0.0, round(v, 9)))
-                                  for v in (x0, x0 + width, y1 - height, y1))
+        x_lo, x_hi, y_lo, y_hi = (
+            min(1.0, max(0.0, round(v, 9))) for v in (x0, x0 + width, y1 - height, y1)
+        )
         out.append((x_lo, x_hi, y_lo, y_hi))
     return tuple(out)
 
@@ -87,8 +95,10 @@ def _figure(spec: dict[str, Any]) -> go.Figure:
 
 def plot_config(filename: str) -> dict[str, Any]:
     """Return ``PLOT_CONFIG`` with the PNG download named ``filename`` (no extension)."""
-    return {**PLOT_CONFIG, "toImageButtonOptions": {
-        **PLOT_CONFIG["toImageButtonOptions"], "filename": filename}}
+    return {
+        **PLOT_CONFIG,
+        "toImageButtonOptions": {**PLOT_CONFIG["toImageButtonOptions"], "filename": filename},
+    }
 
 
 def input_label(index: int) -> str:
@@ -141,30 +151,67 @@ def _visible_range(x: NDArray[np.float64], y: NDArray[np.float64]) -> list[float
     return [lo - pad, hi + pad]
 
 
-def _axes_layout(domain: tuple[float, float, float, float], index: int, xtitle: str,
-                 title: str, ytitle: str = "density (1/µm)") -> dict[str, Any]:
+def _axes_layout(
+    domain: tuple[float, float, float, float],
+    index: int,
+    xtitle: str,
+    title: str,
+    ytitle: str = "density (1/µm)",
+) -> dict[str, Any]:
     x0, x1, y0, y1 = domain
     suffix = "" if index == 0 else str(index + 1)
-    axis_style = {"showline": True, "linecolor": "#444", "mirror": True, "ticks": "outside",
-                  "gridcolor": "#e5e5e5", "zeroline": False}
+    axis_style = {
+        "showline": True,
+        "linecolor": "#444",
+        "mirror": True,
+        "ticks": "outside",
+        "gridcolor": "#e5e5e5",
+        "zeroline": False,
+    }
     return {
-        f"xaxis{suffix}": {**axis_style, "domain": [x0, x1], "anchor": f"y{suffix}",
-                           "title": {"text": xtitle, "standoff": 4}},
-        f"yaxis{suffix}": {**axis_style, "domain": [y0, y1], "anchor": f"x{suffix}",
-                           "title": {"text": ytitle, "standoff": 4},
-                           "rangemode": "tozero", "exponentformat": "power"},
-        "_title": {"text": title, "x": (x0 + x1) / 2, "y": y1 + 0.02, "xref": "paper",
-                   "yref": "paper", "showarrow": False, "xanchor": "center",
-                   "yanchor": "bottom", "font": {"size": 13}},
+        f"xaxis{suffix}": {
+            **axis_style,
+            "domain": [x0, x1],
+            "anchor": f"y{suffix}",
+            "title": {"text": xtitle, "standoff": 4},
+        },
+        f"yaxis{suffix}": {
+            **axis_style,
+            "domain": [y0, y1],
+            "anchor": f"x{suffix}",
+            "title": {"text": ytitle, "standoff": 4},
+            "rangemode": "tozero",
+            "exponentformat": "power",
+        },
+        "_title": {
+            "text": title,
+            "x": (x0 + x1) / 2,
+            "y": y1 + 0.02,
+            "xref": "paper",
+            "yref": "paper",
+            "showarrow": False,
+            "xanchor": "center",
+            "yanchor": "bottom",
+            "font": {"size": 13},
+        },
     }
 
 
 def _note(domain: tuple[float, float, float, float], text: str) -> dict[str, Any]:
     """Return a grey note in the upper right of a panel (paper coordinates)."""
     x0, x1, y0, y1 = domain
-    return {"text": text, "x": x1 - 0.01, "y": y1 - 0.01, "xref": "paper", "yref": "paper",
-            "xanchor": "right", "yanchor": "top", "align": "right", "showarrow": False,
-            "font": {"size": 10, "color": "#666"}}
+    return {
+        "text": text,
+        "x": x1 - 0.01,
+        "y": y1 - 0.01,
+        "xref": "paper",
+        "yref": "paper",
+        "xanchor": "right",
+        "yanchor": "top",
+        "align": "right",
+        "showarrow": False,
+        "font": {"size": 10, "color": "#666"},
+    }
 
 
 def pdf_figure(
@@ -194,11 +241,19 @@ def pdf_figure(
     name = INPUT_NAMES[input_index]
     domains = panel_domains(columns)
     unit = "°" if input_index < N_JOINTS else "µm"
-    pieces = [_axes_layout(domains[0], 0, input_label(input_index), f"a) PDF of input {name}",
-                           f"density (1/{unit})")]
+    pieces = [
+        _axes_layout(
+            domains[0],
+            0,
+            input_label(input_index),
+            f"a) PDF of input {name}",
+            f"density (1/{unit})",
+        )
+    ]
     pieces += [
-        _axes_layout(domains[k + 1], k + 1, f"{axis} − {axis}₀ (µm)",
-                     f"{'bcd'[k]}) PDF of position {axis}")
+        _axes_layout(
+            domains[k + 1], k + 1, f"{axis} − {axis}₀ (µm)", f"{'bcd'[k]}) PDF of position {axis}"
+        )
         for k, axis in enumerate(AXIS_NAMES)
     ]
     for piece in pieces:
@@ -208,9 +263,19 @@ def pdf_figure(
     gx, gy = input_pdf_curve(result.inputs, input_index)
     dist = result.inputs.kinds[input_index]
     if gx.size:
-        traces.append({"type": "scatter", "x": gx, "y": gy, "mode": "lines", "xaxis": "x",
-                       "yaxis": "y", "name": f"input {name} ({dist})",
-                       "line": {"color": INPUT_COLOR, "width": 2}, "showlegend": True})
+        traces.append(
+            {
+                "type": "scatter",
+                "x": gx,
+                "y": gy,
+                "mode": "lines",
+                "xaxis": "x",
+                "yaxis": "y",
+                "name": f"input {name} ({dist})",
+                "line": {"color": INPUT_COLOR, "width": 2},
+                "showlegend": True,
+            }
+        )
     else:
         annotations.append(_note(domains[0], f"{name} is exact (σ = 0)"))
 
@@ -220,43 +285,89 @@ def pdf_figure(
         x, y = _axis_curve(result.pdfs[k], float(result.nominal_position_m[k]))
         if x.size:
             step = result.pdfs[k].kind == "histogram"
-            traces.append({
-                "type": "scatter", "x": x, "y": y, "mode": "lines", "xaxis": f"x{ref}",
-                "yaxis": f"y{ref}", "name": method_label, "legendgroup": "method",
-                "showlegend": k == 0, "fill": "tozeroy", "fillcolor": "rgba(31,119,180,0.18)",
-                "line": {"color": METHOD_COLOR, "width": 1.5, "shape": "hvh" if step else "linear"},
-            })
+            traces.append(
+                {
+                    "type": "scatter",
+                    "x": x,
+                    "y": y,
+                    "mode": "lines",
+                    "xaxis": f"x{ref}",
+                    "yaxis": f"y{ref}",
+                    "name": method_label,
+                    "legendgroup": "method",
+                    "showlegend": k == 0,
+                    "fill": "tozeroy",
+                    "fillcolor": "rgba(31,119,180,0.18)",
+                    "line": {
+                        "color": METHOD_COLOR,
+                        "width": 1.5,
+                        "shape": "hvh" if step else "linear",
+                    },
+                }
+            )
             layout[f"xaxis{ref}"]["range"] = _visible_range(x, y)
         else:
             # No spread: the PDF is a point mass at the mean, drawn as a spike.
             offset = float(result.mean_m[k] - result.nominal_position_m[k]) * M_TO_UM
-            traces.append({
-                "type": "scatter", "x": [offset, offset], "y": [0.0, 1.0],
-                "mode": "lines+markers", "xaxis": f"x{ref}", "yaxis": f"y{ref}",
-                "marker": {"symbol": ["line-ew", "triangle-up"], "size": 10,
-                           "color": METHOD_COLOR},
-                "line": {"color": METHOD_COLOR, "width": 2}, "showlegend": False,
-                "hovertemplate": f"point mass at {offset:.3g} µm<extra></extra>",
-            })
+            traces.append(
+                {
+                    "type": "scatter",
+                    "x": [offset, offset],
+                    "y": [0.0, 1.0],
+                    "mode": "lines+markers",
+                    "xaxis": f"x{ref}",
+                    "yaxis": f"y{ref}",
+                    "marker": {
+                        "symbol": ["line-ew", "triangle-up"],
+                        "size": 10,
+                        "color": METHOD_COLOR,
+                    },
+                    "line": {"color": METHOD_COLOR, "width": 2},
+                    "showlegend": False,
+                    "hovertemplate": f"point mass at {offset:.3g} µm<extra></extra>",
+                }
+            )
             layout[f"xaxis{ref}"]["range"] = [offset - 1.0, offset + 1.0]
-            layout[f"yaxis{ref}"].update(range=[0.0, 1.25], showticklabels=False,
-                                         title={"text": "point mass"})
-            annotations.append(_note(domains[k + 1], f"no spread in {axis}<br>"
-                                     "(σ below the numerical floor;<br>moments undefined)"))
+            layout[f"yaxis{ref}"].update(
+                range=[0.0, 1.25], showticklabels=False, title={"text": "point mass"}
+            )
+            annotations.append(
+                _note(
+                    domains[k + 1],
+                    f"no spread in {axis}<br>(σ below the numerical floor;<br>moments undefined)",
+                )
+            )
         if first_order is not None and first_order is not result:
             fx, fy = _axis_curve(first_order.pdfs[k], float(result.nominal_position_m[k]))
             if fx.size:
-                traces.append({
-                    "type": "scatter", "x": fx, "y": fy, "mode": "lines",
-                    "xaxis": f"x{ref}", "yaxis": f"y{ref}", "name": "first-order Gaussian",
-                    "legendgroup": "gauss", "showlegend": k == 0,
-                    "line": {"color": GAUSS_COLOR, "width": 1.5, "dash": "dash"},
-                })
+                traces.append(
+                    {
+                        "type": "scatter",
+                        "x": fx,
+                        "y": fy,
+                        "mode": "lines",
+                        "xaxis": f"x{ref}",
+                        "yaxis": f"y{ref}",
+                        "name": "first-order Gaussian",
+                        "legendgroup": "gauss",
+                        "showlegend": k == 0,
+                        "line": {"color": GAUSS_COLOR, "width": 1.5, "dash": "dash"},
+                    }
+                )
     layout.update(
-        margin={"l": 62, "r": 16, "t": 28, "b": 40}, font=_FONT,
-        paper_bgcolor="white", plot_bgcolor="white", annotations=annotations,
-        legend={"orientation": "h", "x": 0.5, "xanchor": "center",
-                "y": -0.14 if columns > 1 else -0.06, "yanchor": "top", "font": {"size": 11}},
+        margin={"l": 62, "r": 16, "t": 28, "b": 40},
+        font=_FONT,
+        paper_bgcolor="white",
+        plot_bgcolor="white",
+        annotations=annotations,
+        legend={
+            "orientation": "h",
+            "x": 0.5,
+            "xanchor": "center",
+            "y": -0.14 if columns > 1 else -0.06,
+            "yanchor": "top",
+            "font": {"size": 11},
+        },
     )
     if height is not None:
         layout["height"] = height
@@ -277,39 +388,69 @@ def budget_figure(first_order: UncertaintyResult, height: int | None = None) -> 
     budget = first_order.budget
     if budget is None:
         raise ValueError(
-            f"a {first_order.method!r} result has no budget; pass a first-order result")
+            f"a {first_order.method!r} result has no budget; pass a first-order result"
+        )
     shares = np.asarray(budget.shares) * 100.0
     contrib_um = np.sqrt(np.clip(np.asarray(budget.contributions_m2), 0.0, None)) * M_TO_UM
     axes = [f"{a}" for a in AXIS_NAMES]
     traces = [
         {
-            "type": "bar", "orientation": "h", "y": axes, "x": shares[:, j],
-            "name": budget.input_names[j], "marker": {"color": BUDGET_COLORS[j]},
+            "type": "bar",
+            "orientation": "h",
+            "y": axes,
+            "x": shares[:, j],
+            "name": budget.input_names[j],
+            "marker": {"color": BUDGET_COLORS[j]},
             "customdata": contrib_um[:, j],
             "hovertemplate": f"{budget.input_names[j]}: %{{x:.1f}} %% of var(%{{y}})"
-                             f"<br>(J u) = %{{customdata:.3g}} µm<extra></extra>",
+            f"<br>(J u) = %{{customdata:.3g}} µm<extra></extra>",
         }
         for j in range(len(budget.input_names))
     ]
     empty = [a for k, a in enumerate(AXIS_NAMES) if not np.any(shares[k] > 0)]
     annotations = []
     if empty:
-        annotations.append({"text": f"no first-order spread in {', '.join(empty)}",
-                            "x": 1.0, "y": 1.08, "xref": "paper", "yref": "paper",
-                            "xanchor": "right", "showarrow": False,
-                            "font": {"size": 11, "color": "#666"}})
+        annotations.append(
+            {
+                "text": f"no first-order spread in {', '.join(empty)}",
+                "x": 1.0,
+                "y": 1.08,
+                "xref": "paper",
+                "yref": "paper",
+                "xanchor": "right",
+                "showarrow": False,
+                "font": {"size": 11, "color": "#666"},
+            }
+        )
     layout: dict[str, Any] = {
-        "barmode": "stack", "font": _FONT,
+        "barmode": "stack",
+        "font": _FONT,
         "margin": {"l": 30, "r": 16, "t": 30, "b": 40},
-        "paper_bgcolor": "white", "plot_bgcolor": "white",
-        "title": {"text": "Uncertainty budget (first order)", "x": 0.02, "xanchor": "left",
-                  "font": {"size": 13}},
-        "xaxis": {"title": {"text": "share of variance (%)", "standoff": 4}, "range": [0, 100],
-                  "showline": True, "linecolor": "#444", "ticks": "outside",
-                  "gridcolor": "#e5e5e5"},
+        "paper_bgcolor": "white",
+        "plot_bgcolor": "white",
+        "title": {
+            "text": "Uncertainty budget (first order)",
+            "x": 0.02,
+            "xanchor": "left",
+            "font": {"size": 13},
+        },
+        "xaxis": {
+            "title": {"text": "share of variance (%)", "standoff": 4},
+            "range": [0, 100],
+            "showline": True,
+            "linecolor": "#444",
+            "ticks": "outside",
+            "gridcolor": "#e5e5e5",
+        },
         "yaxis": {"autorange": "reversed", "showline": True, "linecolor": "#444"},
-        "legend": {"orientation": "h", "x": 0.5, "xanchor": "center", "y": -0.3,
-                   "yanchor": "top", "traceorder": "normal"},
+        "legend": {
+            "orientation": "h",
+            "x": 0.5,
+            "xanchor": "center",
+            "y": -0.3,
+            "yanchor": "top",
+            "traceorder": "normal",
+        },
         "annotations": annotations,
     }
     if height is not None:

@@ -85,30 +85,42 @@ class MachinePanel:
         self._on_pose = on_pose
         self._target = target
         self._last_pose: tuple[bytes, bytes] | None = None
-        self.stop_button = gui.add_button("STOP", color="red", icon=viser.Icon.HAND_STOP,
-                                          hint="stop every axis now (always available)")
+        self.stop_button = gui.add_button(
+            "STOP",
+            color="red",
+            icon=viser.Icon.HAND_STOP,
+            hint="stop every axis now (always available)",
+        )
         self.status = gui.add_markdown("")
         self.switch: Any = None
         if on_switch is not None:
             self.switch = gui.add_dropdown(
-                "backend", tuple(BACKEND_LABELS.values()),
+                "backend",
+                tuple(BACKEND_LABELS.values()),
                 initial_value=BACKEND_LABELS["live" if live else "sim"],
-                hint="simulated machine, or the UR5 and stages given on the command line")
+                hint="simulated machine, or the UR5 and stages given on the command line",
+            )
             self.switch.on_update(lambda _e: on_switch(self.selected_kind()))
         self.dh: Any = None
         if on_dh is not None:
             self.dh = gui.add_dropdown(
-                "DH model", tuple(DH_LABELS.values()), initial_value=DH_LABELS["nominal"],
-                hint="the nominal UR table, or the one the controller publishes (port 30001)")
+                "DH model",
+                tuple(DH_LABELS.values()),
+                initial_value=DH_LABELS["nominal"],
+                hint="the nominal UR table, or the one the controller publishes (port 30001)",
+            )
             self.dh.on_update(lambda _e: on_dh(self.selected_dh()))
         self.edit_target: Any = None
         self.move_button: Any = None
         if allow_motion:
             self.edit_target = gui.add_checkbox(
-                "edit target pose", False,
-                hint="unlock the pose sliders as a target; the display stops mirroring")
-            self.move_button = gui.add_button("Move machine to slider pose", color="orange",
-                                              icon=viser.Icon.PLAYER_PLAY)
+                "edit target pose",
+                False,
+                hint="unlock the pose sliders as a target; the display stops mirroring",
+            )
+            self.move_button = gui.add_button(
+                "Move machine to slider pose", color="orange", icon=viser.Icon.PLAYER_PLAY
+            )
             self.move_button.on_click(lambda _e: self.move())
         self.stop_button.on_click(lambda _e: self.stop())
         self.message = ""
@@ -178,8 +190,10 @@ class MachinePanel:
         text = status_markdown(state, time.monotonic(), backend.name)
         lost = [d.name for d in state.devices if not d.connected]
         if self.mirroring and lost:
-            text += (f"\n\n⚠ **not read: {', '.join(lost)}**: the sliders and results show "
-                     "the last known pose of that device.")
+            text += (
+                f"\n\n⚠ **not read: {', '.join(lost)}**: the sliders and results show "
+                "the last known pose of that device."
+            )
         if self.message:
             text += f"\n\n{self.message}"
         if self.status.content != text:
@@ -187,8 +201,10 @@ class MachinePanel:
         joints = state.joints_rad
         stage = state.stage_m
         if self.mirroring and (joints is not None or stage is not None):
-            key = (b"" if joints is None else joints.tobytes(),
-                   b"" if stage is None else stage.tobytes())
+            key = (
+                b"" if joints is None else joints.tobytes(),
+                b"" if stage is None else stage.tobytes(),
+            )
             if key != self._last_pose:
                 self._last_pose = key
                 self._on_pose(joints, stage)

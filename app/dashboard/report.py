@@ -88,17 +88,24 @@ def result_summary(result: UncertaintyResult) -> dict[str, Any]:
         "moment_notes": result.moment_notes,
         "coverage_interval_95_m": result.coverage_interval_95_m,
         "shortest_interval_95_m": result.shortest_interval_95_m,
-        "ellipsoid_95": {"center_m": ell.center_m, "semi_axes_m": ell.semi_axes_m,
-                         "axes_columns": ell.axes, "k": ell.k, "coverage": ell.coverage},
+        "ellipsoid_95": {
+            "center_m": ell.center_m,
+            "semi_axes_m": ell.semi_axes_m,
+            "axes_columns": ell.axes,
+            "k": ell.k,
+            "coverage": ell.coverage,
+        },
         "orientation_std_deg": result.orientation_std_deg,
         "samples": result.samples,
         "warnings": result.warnings,
         "elapsed_s": result.elapsed_s,
     }
     if result.budget is not None:
-        summary["budget"] = {"input_names": result.budget.input_names,
-                             "contributions_m2": result.budget.contributions_m2,
-                             "shares": result.budget.shares}
+        summary["budget"] = {
+            "input_names": result.budget.input_names,
+            "contributions_m2": result.budget.contributions_m2,
+            "shares": result.budget.shares,
+        }
     if result.validation is not None:
         summary["validation"] = dataclasses.asdict(result.validation)
     return {k: _jsonable(v) for k, v in summary.items()}
@@ -135,8 +142,11 @@ def save_report(
         notes.append(f"3-D view not saved: {view_note or 'no browser render'}")
     for i, (stem, fig) in enumerate(figures.items()):
         # The first figure writes plotly.min.js beside itself; the others reuse it.
-        fig.write_html(folder / f"{stem}.html", include_plotlyjs="directory" if i == 0 else
-                       "plotly.min.js", full_html=True)
+        fig.write_html(
+            folder / f"{stem}.html",
+            include_plotlyjs="directory" if i == 0 else "plotly.min.js",
+            full_html=True,
+        )
         files.append(f"{stem}.html")
     if png_figures:
         for stem, fig in figures.items():
@@ -148,15 +158,24 @@ def save_report(
             files.append(f"{stem}.png")
     (folder / "stats.csv").write_text(stats_csv(computed.result), encoding="utf-8")
     files.append("stats.csv")
-    stats = {"rows": stats_rows(computed.result), "result": result_summary(computed.result),
-             "first_order": result_summary(computed.first_order)}
+    stats = {
+        "rows": stats_rows(computed.result),
+        "result": result_summary(computed.result),
+        "first_order": result_summary(computed.first_order),
+    }
     (folder / "stats.json").write_text(json.dumps(stats, indent=2), encoding="utf-8")
     files.append("stats.json")
     command = computed.settings.to_command()
-    inputs = {"settings": _jsonable(dataclasses.asdict(computed.settings)),
-              "units": {"joints_deg": "deg", "stage_mm": "mm", "joint_sigma_deg": "deg",
-                        "stage_sigma_um": "um"},
-              "command": command}
+    inputs = {
+        "settings": _jsonable(dataclasses.asdict(computed.settings)),
+        "units": {
+            "joints_deg": "deg",
+            "stage_mm": "mm",
+            "joint_sigma_deg": "deg",
+            "stage_sigma_um": "um",
+        },
+        "command": command,
+    }
     (folder / "inputs.json").write_text(json.dumps(inputs, indent=2), encoding="utf-8")
     (folder / "command.txt").write_text(command + "\n", encoding="utf-8")
     files += ["inputs.json", "command.txt"]

@@ -42,8 +42,11 @@ MIN_AXIS_FRACTION = 0.02
 CLOUD_COLOR = (20, 90, 200)
 END_POINT_COLOR = (255, 200, 0)
 _STACK_COLORS = {
-    "plate": (185, 188, 192), "body": (72, 74, 80), "motor": (40, 40, 44),
-    "carriage": (165, 170, 176), "bracket": (120, 122, 128),
+    "plate": (185, 188, 192),
+    "body": (72, 74, 80),
+    "motor": (40, 40, 44),
+    "carriage": (165, 170, 176),
+    "bracket": (120, 122, 128),
 }
 
 
@@ -88,7 +91,8 @@ def load_stage_geometry(assets_dir: Path | None = None) -> StageGeometry:
     if not source.is_file():
         raise FileNotFoundError(
             f"stage geometry {source} not found; pass the folder holding "
-            f"{STAGE_GEOMETRY_FILE} with --assets DIR")
+            f"{STAGE_GEOMETRY_FILE} with --assets DIR"
+        )
     with open(source, "rb") as handle:
         data = tomllib.load(handle)
     try:
@@ -196,8 +200,9 @@ class ScenePose:
     skeleton_m: NDArray[np.float64]
 
 
-def scene_pose(robot: AugmentedRobot, x: NDArray[np.float64],
-               chain: Chain | None = None) -> ScenePose:
+def scene_pose(
+    robot: AugmentedRobot, x: NDArray[np.float64], chain: Chain | None = None
+) -> ScenePose:
     """Return the scene poses in URDF base_link for the nine inputs ``x`` (rad, m).
 
     ``chain`` is ``build_chain(robot)`` if the caller keeps one (it is reused, not rebuilt).
@@ -250,8 +255,7 @@ def ellipsoid_pose(result: UncertaintyResult, factor: float) -> EllipsoidPose:
     return EllipsoidPose(
         position_m=dh_base_to_urdf_base(center_dh),
         wxyz=matrix_to_wxyz(rotation_dh_to_urdf(axes_dh)),
-        scale=np.maximum(factor * semi, max(MIN_AXIS_FRACTION * factor * float(semi.max()),
-                                            1e-9)),
+        scale=np.maximum(factor * semi, max(MIN_AXIS_FRACTION * factor * float(semi.max()), 1e-9)),
     )
 
 
@@ -284,8 +288,14 @@ class RobotScene:
         self._travel_m = np.asarray(travel_m, dtype=np.float64)
         scene = server.scene
         scene.set_up_direction("+z")
-        scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5,
-                       position=(0.0, 0.0, -0.001))
+        scene.add_grid(
+            "/grid",
+            width=2.0,
+            height=2.0,
+            cell_size=0.1,
+            section_size=0.5,
+            position=(0.0, 0.0, -0.001),
+        )
         with warnings.catch_warnings():
             # yourdfpy + trimesh 5 emit DeprecationWarnings while loading the meshes.
             warnings.simplefilter("ignore", DeprecationWarning)
@@ -293,38 +303,66 @@ class RobotScene:
 
             self.urdf = ViserUrdf(server, ur5_urdf_path(), root_node_name="/ur5")
         self.base_frame = scene.add_frame(
-            "/dh_base", axes_length=0.15, axes_radius=0.004, visible=False,
+            "/dh_base",
+            axes_length=0.15,
+            axes_radius=0.004,
+            visible=False,
             wxyz=matrix_to_wxyz(rotation_dh_to_urdf(np.eye(3))),
         )
         self.base_label = scene.add_label(
-            "/dh_base/label", "DH base (x, y, z of the statistics)", position=(0.16, 0.0, 0.0),
+            "/dh_base/label",
+            "DH base (x, y, z of the statistics)",
+            position=(0.16, 0.0, 0.0),
             visible=False,
         )
         self.skeleton = scene.add_line_segments(
-            "/dh_skeleton", np.zeros((6, 2, 3), np.float32), colors=(90, 110, 140),
-            thickness=0.025, visible=False)
+            "/dh_skeleton",
+            np.zeros((6, 2, 3), np.float32),
+            colors=(90, 110, 140),
+            thickness=0.025,
+            visible=False,
+        )
         self.stage_frame = scene.add_frame("/stage", show_axes=False)
         layout = stack_layout(self._geometry, self._travel_m, self._travel_m[:, 0])
         self._boxes = {
-            name: scene.add_box(f"/stage/{name}", color=_STACK_COLORS[box.color],
-                                dimensions=box.size, position=box.center)
+            name: scene.add_box(
+                f"/stage/{name}",
+                color=_STACK_COLORS[box.color],
+                dimensions=box.size,
+                position=box.center,
+            )
             for name, box in layout.items()
         }
-        self.end_marker = scene.add_icosphere("/end_point", radius=0.004,
-                                              color=END_POINT_COLOR, subdivisions=2)
-        self.tool_frame = scene.add_frame("/end_point/frame", axes_length=0.06,
-                                          axes_radius=0.002, visible=False)
-        self.ellipsoid = scene.add_icosphere("/ellipsoid", radius=1.0, color=ELLIPSOID_COLOR,
-                                             opacity=0.45, subdivisions=3, visible=False)
-        self.factor_label = scene.add_label("/end_point/factor", "", position=(0.0, 0.0, 0.03),
-                                            anchor="bottom-left")
-        self.cloud = scene.add_point_cloud("/cloud", points=np.zeros((1, 3), np.float32),
-                                           colors=CLOUD_COLOR, point_size=0.002,
-                                           point_shape="circle", visible=False)
+        self.end_marker = scene.add_icosphere(
+            "/end_point", radius=0.004, color=END_POINT_COLOR, subdivisions=2
+        )
+        self.tool_frame = scene.add_frame(
+            "/end_point/frame", axes_length=0.06, axes_radius=0.002, visible=False
+        )
+        self.ellipsoid = scene.add_icosphere(
+            "/ellipsoid",
+            radius=1.0,
+            color=ELLIPSOID_COLOR,
+            opacity=0.45,
+            subdivisions=3,
+            visible=False,
+        )
+        self.factor_label = scene.add_label(
+            "/end_point/factor", "", position=(0.0, 0.0, 0.03), anchor="bottom-left"
+        )
+        self.cloud = scene.add_point_cloud(
+            "/cloud",
+            points=np.zeros((1, 3), np.float32),
+            colors=CLOUD_COLOR,
+            point_size=0.002,
+            point_shape="circle",
+            visible=False,
+        )
         self._show_cloud = False
 
-    def set_pose(self, joints_rad: NDArray[np.float64], pose: ScenePose,
-                 meshes: bool = True) -> None:
+    def set_pose(
+        self, joints_rad: NDArray[np.float64], pose: ScenePose, meshes: bool = True
+    ) -> None:
         """Pose the arm and place stage stack and end point.
 
         Args:

@@ -30,19 +30,21 @@ def stats_rows(result: UncertaintyResult) -> list[dict[str, Any]]:
     rows = []
     for k, axis in enumerate(AXIS_NAMES):
         low, high = (float(v) for v in result.coverage_interval_95_m[k])
-        rows.append({
-            "axis": axis,
-            "nominal_m": float(result.nominal_position_m[k]),
-            "mean_m": float(result.mean_m[k]),
-            "std_m": float(result.std_m[k]),
-            "skewness": result.skewness[k],
-            "excess_kurtosis": result.excess_kurtosis[k],
-            "moment_note": result.moment_notes[k],
-            "ci95_low_m": low,
-            "ci95_high_m": high,
-            "method": result.method,
-            "samples": result.samples,
-        })
+        rows.append(
+            {
+                "axis": axis,
+                "nominal_m": float(result.nominal_position_m[k]),
+                "mean_m": float(result.mean_m[k]),
+                "std_m": float(result.std_m[k]),
+                "skewness": result.skewness[k],
+                "excess_kurtosis": result.excess_kurtosis[k],
+                "moment_note": result.moment_notes[k],
+                "ci95_low_m": low,
+                "ci95_high_m": high,
+                "method": result.method,
+                "samples": result.samples,
+            }
+        )
     return rows
 
 
@@ -91,8 +93,11 @@ def summary_markdown(result: UncertaintyResult, exaggeration: float) -> str:
         )
     samples = "" if result.samples is None else f", {result.samples:,} samples"
     parts.append(f"Computed by **{result.method}**{samples} in {result.elapsed_s * 1e3:.1f} ms.")
-    notes = [f"{axis}: {note}" for axis, note in zip(AXIS_NAMES, result.moment_notes,
-                                                     strict=True) if note]
+    notes = [
+        f"{axis}: {note}"
+        for axis, note in zip(AXIS_NAMES, result.moment_notes, strict=True)
+        if note
+    ]
     notes += list(result.warnings)
     if notes:
         parts.append("\n".join(f"- ⚠ {w}" for w in dict.fromkeys(notes)))

@@ -83,59 +83,151 @@ CMD_MOVEJ = 1
 CMD_STOPL = 33
 CMD_STOPJ = 34
 CMD_STOP_SCRIPT = 255
-_CMD_NAMES = {CMD_MOVEJ: "movej", CMD_STOPL: "stopl", CMD_STOPJ: "stopj",
-              CMD_STOP_SCRIPT: "stop_script"}
+_CMD_NAMES = {
+    CMD_MOVEJ: "movej",
+    CMD_STOPL: "stopl",
+    CMD_STOPJ: "stopj",
+    CMD_STOP_SCRIPT: "stop_script",
+}
 MOTION_CMDS = (CMD_MOVEJ,)
 
 _TYPE_FORMATS = {
-    "DOUBLE": "d", "UINT64": "Q", "UINT32": "I", "INT32": "i", "UINT8": "B", "BOOL": "?",
-    "VECTOR3D": "3d", "VECTOR6D": "6d", "VECTOR6INT32": "6i", "VECTOR6UINT32": "6I",
+    "DOUBLE": "d",
+    "UINT64": "Q",
+    "UINT32": "I",
+    "INT32": "i",
+    "UINT8": "B",
+    "BOOL": "?",
+    "VECTOR3D": "3d",
+    "VECTOR6D": "6d",
+    "VECTOR6INT32": "6i",
+    "VECTOR6UINT32": "6I",
 }
 
 # RTDE variable types (UR "Real-Time Data Exchange (RTDE) Guide"); registers by pattern below.
 _OUTPUT_TYPES = {
     "timestamp": "DOUBLE",
-    **{n: "VECTOR6D" for n in (
-        "target_q", "target_qd", "target_qdd", "target_current", "target_moment", "actual_q",
-        "actual_qd", "actual_current", "joint_control_output", "actual_TCP_pose",
-        "actual_TCP_speed", "actual_TCP_force", "target_TCP_pose", "target_TCP_speed",
-        "joint_temperatures", "actual_joint_voltage", "ft_raw_wrench", "payload_inertia",
-        "actual_current_window", "actual_current_as_torque", "target_current_window",
-        "external_force_torque")},
-    **{n: "DOUBLE" for n in (
-        "actual_execution_time", "speed_scaling", "target_speed_fraction", "actual_momentum",
-        "actual_main_voltage", "actual_robot_voltage", "actual_robot_current",
-        "standard_analog_input0", "standard_analog_input1", "standard_analog_output0",
-        "standard_analog_output1", "io_current", "euromap67_24V_voltage",
-        "euromap67_24V_current", "tool_analog_input0", "tool_analog_input1",
-        "tool_output_current", "tool_temperature", "tcp_force_scalar", "payload",
-        "joint_position_deviation_ratio", "collision_detection_ratio",
-        "speed_slider_fraction")},
-    **{n: "VECTOR3D" for n in (
-        "actual_tool_accelerometer", "elbow_position", "elbow_velocity", "payload_cog",
-        "tcp_offset")},
+    **{
+        n: "VECTOR6D"
+        for n in (
+            "target_q",
+            "target_qd",
+            "target_qdd",
+            "target_current",
+            "target_moment",
+            "actual_q",
+            "actual_qd",
+            "actual_current",
+            "joint_control_output",
+            "actual_TCP_pose",
+            "actual_TCP_speed",
+            "actual_TCP_force",
+            "target_TCP_pose",
+            "target_TCP_speed",
+            "joint_temperatures",
+            "actual_joint_voltage",
+            "ft_raw_wrench",
+            "payload_inertia",
+            "actual_current_window",
+            "actual_current_as_torque",
+            "target_current_window",
+            "external_force_torque",
+        )
+    },
+    **{
+        n: "DOUBLE"
+        for n in (
+            "actual_execution_time",
+            "speed_scaling",
+            "target_speed_fraction",
+            "actual_momentum",
+            "actual_main_voltage",
+            "actual_robot_voltage",
+            "actual_robot_current",
+            "standard_analog_input0",
+            "standard_analog_input1",
+            "standard_analog_output0",
+            "standard_analog_output1",
+            "io_current",
+            "euromap67_24V_voltage",
+            "euromap67_24V_current",
+            "tool_analog_input0",
+            "tool_analog_input1",
+            "tool_output_current",
+            "tool_temperature",
+            "tcp_force_scalar",
+            "payload",
+            "joint_position_deviation_ratio",
+            "collision_detection_ratio",
+            "speed_slider_fraction",
+        )
+    },
+    **{
+        n: "VECTOR3D"
+        for n in (
+            "actual_tool_accelerometer",
+            "elbow_position",
+            "elbow_velocity",
+            "payload_cog",
+            "tcp_offset",
+        )
+    },
     **{n: "UINT64" for n in ("actual_digital_input_bits", "actual_digital_output_bits")},
-    **{n: "INT32" for n in ("robot_mode", "safety_mode", "safety_status",
-                            "tool_output_voltage", "time_scale_source")},
-    **{n: "UINT32" for n in (
-        "runtime_state", "robot_status_bits", "safety_status_bits", "analog_io_types",
-        "euromap67_input_bits", "euromap67_output_bits", "tool_mode",
-        "tool_analog_input_types", "output_bit_registers0_to_31",
-        "output_bit_registers32_to_63", "input_bit_registers0_to_31",
-        "input_bit_registers32_to_63", "script_control_line", "speed_slider_mask")},
-    **{n: "UINT8" for n in ("tool_output_mode", "tool_digital_output0_mode",
-                            "tool_digital_output1_mode")},
+    **{
+        n: "INT32"
+        for n in (
+            "robot_mode",
+            "safety_mode",
+            "safety_status",
+            "tool_output_voltage",
+            "time_scale_source",
+        )
+    },
+    **{
+        n: "UINT32"
+        for n in (
+            "runtime_state",
+            "robot_status_bits",
+            "safety_status_bits",
+            "analog_io_types",
+            "euromap67_input_bits",
+            "euromap67_output_bits",
+            "tool_mode",
+            "tool_analog_input_types",
+            "output_bit_registers0_to_31",
+            "output_bit_registers32_to_63",
+            "input_bit_registers0_to_31",
+            "input_bit_registers32_to_63",
+            "script_control_line",
+            "speed_slider_mask",
+        )
+    },
+    **{
+        n: "UINT8"
+        for n in ("tool_output_mode", "tool_digital_output0_mode", "tool_digital_output1_mode")
+    },
     "joint_mode": "VECTOR6INT32",
 }
 _INPUT_TYPES = {
-    "speed_slider_mask": "UINT32", "speed_slider_fraction": "DOUBLE",
-    **{n: "UINT8" for n in (
-        "standard_digital_output_mask", "standard_digital_output",
-        "configurable_digital_output_mask", "configurable_digital_output",
-        "tool_digital_output_mask", "tool_digital_output", "standard_analog_output_mask",
-        "standard_analog_output_type")},
-    "standard_analog_output_0": "DOUBLE", "standard_analog_output_1": "DOUBLE",
-    "input_bit_registers0_to_31": "UINT32", "input_bit_registers32_to_63": "UINT32",
+    "speed_slider_mask": "UINT32",
+    "speed_slider_fraction": "DOUBLE",
+    **{
+        n: "UINT8"
+        for n in (
+            "standard_digital_output_mask",
+            "standard_digital_output",
+            "configurable_digital_output_mask",
+            "configurable_digital_output",
+            "tool_digital_output_mask",
+            "tool_digital_output",
+            "standard_analog_output_mask",
+            "standard_analog_output_type",
+        )
+    },
+    "standard_analog_output_0": "DOUBLE",
+    "standard_analog_output_1": "DOUBLE",
+    "input_bit_registers0_to_31": "UINT32",
+    "input_bit_registers32_to_63": "UINT32",
     "external_force_torque": "VECTOR6D",
 }
 _REGISTER_RE = re.compile(r"^(input|output)_(int|double|bit)_register_(\d+)$")
@@ -167,8 +259,14 @@ def input_type(name: str) -> str:
 
 def _dh(a: float, d: float, alpha: float, theta: float) -> NDArray[np.float64]:
     ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
-    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st],
-                     [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]])
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def tcp_pose(q: NDArray[np.float64], cal: UrCalibration) -> NDArray[np.float64]:
@@ -284,8 +382,10 @@ class _Controller:
         self.pending_sync = None
         self._write_out_int(0, 1)
         self._write_async_progress(-1)
-        self.log(f"script: ur_rtde control script running ({len(script)} bytes, "
-                 f"register offset {self.reg_offset})")
+        self.log(
+            f"script: ur_rtde control script running ({len(script)} bytes, "
+            f"register offset {self.reg_offset})"
+        )
 
     def stop_program(self, why: str) -> None:
         if self.program_running:
@@ -343,11 +443,13 @@ class _Controller:
         if cmd == CMD_MOVEJ:
             q = np.array([self._in_double(i) for i in range(6)])
             v, a = self._in_double(6), self._in_double(7)
-            self.log(f"rtde: movej q={np.round(q, 6).tolist()} v={v:g} a={a:g} "
-                     f"async={asynchronous}")
+            self.log(
+                f"rtde: movej q={np.round(q, 6).tolist()} v={v:g} a={a:g} async={asynchronous}"
+            )
             if not (np.all(np.isfinite(q)) and np.all(np.abs(q) <= JOINT_LIMIT_RAD)):
-                self.stop_program(f"protective stop: movej target {q.tolist()} outside "
-                                  "the joint limits")
+                self.stop_program(
+                    f"protective stop: movej target {q.tolist()} outside the joint limits"
+                )
                 return
             if not (0.0 < v <= 3.15 and 0.0 < a <= 40.0):
                 self.stop_program(f"movej speed {v} or acceleration {a} out of range")
@@ -563,9 +665,11 @@ class UrControllerEmulator:
             while streaming.is_set() and not gone.is_set() and not self._closing.is_set():
                 with self.controller.lock:
                     packets = [
-                        bytes([rid]) + b"".join(
-                            _pack(t, self.controller.value(n)) for n, t in zip(names, types,
-                                                                              strict=True))
+                        bytes([rid])
+                        + b"".join(
+                            _pack(t, self.controller.value(n))
+                            for n, t in zip(names, types, strict=True)
+                        )
                         for rid, (names, types, _) in outputs.items()
                     ]
                 try:
@@ -596,8 +700,10 @@ class UrControllerEmulator:
                     if ok:
                         outputs[rid] = (names, types, freq)
                     unknown = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
-                    self.log(f"rtde: output recipe {rid}: {len(names)} variables at {freq:g} Hz"
-                             + (f" (unknown: {unknown})" if unknown else ""))
+                    self.log(
+                        f"rtde: output recipe {rid}: {len(names)} variables at {freq:g} Hz"
+                        + (f" (unknown: {unknown})" if unknown else "")
+                    )
                     send(b"O", bytes([rid]) + ",".join(types).encode())
                 elif kind == ord("I"):
                     names = [n for n in payload.decode().split(",") if n]
@@ -627,8 +733,10 @@ class UrControllerEmulator:
                         for n, t in zip(names, types, strict=True):
                             fmt_t = _TYPE_FORMATS[t]
                             count = int(fmt_t[:-1]) if len(fmt_t) > 1 else 1
-                            value, flat = (flat[0] if count == 1 else tuple(flat[:count]),
-                                           flat[count:])
+                            value, flat = (
+                                flat[0] if count == 1 else tuple(flat[:count]),
+                                flat[count:],
+                            )
                             self.controller.write_input(n, value)
                         self.controller.step(0.0)
                 elif kind == ord("M"):
@@ -715,17 +823,29 @@ class UrControllerEmulator:
                 c.stop_program("script stop")
                 c.stop_motion(float(m.group(1)))
                 return
-        self.log(f"script: {len(script)} bytes ignored (only ur_rtde's control script and "
-                 "stopj/stopl are emulated)")
+        self.log(
+            f"script: {len(script)} bytes ignored (only ur_rtde's control script and "
+            "stopj/stopl are emulated)"
+        )
 
     # --- primary interface ----------------------------------------------------------------
 
     def _serve_primary(self, conn: socket.socket) -> None:
         self.log("primary: client connected")
         project = b"URControl"
-        version = struct.pack(">QbB", 0, -1, 3) + bytes([len(project)]) + project + struct.pack(
-            ">BBii", CONTROLLER_VERSION[0], CONTROLLER_VERSION[1], CONTROLLER_VERSION[2],
-            CONTROLLER_VERSION[3]) + b"04-03-2021, 10:00:00"
+        version = (
+            struct.pack(">QbB", 0, -1, 3)
+            + bytes([len(project)])
+            + project
+            + struct.pack(
+                ">BBii",
+                CONTROLLER_VERSION[0],
+                CONTROLLER_VERSION[1],
+                CONTROLLER_VERSION[2],
+                CONTROLLER_VERSION[3],
+            )
+            + b"04-03-2021, 10:00:00"
+        )
         conn.sendall(struct.pack(">iB", 5 + len(version), 20) + version)
         kin = encode_kinematics_info(self.calibration)
         while not self._closing.wait(1.0 / PRIMARY_HZ):
@@ -734,14 +854,44 @@ class UrControllerEmulator:
                 # RobotModeData (CB3 3.10+): timestamp, connected, enabled, power on,
                 # e-stopped, protective stop, program running, paused, robot mode,
                 # control mode, target speed fraction, speed scaling, fraction limit, reserved.
-                mode = struct.pack(">Q???????BBdddB", int((time.monotonic() - c.t0) * 1e6),
-                                   True, True, True, False, False, c.program_running, False,
-                                   ROBOT_MODE_RUNNING, 0, 1.0, 1.0, 1.0, 0)
+                mode = struct.pack(
+                    ">Q???????BBdddB",
+                    int((time.monotonic() - c.t0) * 1e6),
+                    True,
+                    True,
+                    True,
+                    False,
+                    False,
+                    c.program_running,
+                    False,
+                    ROBOT_MODE_RUNNING,
+                    0,
+                    1.0,
+                    1.0,
+                    1.0,
+                    0,
+                )
                 joints = b"".join(
-                    struct.pack(">dddffffB", c.q[i], c.q[i], c.qd[i], 0.0, 48.0, 30.0, 30.0,
-                                JOINT_MODE_RUNNING) for i in range(6))
-            body = (struct.pack(">iB", 5 + len(mode), 0) + mode
-                    + struct.pack(">iB", 5 + len(joints), 1) + joints + kin)
+                    struct.pack(
+                        ">dddffffB",
+                        c.q[i],
+                        c.q[i],
+                        c.qd[i],
+                        0.0,
+                        48.0,
+                        30.0,
+                        30.0,
+                        JOINT_MODE_RUNNING,
+                    )
+                    for i in range(6)
+                )
+            body = (
+                struct.pack(">iB", 5 + len(mode), 0)
+                + mode
+                + struct.pack(">iB", 5 + len(joints), 1)
+                + joints
+                + kin
+            )
             conn.sendall(struct.pack(">iB", 5 + len(body), 16) + body)
 
 
@@ -757,19 +907,27 @@ def _six(text: str, what: str) -> NDArray[np.float64]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``augur emulate ur`` options to ``parser``."""
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="address to serve on (ports 29999, 30001, 30003, 30004 are fixed)")
-    parser.add_argument("--delta-theta", metavar="RAD,x6",
-                        help="calibration joint offsets, rad (default: example deltas)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to serve on (ports 29999, 30001, 30003, 30004 are fixed)",
+    )
+    parser.add_argument(
+        "--delta-theta",
+        metavar="RAD,x6",
+        help="calibration joint offsets, rad (default: example deltas)",
+    )
     parser.add_argument("--delta-a", metavar="M,x6", help="calibration deltas of DH a, m")
     parser.add_argument("--delta-d", metavar="M,x6", help="calibration deltas of DH d, m")
-    parser.add_argument("--delta-alpha", metavar="RAD,x6",
-                        help="calibration deltas of DH alpha, rad")
+    parser.add_argument(
+        "--delta-alpha", metavar="RAD,x6", help="calibration deltas of DH alpha, rad"
+    )
     parser.add_argument("--initial-q", metavar="RAD,x6", help="starting joint angles, rad")
 
 
 def run(args: argparse.Namespace) -> int:
     """Serve the emulated controller until Ctrl-C."""
+
     def given(text: str | None, what: str, default: NDArray[np.float64]) -> NDArray[np.float64]:
         return default if text is None else _six(text, what)
 
@@ -790,9 +948,11 @@ def run(args: argparse.Namespace) -> int:
         emulator = UrControllerEmulator(args.host, cal, q0, log).start()
     except OSError as exc:
         raise ValueError(f"cannot serve on {args.host}: {exc}") from exc
-    log(f"UR5 (CB3 {'.'.join(map(str, CONTROLLER_VERSION))}) on {args.host}: RTDE "
+    log(
+        f"UR5 (CB3 {'.'.join(map(str, CONTROLLER_VERSION))}) on {args.host}: RTDE "
         f"{RTDE_PORT}, dashboard {DASHBOARD_PORT}, script {SCRIPT_PORT}, primary "
-        f"{PRIMARY_PORT}; Ctrl-C stops")
+        f"{PRIMARY_PORT}; Ctrl-C stops"
+    )
     try:
         while True:
             time.sleep(3600)
@@ -804,8 +964,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    _parser = argparse.ArgumentParser(prog="python -m hardware.emulators.ur",
-                                      description="Emulated UR5 controller for ur_rtde")
+    _parser = argparse.ArgumentParser(
+        prog="python -m hardware.emulators.ur", description="Emulated UR5 controller for ur_rtde"
+    )
     add_arguments(_parser)
     try:
         sys.exit(run(_parser.parse_args()))

@@ -155,8 +155,11 @@ class ZaberChainEmulator:
     ) -> None:
         if not 1 <= n_devices <= 99:
             raise ValueError(f"n_devices must be in 1-99, got {n_devices}")
-        for label, value in (("microstep_m", microstep_m), ("travel_m", travel_m),
-                             ("speed_m_s", speed_m_s)):
+        for label, value in (
+            ("microstep_m", microstep_m),
+            ("travel_m", travel_m),
+            ("speed_m_s", speed_m_s),
+        ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{label} must be positive, got {value}")
         self.host = host
@@ -387,8 +390,12 @@ class ZaberChainEmulator:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``augur emulate zaber`` options to ``parser``."""
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on")
-    parser.add_argument("--port", type=int, default=55550,
-                        help="TCP port (default 55550, Zaber's chain port; 0 = any free)")
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=55550,
+        help="TCP port (default 55550, Zaber's chain port; 0 = any free)",
+    )
     parser.add_argument("--devices", type=int, default=3, help="devices on the chain (1-99)")
     parser.add_argument("--homed", action="store_true", help="start with every axis homed")
 
@@ -422,8 +429,10 @@ def run(args: argparse.Namespace) -> int:
 if __name__ == "__main__":
     import sys
 
-    _parser = argparse.ArgumentParser(prog="python -m hardware.emulators.zaber",
-                                      description="Emulated Zaber ASCII daisy chain over TCP")
+    _parser = argparse.ArgumentParser(
+        prog="python -m hardware.emulators.zaber",
+        description="Emulated Zaber ASCII daisy chain over TCP",
+    )
     add_arguments(_parser)
     try:
         sys.exit(run(_parser.parse_args()))

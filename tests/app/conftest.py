@@ -20,8 +20,9 @@ LINEAR = DEFAULT_SETTINGS.replace(method="linear")
 def dashboard(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     backend = SimulatedBackend(seed=1)
-    dash = Dashboard(server, backend, tmp_path_factory.mktemp("reports"), initial=LINEAR,
-                     png_figures=False)
+    dash = Dashboard(
+        server, backend, tmp_path_factory.mktemp("reports"), initial=LINEAR, png_figures=False
+    )
     assert dash.wait_idle(60.0)
     yield dash
     dash.close()

@@ -49,8 +49,7 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
     try:
         assert dash.wait_idle(60.0)
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                        args=CHROMIUM_ARGS)
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             shot = wait_for_stable_canvas(page, timeout_s=90.0)
@@ -71,9 +70,13 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
             box = row.locator("input.mantine-NumberInput-input").first
             box.fill("25")
             box.press("Enter")
-            _wait_until(lambda: dash.shown is not None
-                        and dash.shown.computed.settings.joints_deg[0] == 25.0, 30.0,
-                        "the typed joint value to be analysed")
+            _wait_until(
+                lambda: (
+                    dash.shown is not None and dash.shown.computed.settings.joints_deg[0] == 25.0
+                ),
+                30.0,
+                "the typed joint value to be analysed",
+            )
             assert (dash.shown.computed.result.mean_m != before).any()
             new_mean = f"{dash.shown.computed.result.mean_m[0]:.6f}"
             page.get_by_text(new_mean).first.wait_for(timeout=15000)
@@ -81,7 +84,8 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
 
             # The plotly modebar offers the PNG download and no cloud button.
             titles = page.locator(".modebar-btn").evaluate_all(
-                "els => els.map(e => e.getAttribute('data-title') || '')")
+                "els => els.map(e => e.getAttribute('data-title') || '')"
+            )
             assert "Download plot as a PNG" in titles
             assert not [t for t in titles if "Chart Studio" in t or "cloud" in t.lower()]
 
@@ -92,16 +96,24 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
             late = browser.new_page(viewport={"width": 1280, "height": 800})
             late.goto(f"http://127.0.0.1:{server.get_port()}")
             late.get_by_text(new_mean).first.wait_for(timeout=30000)
-            late_row = late.locator("div.mantine-Flex-root",
-                                    has=late.get_by_text("q1 (°)", exact=True))
+            late_row = late.locator(
+                "div.mantine-Flex-root", has=late.get_by_text("q1 (°)", exact=True)
+            )
             assert late_row.locator("input.mantine-NumberInput-input").first.input_value() == "25"
             late.close()
             browser.close()
         folders = list(tmp_path.glob("augur-report-*"))
         assert len(folders) == 1
         names = {p.name for p in folders[0].iterdir()}
-        assert {"view.png", "pdfs.html", "budget.html", "stats.csv", "stats.json",
-                "inputs.json", "command.txt"} <= names
+        assert {
+            "view.png",
+            "pdfs.html",
+            "budget.html",
+            "stats.csv",
+            "stats.json",
+            "inputs.json",
+            "command.txt",
+        } <= names
         view = Image.open(folders[0] / "view.png")
         assert view.size == (1280, 960)
         levels = np.asarray(view.convert("L"), dtype=np.int16)

@@ -21,10 +21,24 @@ REPO = Path(__file__).resolve().parents[2]
 def test_flags_and_defaults() -> None:
     args = build_parser().parse_args(["serve"])
     assert (args.host, args.port, args.backend, args.allow_motion) == (
-        "127.0.0.1", 8080, "sim", False)
+        "127.0.0.1",
+        8080,
+        "sim",
+        False,
+    )
     assert args.reports_dir == Path("augur-reports")
-    args = build_parser().parse_args(["serve", "--backend", "live", "--allow-motion",
-                                      "--ur-host", "10.0.0.5", "--zaber", "/dev/ttyUSB0"])
+    args = build_parser().parse_args(
+        [
+            "serve",
+            "--backend",
+            "live",
+            "--allow-motion",
+            "--ur-host",
+            "10.0.0.5",
+            "--zaber",
+            "/dev/ttyUSB0",
+        ]
+    )
     assert args.backend == "live" and args.allow_motion and args.ur_host == "10.0.0.5"
 
 
@@ -44,7 +58,11 @@ def test_a_bad_port_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -
 def test_serve_prints_the_real_url_serves_the_page_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "app", "serve", "--port", "0", "--reports-dir", str(tmp_path)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         assert proc.stdout is not None
         deadline = time.monotonic() + 60.0
@@ -67,8 +85,9 @@ def test_serve_prints_the_real_url_serves_the_page_and_stops_on_ctrl_c(tmp_path:
             proc.wait()
 
 
-def test_missing_stage_geometry_is_one_line(tmp_path: Path,
-                                            capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_stage_geometry_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["serve", "--port", "0", "--assets", str(tmp_path)]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "xlsm050a.toml not found" in line and "--assets" in line

@@ -42,8 +42,9 @@ def test_a_slider_change_runs_the_analysis_of_the_new_pose(dashboard: Dashboard)
 
 
 def test_the_rendered_end_point_is_the_computed_one(dashboard: Dashboard) -> None:
-    settings = LINEAR.replace(joints_deg=(12.0, -70.0, 80.0, -100.0, -80.0, 33.0),
-                              stage_mm=(5.0, 40.0, 12.5))
+    settings = LINEAR.replace(
+        joints_deg=(12.0, -70.0, 80.0, -100.0, -80.0, 33.0), stage_mm=(5.0, 40.0, 12.5)
+    )
     settle(dashboard, settings)
     robot = robot_model(settings.robot)
     x = settings.to_inputs(robot).nominal
@@ -66,8 +67,12 @@ def test_bad_values_show_a_message_and_keep_the_last_good_state(
     dashboard: Dashboard, handle: str, value: float, quoted: str
 ) -> None:
     # Unequal joint sigmas: "same sigma for all joints" is off and every box counts.
-    settle(dashboard, LINEAR.replace(method="mc", samples=20_000,
-                                     joint_sigma_deg=(0.1, 0.1, 0.1, 0.1, 0.1, 0.05)))
+    settle(
+        dashboard,
+        LINEAR.replace(
+            method="mc", samples=20_000, joint_sigma_deg=(0.1, 0.1, 0.1, 0.1, 0.1, 0.05)
+        ),
+    )
     shown = dashboard.shown
     submitted = dashboard.worker.latest_version
     target = getattr(dashboard.controls, handle)
@@ -150,8 +155,16 @@ def test_report_bundle_holds_inputs_stats_and_figures_and_never_overwrites(
     second = dashboard.save_report_for(None)
     assert first is not None and second is not None and first.folder != second.folder
     names = set(p.name for p in first.folder.iterdir())
-    assert {"pdfs.html", "budget.html", "plotly.min.js", "stats.csv", "stats.json",
-            "inputs.json", "command.txt", "NOTES.txt"} <= names
+    assert {
+        "pdfs.html",
+        "budget.html",
+        "plotly.min.js",
+        "stats.csv",
+        "stats.json",
+        "inputs.json",
+        "command.txt",
+        "NOTES.txt",
+    } <= names
     assert "view.png" not in names  # no browser asked: recorded in NOTES.txt instead
     rows = list(csv.DictReader(io.StringIO((first.folder / "stats.csv").read_text())))
     assert [r["axis"] for r in rows] == ["x", "y", "z"]
@@ -174,8 +187,7 @@ def test_an_arm_without_meshes_is_drawn_as_its_dh_skeleton(dashboard: Dashboard)
     robot = robot_model("ur5e")
     x = settings.to_inputs(robot).nominal
     _, p_dh = forward_pose(robot, x)
-    np.testing.assert_allclose(scene.end_marker.position, dh_base_to_urdf_base(p_dh),
-                               atol=FK_TOL_M)
+    np.testing.assert_allclose(scene.end_marker.position, dh_base_to_urdf_base(p_dh), atol=FK_TOL_M)
     segments = np.asarray(scene.skeleton.points, dtype=float)
     np.testing.assert_allclose(segments[0, 0], 0.0, atol=1e-6)  # starts at the base
     _, flange_dh = flange_pose(robot, x[:6])

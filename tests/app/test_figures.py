@@ -22,8 +22,7 @@ def _results(settings=LINEAR, method="linear") -> tuple[UncertaintyResult, Uncer
     robot = robot_model(settings.robot)
     inputs = settings.to_inputs(robot)
     first = analyze(robot, inputs, "linear")
-    result = first if method == "linear" else analyze(robot, inputs, method, samples=20_000,
-                                                       seed=3)
+    result = first if method == "linear" else analyze(robot, inputs, method, samples=20_000, seed=3)
     return result, first
 
 

@@ -27,14 +27,22 @@ class FakeLiveBackend:
         self.stops = 0
         self.moves: list[tuple[np.ndarray, np.ndarray]] = []
         self._lock = threading.Lock()
-        self.set_reading(np.radians([5.0, -60.0, 90.0, -120.0, -90.0, 0.0]),
-                         np.array([0.010, 0.020, 0.030]))
+        self.set_reading(
+            np.radians([5.0, -60.0, 90.0, -120.0, -90.0, 0.0]), np.array([0.010, 0.020, 0.030])
+        )
 
-    def set_reading(self, joints_rad: np.ndarray | None, stage_m: np.ndarray | None,
-                    connected: bool = True, age_s: float = 0.0) -> None:
+    def set_reading(
+        self,
+        joints_rad: np.ndarray | None,
+        stage_m: np.ndarray | None,
+        connected: bool = True,
+        age_s: float = 0.0,
+    ) -> None:
         now = time.monotonic() - age_s
-        devices = (DeviceHealth("UR5 (fake)", connected, now, "ok" if connected else "no reply"),
-                   DeviceHealth("Zaber (fake)", True, now, "ok"))
+        devices = (
+            DeviceHealth("UR5 (fake)", connected, now, "ok" if connected else "no reply"),
+            DeviceHealth("Zaber (fake)", True, now, "ok"),
+        )
         with self._lock:
             self._state = MachineState(joints_rad, stage_m, now, now, devices)
 
@@ -61,8 +69,15 @@ def live(
     backend = FakeLiveBackend(motion_allowed=request.param)
     assert isinstance(backend, Backend)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False, live=True,
-                     allow_motion=request.param)
+    dash = Dashboard(
+        server,
+        backend,
+        tmp_path,
+        initial=LINEAR,
+        png_figures=False,
+        live=True,
+        allow_motion=request.param,
+    )
     dash.machine.close()  # the test drives the polls itself
     yield dash, backend
     dash.close()
@@ -71,11 +86,17 @@ def live(
 
 def test_status_names_disconnected_and_stale_devices() -> None:
     now = time.monotonic()
-    state = MachineState(None, None, None, None, (
-        DeviceHealth("UR5", False, now - 1.0, "connection refused"),
-        DeviceHealth("Zaber", True, now - 2 * STALE_S, "ok"),
-        DeviceHealth("tracker", True, now, "ok"),
-    ))
+    state = MachineState(
+        None,
+        None,
+        None,
+        None,
+        (
+            DeviceHealth("UR5", False, now - 1.0, "connection refused"),
+            DeviceHealth("Zaber", True, now - 2 * STALE_S, "ok"),
+            DeviceHealth("tracker", True, now, "ok"),
+        ),
+    )
     text = status_markdown(state, now, "live")
     assert "UR5: ✗ **disconnected** — connection refused" in text
     assert "Zaber: ⚠ **stale**" in text
@@ -90,8 +111,9 @@ def test_live_sliders_mirror_the_machine_and_a_lost_device_shows_at_once(
     dash.machine.poll_once()
     assert dash.wait_idle(30.0)
     assert dash.shown is not None
-    np.testing.assert_allclose(dash.shown.computed.settings.joints_deg,
-                               [5.0, -60.0, 90.0, -120.0, -90.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(
+        dash.shown.computed.settings.joints_deg, [5.0, -60.0, 90.0, -120.0, -90.0, 0.0], atol=1e-9
+    )
     np.testing.assert_allclose(dash.shown.computed.settings.stage_mm, [10.0, 20.0, 30.0])
     assert dash.controls.stage[2].value == pytest.approx(30.0)
 
@@ -130,8 +152,12 @@ class FakeCalibratedBackend(FakeLiveBackend):
         from kinematics.robots import robot_dh
 
         nominal = robot_dh("ur5")
-        return UrCalibration(delta_theta=np.array([self.dtheta1, 0, 0, 0, 0, 0.0]),
-                             a=nominal.a, d=nominal.d, alpha=nominal.alpha)
+        return UrCalibration(
+            delta_theta=np.array([self.dtheta1, 0, 0, 0, 0, 0.0]),
+            a=nominal.a,
+            d=nominal.d,
+            alpha=nominal.alpha,
+        )
 
 
 def test_switching_between_simulation_and_live_and_the_controller_dh(tmp_path: Path) -> None:
@@ -142,8 +168,11 @@ def test_switching_between_simulation_and_live_and_the_controller_dh(tmp_path: P
 
     def opener(kind: str) -> Backend:
         opened.append(kind)
-        backend = FakeCalibratedBackend(motion_allowed=True) if kind == "live" else \
-            SimulatedBackend(seed=1)
+        backend = (
+            FakeCalibratedBackend(motion_allowed=True)
+            if kind == "live"
+            else SimulatedBackend(seed=1)
+        )
         real_close = backend.close
 
         def close(b: Backend = backend) -> None:
@@ -155,8 +184,16 @@ def test_switching_between_simulation_and_live_and_the_controller_dh(tmp_path: P
 
     sim = opener("sim")
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    dash = Dashboard(server, sim, tmp_path, initial=LINEAR, png_figures=False, live=False,
-                     allow_motion=True, open_backend=opener)
+    dash = Dashboard(
+        server,
+        sim,
+        tmp_path,
+        initial=LINEAR,
+        png_figures=False,
+        live=False,
+        allow_motion=True,
+        open_backend=opener,
+    )
     dash.machine.close()
     try:
         assert dash.machine.switch is not None and not dash.machine.move_button.visible
@@ -204,8 +241,7 @@ def test_a_live_backend_that_cannot_open_is_shown_and_the_simulation_stays(
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     sim = opener("sim")
-    dash = Dashboard(server, sim, tmp_path, initial=LINEAR, png_figures=False,
-                     open_backend=opener)
+    dash = Dashboard(server, sim, tmp_path, initial=LINEAR, png_figures=False, open_backend=opener)
     dash.machine.close()
     try:
         dash.machine.switch.value = "live hardware"

@@ -47,17 +47,21 @@ class UrEmulatorProcess:
     def start(self, timeout_s: float = 15.0) -> UrEmulatorProcess:
         env = dict(os.environ, PYTHONPATH=str(REPO))
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hardware.emulators.ur", "--host", self.host,
-             *self.extra_args],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO, env=env,
+            [sys.executable, "-m", "hardware.emulators.ur", "--host", self.host, *self.extra_args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=REPO,
+            env=env,
         )
         threading.Thread(target=self._collect, args=(self.proc,), daemon=True).start()
         deadline = time.monotonic() + timeout_s
         while not any(READY in line for line in self.lines()):
             if self.proc.poll() is not None or time.monotonic() > deadline:
                 self.kill()
-                raise RuntimeError(f"UR emulator on {self.host} did not start:\n"
-                                   + "\n".join(self.lines()))
+                raise RuntimeError(
+                    f"UR emulator on {self.host} did not start:\n" + "\n".join(self.lines())
+                )
             time.sleep(0.01)
         return self
 
@@ -74,8 +78,11 @@ class UrEmulatorProcess:
     def events(self, prefix: str) -> list[str]:
         """Return output lines whose event starts with ``prefix`` (e.g. ``"rtde: movej"``)."""
         tag = "ur-emulator: "
-        return [line[len(tag):] for line in self.lines()
-                if line.startswith(tag) and line[len(tag):].startswith(prefix)]
+        return [
+            line[len(tag) :]
+            for line in self.lines()
+            if line.startswith(tag) and line[len(tag) :].startswith(prefix)
+        ]
 
     def kill(self) -> None:
         """Kill the process at once (the controller vanishes, as on a cable pull)."""

@@ -65,8 +65,7 @@ def test_missing_sections_keep_defaults(tmp_path: Path) -> None:
         ("[zaber.axes]\nx = {device = 0, axis = 1}\n", r"zaber\.axes\.x\.device = 0"),
         ("[zaber.axes]\ny = {device = 1, axis = 1}\n", r"three different device/axis pairs"),
         ("[ur]\njoint_limits_deg = [[-400, 400]]\n", r"ur\.joint_limits_deg .* 6 pairs"),
-        ("[ur]\njoint_limits_deg = [" + "[-400, 400], " * 6 + "]\n",
-         r"within \[-360, 360\] deg"),
+        ("[ur]\njoint_limits_deg = [" + "[-400, 400], " * 6 + "]\n", r"within \[-360, 360\] deg"),
         ("[motion]\njoint_speed_deg_s = 1000\n", r"motion\.joint_speed_deg_s = 1000"),
         ("[ur]\nrtde_frequency_hz = true\n", r"ur\.rtde_frequency_hz = True"),
         ("[ur\n", r"not valid TOML"),
@@ -92,8 +91,9 @@ def _args(argv: list[str]) -> argparse.Namespace:
 
 def test_command_line_overrides_the_file(tmp_path: Path) -> None:
     path = _write(tmp_path, "[ur]\nhost = 'robot'\n[zaber]\nconnection = '/dev/ttyUSB0'\n")
-    config = config_from_args(_args(["--config", str(path), "--ur-host", "127.0.0.7",
-                                     "--zaber", "tcp://127.0.0.1:1234"]))
+    config = config_from_args(
+        _args(["--config", str(path), "--ur-host", "127.0.0.7", "--zaber", "tcp://127.0.0.1:1234"])
+    )
     assert config.ur_host == "127.0.0.7"
     assert config.zaber == ZaberSpec("tcp", "127.0.0.1", 1234)
     disabled = config_from_args(_args(["--config", str(path), "--ur-host", "", "--zaber", ""]))

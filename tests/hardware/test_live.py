@@ -85,15 +85,26 @@ def test_moves_both_devices_when_allowed(ur: UrEmulatorProcess, chain: ZaberChai
             backend.move_to(q, s)
         assert ur.events("rtde: movej") == []  # nothing sent while a device was not ready
         backend.home_stages()
-        wait_for(lambda: backend.stages is not None and (r := backend.stages.reading())
-                 is not None and all(r.homed) and not any(r.busy), 3.0, "homing")
+        wait_for(
+            lambda: (
+                backend.stages is not None
+                and (r := backend.stages.reading()) is not None
+                and all(r.homed)
+                and not any(r.busy)
+            ),
+            3.0,
+            "homing",
+        )
         backend.move_to(q, s)
 
         def arrived() -> bool:
             state = backend.state()
-            return (state.joints_rad is not None and state.stage_m is not None
-                    and np.allclose(state.joints_rad, q, atol=1e-12)
-                    and np.allclose(state.stage_m, s, atol=0.047625e-6 / 2))
+            return (
+                state.joints_rad is not None
+                and state.stage_m is not None
+                and np.allclose(state.joints_rad, q, atol=1e-12)
+                and np.allclose(state.stage_m, s, atol=0.047625e-6 / 2)
+            )
 
         wait_for(arrived, 3.0, "both devices at the target")
         with pytest.raises(ValueError, match="stage x target"):
@@ -140,8 +151,7 @@ def test_status_prints_each_device(
     assert out[0] == f"UR5 (RTDE {ur.host}): connected; robot running, safety normal"
     assert out[1] == "  joints: [0.000, -89.954, 89.954, -89.954, -89.954, 0.000] deg"
     assert out[2].startswith("  calibration: status 1, delta_theta [")
-    assert out[3] == (f"Zaber stages (tcp://127.0.0.1:{chain.port}): connected; "
-                      "not homed: x, y, z")
+    assert out[3] == (f"Zaber stages (tcp://127.0.0.1:{chain.port}): connected; not homed: x, y, z")
     assert out[4] == "  stage: x 0.0000, y 0.0000, z 0.0000 mm"
     assert ur.events("rtde: movej") == [] and chain.motion_requests() == []
 

@@ -38,8 +38,9 @@ def test_is_a_backend_and_reports_both_devices_healthy() -> None:
 
 def test_joint_noise_matches_configured_sigma() -> None:
     sigma = 1e-4
-    with SimulatedBackend(joint_noise_sigma_rad=sigma, rate_hz=1000.0, seed=1,
-                          initial_joints_rad=Q_HOME) as sim:
+    with SimulatedBackend(
+        joint_noise_sigma_rad=sigma, rate_hz=1000.0, seed=1, initial_joints_rad=Q_HOME
+    ) as sim:
         readings = _distinct_readings(sim, 400, timeout_s=10.0)
     errors = np.array([r.joints_rad for r in readings]) - Q_HOME
     n = errors.size
@@ -136,9 +137,15 @@ def test_moves_at_bounded_speed_and_arrives() -> None:
     speed = 1.0
     target_q = Q_HOME + 0.2
     target_s = np.array([0.002, 0.0, 0.001])
-    with SimulatedBackend(joint_noise_sigma_rad=0.0, stage_repeatability_m=0.0,
-                          stage_accuracy_m=0.0, joint_speed_rad_s=speed, stage_speed_m_s=0.01,
-                          seed=7, initial_joints_rad=Q_HOME) as sim:
+    with SimulatedBackend(
+        joint_noise_sigma_rad=0.0,
+        stage_repeatability_m=0.0,
+        stage_accuracy_m=0.0,
+        joint_speed_rad_s=speed,
+        stage_speed_m_s=0.01,
+        seed=7,
+        initial_joints_rad=Q_HOME,
+    ) as sim:
         start = time.monotonic()
         sim.move_to(target_q, target_s)
         while sim.is_moving():

@@ -62,8 +62,11 @@ def test_reads_the_pose_and_follows_a_move(emulator: UrEmulatorProcess) -> None:
         target = Q0 + np.array([0.3, -0.2, 0.1, 0.0, 0.25, -0.3])
         arm.move_to(target)
         seen = [_joints(arm)]
-        wait_for(lambda: seen.append(_joints(arm)) or np.allclose(seen[-1], target, atol=1e-12),
-                 3.0, "arrival at the moveJ target")
+        wait_for(
+            lambda: seen.append(_joints(arm)) or np.allclose(seen[-1], target, atol=1e-12),
+            3.0,
+            "arrival at the moveJ target",
+        )
         # The readings followed the motion through intermediate poses along the line.
         middle = [q for q in seen if 0.1 < abs(q[0] - Q0[0]) < 0.2]
         assert middle, "no intermediate reading"

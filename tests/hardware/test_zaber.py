@@ -33,8 +33,9 @@ def chain() -> Iterator[ZaberChainEmulator]:
 
 
 def _stages(port: int, allow_motion: bool, axes=AXES) -> ZaberStages:
-    return ZaberStages(ZaberSpec("tcp", "127.0.0.1", port), axes, MICROSTEP_M, STAGE_TRAVEL_M,
-                       allow_motion)
+    return ZaberStages(
+        ZaberSpec("tcp", "127.0.0.1", port), axes, MICROSTEP_M, STAGE_TRAVEL_M, allow_motion
+    )
 
 
 def test_reads_positions_homes_on_request_and_moves(chain: ZaberChainEmulator) -> None:
@@ -238,19 +239,25 @@ def _cmd(body: str) -> str:
 
 
 def test_emulator_speaks_the_zaber_ascii_wire_format(chain: ZaberChainEmulator) -> None:
-    replies = _exchange(chain.port, [
-        _cmd("0 0 07"),
-        _cmd("2 1 08 get pos"),
-        "/2 1 09 get pos:00",
-        _cmd("1 1 10 fly away"),
-        _cmd("1 1 11 move abs 100"),
-        _cmd("3 0 12 home"),
-        _cmd("3 0 13 move abs 2000000"),
-        _cmd("3 1 14 get comm.packet.size.max"),
-        _cmd("3 2 15 get pos"),
-    ])
-    assert replies[:3] == ["@01 0 07 OK IDLE WR 0", "@02 0 07 OK IDLE WR 0",
-                           "@03 0 07 OK IDLE WR 0"]
+    replies = _exchange(
+        chain.port,
+        [
+            _cmd("0 0 07"),
+            _cmd("2 1 08 get pos"),
+            "/2 1 09 get pos:00",
+            _cmd("1 1 10 fly away"),
+            _cmd("1 1 11 move abs 100"),
+            _cmd("3 0 12 home"),
+            _cmd("3 0 13 move abs 2000000"),
+            _cmd("3 1 14 get comm.packet.size.max"),
+            _cmd("3 2 15 get pos"),
+        ],
+    )
+    assert replies[:3] == [
+        "@01 0 07 OK IDLE WR 0",
+        "@02 0 07 OK IDLE WR 0",
+        "@03 0 07 OK IDLE WR 0",
+    ]
     assert replies[3] == "@02 1 08 OK IDLE WR 0"
     assert replies[4] == "@02 1 09 RJ IDLE WR BADCOMMAND"  # wrong checksum
     assert replies[5] == "@01 1 10 RJ IDLE WR BADCOMMAND"
