@@ -14,7 +14,7 @@ squareness, not by reading ``e`` as stage coordinates.
 
 This module is pure: it computes the mapping, the first stage set-point, the noise floor
 and the decision after each measurement. Moving the machine and reading the tracker is
-the caller's (``app.cmd_finepos``).
+the caller's (``app.cli.finepos``).
 """
 
 from __future__ import annotations

@@ -29,13 +29,14 @@ from app.dashboard.compute import (
 )
 from app.dashboard.controls import DEFAULT_SETTINGS, PRESETS, Controls, build_controls, on_any
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config
+from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
+from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.report import ReportBundle, save_report
-from app.dashboard.scene import URDF_ROBOT, RobotScene, load_stage_geometry
+from app.dashboard.scene import RobotScene
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
-from app.panel_nextsteps import NextStepsPanel
-from app.settings import AnalysisSettings
+from app.formats.request import AnalysisSettings
 from hardware.base import Backend, BackendError
 from kinematics.chain import Chain, build_chain
 from kinematics.model import INPUT_NAMES, AugmentedRobot

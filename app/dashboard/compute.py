@@ -1,6 +1,6 @@
 """What the dashboard computes for one state: the analysis, its first-order overlay, poses.
 
-The dashboard state is an ``app.settings.AnalysisSettings`` (user units); everything here
+The dashboard state is an ``app.formats.request.AnalysisSettings`` (user units); everything here
 goes through it and ``kinematics``, so the dashboard does no unit conversion or maths of
 its own and ``settings.to_command()`` reproduces what it shows.
 """
@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.dashboard.scene import ScenePose, scene_pose
-from app.settings import AnalysisSettings
+from app.dashboard.geometry import ScenePose, scene_pose
+from app.formats.request import AnalysisSettings
 from kinematics.analysis import analyze
 from kinematics.chain import Chain, build_chain
 from kinematics.model import AugmentedRobot, make_robot

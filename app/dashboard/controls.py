@@ -16,7 +16,7 @@ import numpy as np
 import viser
 
 from app.dashboard.compute import DASHBOARD_SAMPLES
-from app.settings import DIST_CHOICES, PAPER_TABLE2, AnalysisSettings
+from app.formats.request import DIST_CHOICES, PAPER_TABLE2, AnalysisSettings
 from kinematics.model import INPUT_NAMES, N_JOINTS
 from kinematics.robots import ROBOT_NAMES
 

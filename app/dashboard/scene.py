@@ -1,44 +1,30 @@
-"""The 3-D scene: UR5 from its URDF, the stage stack on the flange, end point and ellipsoid.
+"""The 3-D scene drawn with viser: UR5 from its URDF, the stage stack, end point, ellipsoid.
 
-Frames. The kinematics works in the DH base frame of the paper; the URDF (and so the
-scene) in ``base_link``; they differ by Rz(pi) and ``kinematics.frames`` converts, here
-and nowhere else in the dashboard. The stage stack is a child of a frame placed at the
-stage frame (flange pose from the kinematics times the model's ``flange2stage``), and the
-end point marker sits at the end point the kinematics computes, so the rendered end point
-and the computed one are the same numbers.
-
-Exaggeration. The 95 % ellipsoid is sub-millimetre to a few millimetres: the ellipsoid,
-the Monte Carlo cloud and the mean offset are drawn magnified by a factor about the
-nominal end point, and the factor is written next to the ellipsoid.
+Where every node goes is computed in ``app.dashboard.geometry`` (pure, no viser); this
+module only draws it.
 """
 
 from __future__ import annotations
 
-import importlib.metadata
 import warnings
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
-import tomllib
 import viser
 from numpy.typing import NDArray
 
-from kinematics.chain import Chain, build_chain, end_pose
-from kinematics.frames import dh_base_to_urdf_base, matrix_to_wxyz, rotation_dh_to_urdf
-from kinematics.model import AugmentedRobot
+from app.dashboard.geometry import (
+    ScenePose,
+    StageGeometry,
+    cloud_points,
+    ellipsoid_pose,
+    load_stage_geometry,
+    stack_layout,
+    ur5_urdf_path,
+)
+from kinematics.frames import matrix_to_wxyz, rotation_dh_to_urdf
 from kinematics.results import UncertaintyResult
 
-URDF_RELATIVE = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
-"""The repository's ``assets/`` folder (``augur serve --assets`` points elsewhere)."""
-STAGE_GEOMETRY_FILE = "xlsm050a.toml"
-MM = 1e-3
-
 ELLIPSOID_COLOR = (230, 80, 30)
-MIN_AXIS_FRACTION = 0.02
-"""Smallest drawn semi-axis as a fraction of the largest (display only)."""
 CLOUD_COLOR = (20, 90, 200)
 END_POINT_COLOR = (255, 200, 0)
 _STACK_COLORS = {
@@ -48,224 +34,6 @@ _STACK_COLORS = {
     "carriage": (165, 170, 176),
     "bracket": (120, 122, 128),
 }
-
-
-def ur5_urdf_path() -> Path:
-    """Return the path of example-robot-data's ``ur5_robot.urdf`` (meshes beside it)."""
-    dist = importlib.metadata.distribution("example-robot-data")
-    path = Path(str(dist.locate_file(URDF_RELATIVE)))
-    if not path.is_file():
-        raise FileNotFoundError(f"example-robot-data has no UR5 URDF at {path}")
-    return path
-
-
-@dataclass(frozen=True)
-class StageGeometry:
-    """Display outline of one X-LSM050A and of the stack parts, in m.
-
-    Attributes:
-        body: (length, width, height) of the stage body without carriage.
-        carriage: (length, width, height) of the carriage.
-        motor: (length, side) of the in-line motor.
-        plate: (x, y, z) size of the flange adapter plate.
-        bracket: (x, y, z) size of the angle bracket holding the z stage.
-    """
-
-    body: tuple[float, float, float]
-    carriage: tuple[float, float, float]
-    motor: tuple[float, float]
-    plate: tuple[float, float, float]
-    bracket: tuple[float, float, float]
-
-
-def load_stage_geometry(assets_dir: Path | None = None) -> StageGeometry:
-    """Read the stage outline (mm in the file, m returned) from ``xlsm050a.toml``.
-
-    Args:
-        assets_dir: Folder holding the file; default the repository's ``assets/``.
-
-    Raises:
-        FileNotFoundError: naming the path looked at and the ``--assets`` flag.
-    """
-    source = (assets_dir if assets_dir is not None else ASSETS_DIR) / STAGE_GEOMETRY_FILE
-    if not source.is_file():
-        raise FileNotFoundError(
-            f"stage geometry {source} not found; pass the folder holding "
-            f"{STAGE_GEOMETRY_FILE} with --assets DIR"
-        )
-    with open(source, "rb") as handle:
-        data = tomllib.load(handle)
-    try:
-        return _geometry_from(data, source)
-    except KeyError as exc:
-        raise ValueError(f"{source}: missing key {exc}") from exc
-
-
-def _geometry_from(data: dict[str, Any], source: Path) -> StageGeometry:
-    st, stack = data["stage"], data["stack"]
-
-    def triple(values: list[float]) -> tuple[float, float, float]:
-        if len(values) != 3:
-            raise ValueError(f"{source}: expected three sizes in mm, got {values}")
-        return (values[0] * MM, values[1] * MM, values[2] * MM)
-
-    return StageGeometry(
-        body=triple([st["body_length_mm"], st["body_width_mm"], st["body_height_mm"]]),
-        carriage=triple(
-            [st["carriage_length_mm"], st["carriage_width_mm"], st["carriage_height_mm"]]
-        ),
-        motor=(st["motor_length_mm"] * MM, st["motor_side_mm"] * MM),
-        plate=triple(stack["adapter_plate_mm"]),
-        bracket=triple(stack["z_bracket_mm"]),
-    )
-
-
-@dataclass(frozen=True)
-class Box:
-    """An axis-aligned box in the stage frame: centre (3,) and size (3,) in m, a colour key."""
-
-    center: tuple[float, float, float]
-    size: tuple[float, float, float]
-    color: str
-
-
-def stack_layout(
-    geometry: StageGeometry, travel_m: NDArray[np.float64], stage_m: NDArray[np.float64]
-) -> dict[str, Box]:
-    """Return the boxes of the three stacked stages for displacements ``stage_m`` (3,) m.
-
-    Stacked outward from the flange (+z of the stage frame): adapter plate, the x stage
-    (body along x), the y stage on the x carriage (body along y), and the z stage standing
-    on the y carriage on an angle bracket (body along z). Each carriage sits at
-    ``travel_low - travel_span / 2 + s`` from its body centre, so it moves by exactly the
-    stage displacement. ``travel_m`` has shape (3, 2).
-    """
-    bl, bw, bh = geometry.body
-    cl, cw, ch = geometry.carriage
-    ml, ms = geometry.motor
-    px, py, pz = geometry.plate
-    kx, ky, kz = geometry.bracket
-    span = travel_m[:, 1] - travel_m[:, 0]
-    offs = [float(stage_m[i] - travel_m[i, 0] - span[i] / 2) for i in range(3)]
-    boxes: dict[str, Box] = {"plate": Box((0.0, 0.0, pz / 2), (px, py, pz), "plate")}
-    # x stage: body along x on the plate.
-    z = pz
-    boxes["x_body"] = Box((0.0, 0.0, z + bh / 2), (bl, bw, bh), "body")
-    boxes["x_motor"] = Box((-(bl + ml) / 2, 0.0, z + ms / 2), (ml, ms, ms), "motor")
-    z += bh
-    x_c = offs[0]
-    boxes["x_carriage"] = Box((x_c, 0.0, z + ch / 2), (cl, cw, ch), "carriage")
-    z += ch
-    # y stage: body along y, centred on the x carriage.
-    boxes["y_body"] = Box((x_c, 0.0, z + bh / 2), (bw, bl, bh), "body")
-    boxes["y_motor"] = Box((x_c, -(bl + ml) / 2, z + ms / 2), (ms, ml, ms), "motor")
-    z += bh
-    y_c = offs[1]
-    boxes["y_carriage"] = Box((x_c, y_c, z + ch / 2), (cw, cl, ch), "carriage")
-    z += ch
-    # z stage: an angle bracket on the y carriage, the body standing along z behind it.
-    boxes["z_bracket"] = Box((x_c, y_c, z + ky / 2), (kx, cl, ky), "bracket")
-    z += ky
-    body_y = y_c - cl / 2 + bh / 2
-    boxes["z_body"] = Box((x_c, body_y, z + bl / 2), (bw, bh, bl), "body")
-    boxes["z_motor"] = Box((x_c, body_y, z + bl + ml / 2), (ms, ms, ml), "motor")
-    boxes["z_carriage"] = Box(
-        (x_c, body_y + bh / 2 + ch / 2, z + bl / 2 + offs[2]), (cw, ch, cl), "carriage"
-    )
-    return boxes
-
-
-URDF_ROBOT = "ur5"
-"""The arm whose meshes example-robot-data ships; other models are drawn as DH skeletons."""
-
-
-@dataclass(frozen=True)
-class ScenePose:
-    """Where the kinematics puts the arm, the stage frame and the end point (base_link).
-
-    Attributes:
-        stage_wxyz: Shape (4,), orientation of the stage frame (viser's w, x, y, z).
-        stage_position_m: Shape (3,), origin of the stage frame in m.
-        end_point_m: Shape (3,), the stage end point in m.
-        end_wxyz: Shape (4,), orientation of the end-point frame.
-        stage_m: Shape (3,), the stage displacements in m (for the carriages).
-        skeleton_m: Shape (7, 3), origins of DH frames 0-6 (base to flange) in m.
-    """
-
-    stage_wxyz: NDArray[np.float64]
-    stage_position_m: NDArray[np.float64]
-    end_point_m: NDArray[np.float64]
-    end_wxyz: NDArray[np.float64]
-    stage_m: NDArray[np.float64]
-    skeleton_m: NDArray[np.float64]
-
-
-def scene_pose(
-    robot: AugmentedRobot, x: NDArray[np.float64], chain: Chain | None = None
-) -> ScenePose:
-    """Return the scene poses in URDF base_link for the nine inputs ``x`` (rad, m).
-
-    ``chain`` is ``build_chain(robot)`` if the caller keeps one (it is reused, not rebuilt).
-    """
-    chain = chain if chain is not None else build_chain(robot)
-    data = chain.data()
-    rot_e, pos_e = end_pose(chain, data, x)
-    flange = data.oMf[chain.flange_frame]
-    rot_f, pos_f = flange.rotation, flange.translation
-    # Joint i's placement is DH frame i-1 (turned by q_i about its z): its origin.
-    skeleton_dh = np.array([data.oMi[j].translation for j in range(1, 7)] + [pos_f])
-    mount = robot.stage.flange2stage
-    rot_s = rot_f @ mount[:3, :3]
-    pos_s = pos_f + rot_f @ mount[:3, 3]
-    return ScenePose(
-        stage_wxyz=matrix_to_wxyz(rotation_dh_to_urdf(rot_s)),
-        stage_position_m=dh_base_to_urdf_base(pos_s),
-        end_point_m=dh_base_to_urdf_base(pos_e),
-        end_wxyz=matrix_to_wxyz(rotation_dh_to_urdf(rot_e)),
-        stage_m=np.asarray(x[6:], dtype=np.float64).copy(),
-        skeleton_m=dh_base_to_urdf_base(skeleton_dh),
-    )
-
-
-@dataclass(frozen=True)
-class EllipsoidPose:
-    """Pose and per-axis scale of a unit icosphere that draws an ellipsoid (base_link, m)."""
-
-    position_m: NDArray[np.float64]
-    wxyz: NDArray[np.float64]
-    scale: NDArray[np.float64]
-
-
-def ellipsoid_pose(result: UncertaintyResult, factor: float) -> EllipsoidPose:
-    """Return the icosphere pose drawing ``result``'s 95 % ellipsoid magnified ``factor`` times.
-
-    The centre's offset from the nominal end point is magnified like the semi-axes, so
-    the drawing is the true picture scaled about the nominal point. The axes matrix is
-    made a proper rotation (a reflection flips the sign of one column, the ellipsoid is
-    symmetric). A semi-axis below 2 % of the largest is drawn at 2 % (the Table 2 case
-    is flat in z): a flat disc seen edge-on would vanish; the numbers keep the true value.
-    """
-    ell = result.ellipsoid_95
-    axes_dh = np.array(ell.axes, dtype=np.float64)
-    if np.linalg.det(axes_dh) < 0.0:
-        axes_dh[:, 2] = -axes_dh[:, 2]
-    nominal = np.asarray(result.nominal_position_m)
-    center_dh = nominal + factor * (np.asarray(ell.center_m) - nominal)
-    semi = np.asarray(ell.semi_axes_m, dtype=np.float64)
-    return EllipsoidPose(
-        position_m=dh_base_to_urdf_base(center_dh),
-        wxyz=matrix_to_wxyz(rotation_dh_to_urdf(axes_dh)),
-        scale=np.maximum(factor * semi, max(MIN_AXIS_FRACTION * factor * float(semi.max()), 1e-9)),
-    )
-
-
-def cloud_points(result: UncertaintyResult, factor: float) -> NDArray[np.float32] | None:
-    """Return the Monte Carlo cloud magnified about the nominal point, base_link, (n, 3)."""
-    if result.cloud_m is None or len(result.cloud_m) == 0:
-        return None
-    nominal = np.asarray(result.nominal_position_m)
-    magnified = nominal + factor * (np.asarray(result.cloud_m) - nominal)
-    return dh_base_to_urdf_base(magnified).astype(np.float32)
 
 
 class RobotScene:

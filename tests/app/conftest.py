@@ -9,7 +9,7 @@ import viser
 
 from app.dashboard.app import Dashboard
 from app.dashboard.controls import DEFAULT_SETTINGS
-from app.settings import AnalysisSettings
+from app.formats.request import AnalysisSettings
 from hardware.sim import SimulatedBackend
 
 # Linear: deterministic and fast, so tests can compare numbers exactly.

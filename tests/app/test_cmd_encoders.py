@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.cmd_encoders import record_joints
-from app.tracker_files import read_recording, write_recording
+from app.formats.tracker import read_recording, write_recording
+from app.workflows.encoders import record_joints
 from hardware.base import BackendError, DeviceHealth, MachineState
 from hardware.sim import SimulatedBackend
 from kinematics.analysis import analyze

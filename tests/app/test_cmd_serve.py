@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from app.cli import build_parser, main
-from app.cmd_serve import served_urls
+from app.cli.serve import served_urls
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from app.cli import main
-from app.tracker_files import (
+from app.formats.tracker import (
     FileFormatError,
     read_measurements,
     read_pairs,

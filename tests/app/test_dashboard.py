@@ -13,7 +13,7 @@ import pytest
 from app.dashboard.app import Dashboard
 from app.dashboard.compute import robot_model
 from app.dashboard.controls import PRESETS
-from app.settings import PAPER_TABLE2
+from app.formats.request import PAPER_TABLE2
 from kinematics.analysis import analyze
 from kinematics.chain import flange_pose, forward_pose
 from kinematics.frames import dh_base_to_urdf_base

@@ -12,7 +12,7 @@ import pytest
 from app.dashboard.compute import robot_model
 from app.dashboard.figures import budget_figure, input_pdf_curve, panel_domains, pdf_figure
 from app.dashboard.tables import stats_csv, stats_markdown, summary_markdown
-from app.settings import PAPER_TABLE2
+from app.formats.request import PAPER_TABLE2
 from kinematics.analysis import analyze
 from kinematics.results import UncertaintyResult
 from tests.app.conftest import LINEAR

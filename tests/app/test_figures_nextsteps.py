@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from app.figures_nextsteps import (
+from app.formats.figures_nextsteps import (
     convergence_figure,
     encoder_histogram_figure,
     registration_figure,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.cmd_finepos import run_fine_positioning
+from app.workflows.finepos import run_fine_positioning
 from hardware.sim import SimulatedBackend
 from hardware.tracker import DEFAULT_TRACKER2BASE, SimulatedTracker
 from kinematics.chain import build_chain, end_pose

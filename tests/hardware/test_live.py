@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from app import cmd_status
+from app.cli import status as cmd_status
 from hardware.base import Backend, BackendError, MotionNotAllowedError
 from hardware.config import LabConfig, ZaberSpec
 from hardware.emulators.zaber import ZaberChainEmulator

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from app.settings import PAPER_TABLE2, AnalysisSettings
+from app.formats.request import PAPER_TABLE2, AnalysisSettings
 from kinematics.analysis import analyze
 from kinematics.chain import build_chain, end_pose
 from kinematics.inputs import make_inputs

@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from app.cli import UsageError
-from app.tracker_files import (
+from app.cli.commands import help_of
+from app.cli.errors import UsageError
+from app.formats.tracker import (
     Measurements,
     Pairs,
     read_measurements,
@@ -225,7 +226,7 @@ def compare_report(comparison: TrackerComparison, doc: dict[str, Any], source: s
 
 def run_compare(args: argparse.Namespace) -> int:
     """Compare tracker readings at one pose with the prediction and print the verdict."""
-    from app.cmd_analyze import settings_from_args
+    from app.cli.analyze import settings_from_args
     from kinematics.analysis import analyze
 
     html = Path(args.html) if args.html else None
@@ -260,7 +261,7 @@ def run_compare(args: argparse.Namespace) -> int:
         args.mpe_reading,
     )
     if html is not None:
-        from app.figures_nextsteps import tracker_overlay_figure
+        from app.formats.figures_nextsteps import tracker_overlay_figure
 
         tracker_overlay_figure(points_base, comparison, result).write_html(
             html, include_plotlyjs="cdn"
@@ -295,7 +296,7 @@ def _check_outputs(args: argparse.Namespace, *paths: str | None) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """Write simulated AT960 readings of repeated approaches to one pose."""
-    from app.cmd_analyze import settings_from_args
+    from app.cli.analyze import settings_from_args
     from hardware.tracker import simulate_measurements
 
     _check_outputs(args, args.out, args.write_transform)
@@ -319,7 +320,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 def run_simulate_pairs(args: argparse.Namespace) -> int:
     """Write simulated registration pairs about a pose."""
-    from app.cmd_analyze import settings_from_args
+    from app.cli.analyze import settings_from_args
     from hardware.tracker import simulate_pairs
 
     _check_outputs(args, args.out, args.write_transform)
@@ -345,11 +346,11 @@ def run_simulate_pairs(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``augur tracker register|compare|simulate|simulate-pairs``."""
-    from app.cmd_analyze import add_analysis_arguments
+    from app.cli.analyze import add_analysis_arguments
 
     parser = subparsers.add_parser(
         "tracker",
-        help="laser-tracker registration and validation of the predicted PDF",
+        help=help_of("tracker"),
         description="Validate the predicted position PDF with a laser tracker (Leica "
         "AT960): register its frame to the DH base, then compare repeated readings with "
         "the prediction. File formats: docs/tracker-format.md.",

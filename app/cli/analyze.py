@@ -10,9 +10,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from app.cli import UsageError
-from app.export import result_to_dict
-from app.settings import DIST_CHOICES, AnalysisSettings
+from app.cli.commands import help_of
+from app.cli.errors import UsageError
+from app.formats.request import DIST_CHOICES, AnalysisSettings
+from app.formats.results import result_to_dict
 from kinematics.analysis import analyze
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, AugmentedRobot
 from kinematics.results import METHODS, UncertaintyResult
@@ -140,7 +141,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
     parser = subparsers.add_parser(
         "analyze",
-        help="propagate joint and stage uncertainty to the stage end point",
+        help=help_of("analyze"),
         description=(
             "Propagate UR joint-encoder and stage uncertainty to the position of the stage "
             "end point, in the DH base frame of the paper's Table 1. Example, the paper's "

@@ -18,7 +18,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from app.settings import AnalysisSettings
+from app.cli.commands import help_of
+from app.formats.request import AnalysisSettings
 from kinematics.analysis import analyze
 from kinematics.batch import batch_deviated, batch_positions
 from kinematics.chain import build_chain, end_pose
@@ -137,7 +138,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     """Add ``augur bench``."""
     parser = subparsers.add_parser(
         "bench",
-        help="print speed figures against baselines measured in the same run",
+        help=help_of("bench"),
         description="Measure forward kinematics, linear and Monte Carlo analysis, and memory; "
         "ratios are against a per-sample pinocchio loop measured in the same run.",
     )

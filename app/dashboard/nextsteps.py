@@ -19,7 +19,7 @@ Usage (the dashboard wires it)::
                            apply_settings=dashboard.apply_settings)
 
 Long jobs run on their own thread; callbacks only start them or assign handle values.
-The maths is in ``kinematics``; the figures in ``app.figures_nextsteps``.
+The maths is in ``kinematics``; the figures in ``app.formats.figures_nextsteps``.
 """
 
 from __future__ import annotations
@@ -33,15 +33,13 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
-from app.cmd_encoders import record_joints
-from app.cmd_finepos import FinePositioningRun, run_fine_positioning
-from app.figures_nextsteps import (
+from app.formats.figures_nextsteps import (
     convergence_figure,
     encoder_histogram_figure,
     tracker_overlay_figure,
 )
-from app.settings import AnalysisSettings
-from app.tracker_files import (
+from app.formats.request import AnalysisSettings
+from app.formats.tracker import (
     FileFormatError,
     Measurements,
     Recording,
@@ -50,6 +48,8 @@ from app.tracker_files import (
     read_transform,
     write_recording,
 )
+from app.workflows.encoders import record_joints
+from app.workflows.finepos import FinePositioningRun, run_fine_positioning
 from hardware.base import Backend, BackendError, MotionNotAllowedError
 from hardware.tracker import (
     DEFAULT_TRACKER2BASE,

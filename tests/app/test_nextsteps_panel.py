@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import viser
 
-from app.panel_nextsteps import NextStepsPanel
-from app.settings import AnalysisSettings
-from app.tracker_files import Recording
+from app.dashboard.nextsteps import NextStepsPanel
+from app.formats.request import AnalysisSettings
+from app.formats.tracker import Recording
 from hardware.sim import SimulatedBackend
 from kinematics.analysis import analyze
 from kinematics.fine_positioning import approach_joints

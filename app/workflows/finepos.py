@@ -1,4 +1,4 @@
-"""``augur finepos``: closed-loop fine positioning of the stage end point on tracker feedback.
+"""Closed-loop fine positioning of the stage end point on tracker feedback.
 
 The system of the paper's introduction: the arm goes near a target point, the laser
 tracker measures where the end point is, the remaining error is mapped from the base frame
@@ -6,37 +6,27 @@ into the stage axes (through the flange orientation and the stage squareness) an
 stage corrects it; repeat until the error is within a tolerance, or stop and say why
 (travel exhausted, noise floor, no progress, iteration limit).
 
-Example (simulation; the simulated arm misses by its joint errors, the simulated AT960
-measures at 10 Hz)::
-
-    augur finepos --target-mm -600,-200,300 --joints-deg 0,-90,90,-90,-90,0 --tolerance-um 15
-
 ``run_fine_positioning`` is the loop itself, over any ``Backend`` and ``Tracker``; the
-dashboard's next-steps panel calls it too. The decisions are ``kinematics.fine_positioning``.
+command line (``augur finepos``) and the dashboard's Next steps panel both run it. The
+decisions are ``kinematics.fine_positioning``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from app.cli import UsageError
 from hardware.base import Backend, BackendError
 from hardware.tracker import Tracker
 from kinematics.fine_positioning import (
     FineStep,
-    approach_joints,
     decide,
     noise_floor_m,
     stage_axes_base,
@@ -267,210 +257,3 @@ def run_document(run: FinePositioningRun) -> dict[str, Any]:
             for s in run.steps
         ],
     }
-
-
-# --- command line -------------------------------------------------------------------------
-
-
-def _numbers(text: str, count: int, flag: str) -> NDArray[np.float64]:
-    """Return exactly ``count`` comma-separated numbers (no broadcasting of one value)."""
-    from app.cmd_analyze import parse_numbers
-
-    if len(text.split(",")) != count:
-        raise UsageError(f"{flag} needs {count} comma-separated numbers, got {text!r}")
-    return np.array(parse_numbers(text, count, flag), dtype=np.float64)
-
-
-def _check_range(flag: str, value: float, low: float, high: float) -> None:
-    if not (math.isfinite(value) and low <= value <= high):
-        raise UsageError(f"{flag} must be in [{low:g}, {high:g}], got {value}")
-
-
-def _print_step(step: FineStep) -> None:
-    stage_mm = ", ".join(f"{v * 1e3:.4f}" for v in step.stage_m)
-    print(
-        f"  step {step.iteration:2d}: |error| {step.error_norm_m * 1e6:9.2f} um "
-        f"(stage {stage_mm} mm)",
-        file=sys.stderr,
-        flush=True,
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run the loop from the command line."""
-    from app.cmd_encoders import open_backend_from_args
-    from app.tracker_files import read_transform
-    from hardware.tracker import DEFAULT_TRACKER2BASE, SimulatedTracker, backend_pose_source
-    from kinematics.model import make_robot
-
-    html = Path(args.html) if args.html else None
-    if html is not None and html.exists() and not args.force:
-        raise UsageError(f"{html} exists; pass --force to overwrite it")
-    if args.backend == "live" and not args.allow_motion:
-        raise UsageError("augur finepos moves the machine: pass --allow-motion with --backend live")
-    target = _numbers(args.target_mm, 3, "--target-mm") * 1e-3
-    seed_joints = np.radians(_numbers(args.joints_deg, 6, "--joints-deg"))
-    start_stage = _numbers(args.stage_start_mm, 3, "--stage-start-mm") * 1e-3
-    _check_range("--tolerance-um", args.tolerance_um, 0.01, 10_000.0)
-    _check_range("--gain", args.gain, 1e-3, 1.0)
-    _check_range("--sim-arm-error-deg", args.sim_arm_error_deg, 0.0, 1.0)
-    _check_range("--max-iterations", args.max_iterations, 0, 100)
-    _check_range("--readings", args.readings, 1, 1000)
-    robot = make_robot(args.robot)
-    violation = travel_violation(start_stage, robot.stage.travel_m)
-    if violation is not None:
-        raise UsageError(f"--stage-start-mm: {violation}")
-    joints = (
-        seed_joints
-        if args.no_solve_approach
-        else approach_joints(robot, seed_joints, start_stage, target)
-    )
-    transform = read_transform(args.transform) if args.transform else DEFAULT_TRACKER2BASE
-    rng = np.random.default_rng(args.seed)
-    backend = open_backend_from_args(args, allow_motion=True)
-    try:
-        tracker = SimulatedTracker(
-            robot,
-            backend_pose_source(backend),
-            transform,
-            joint_offset_rad=rng.normal(0.0, math.radians(args.sim_arm_error_deg), 6),
-            seed=None if args.seed is None else args.seed + 1,
-        )
-        print(
-            f"fine positioning on {backend.name} with the {tracker.name} "
-            f"(approach joints {np.round(np.degrees(joints), 3).tolist()} deg)",
-            file=sys.stderr,
-        )
-        try:
-            result = run_fine_positioning(
-                backend,
-                tracker,
-                robot,
-                transform,
-                target,
-                joints,
-                tolerance_m=args.tolerance_um * 1e-6,
-                max_iterations=args.max_iterations,
-                readings=args.readings,
-                gain=args.gain,
-                on_step=_print_step,
-            )
-        except KeyboardInterrupt:
-            backend.stop()
-            raise
-        except BackendError as exc:
-            backend.stop()
-            raise UsageError(str(exc)) from exc
-    finally:
-        backend.close()
-    if html is not None:
-        from app.figures_nextsteps import convergence_figure
-
-        convergence_figure(
-            result.steps, result.tolerance_m, result.noise_floor_m, result.reason
-        ).write_html(html, include_plotlyjs="cdn")
-    if args.json:
-        print(json.dumps(run_document(result), indent=2))
-    else:
-        print(f"{result.reason}: {result.message}")
-        print(
-            f"final error {result.final_error_m * 1e6:.2f} um; tolerance "
-            f"{result.tolerance_m * 1e6:.2f} um; noise floor {result.noise_floor_m * 1e6:.2f} um "
-            f"(tracker u {result.tracker_u_m * 1e6:.2f} um, {args.readings} readings averaged)"
-        )
-    return 0 if result.converged else 1
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``augur finepos``."""
-    from hardware.config import add_hardware_arguments
-    from kinematics.robots import ROBOT_NAMES
-
-    parser = subparsers.add_parser(
-        "finepos",
-        help="closed-loop fine positioning: arm near the target, stage corrects on tracker "
-        "feedback",
-        description="Closed-loop fine positioning (the paper's introduction). The arm goes to "
-        "approach joints that put the stage's start point on the target; the (simulated) "
-        "AT960 measures; the error, mapped into the stage axes through the flange "
-        "orientation and squareness, is corrected by the stage; repeat until --tolerance-um "
-        "or a stop reason (travel, noise floor, no progress, max iterations). Exit status 0 "
-        "when converged, 1 when stopped for another reason.",
-    )
-    parser.add_argument(
-        "--target-mm", required=True, metavar="X,Y,Z", help="target point in the DH base frame, mm"
-    )
-    parser.add_argument(
-        "--joints-deg",
-        default="0,-90,90,-90,-90,0",
-        metavar="J1,...,J6",
-        help="seed posture of the approach (elbow, wrist), deg [0,-90,90,-90,-90,0]",
-    )
-    parser.add_argument(
-        "--no-solve-approach",
-        action="store_true",
-        help="use --joints-deg as the approach as given (the stage then "
-        "has to reach the target from there)",
-    )
-    parser.add_argument(
-        "--stage-start-mm",
-        default="25.4,25.4,25.4",
-        metavar="X,Y,Z",
-        help="stage position the approach aims with, mm [mid-travel]",
-    )
-    parser.add_argument("--robot", choices=ROBOT_NAMES, default="ur5", help="arm model [ur5]")
-    parser.add_argument(
-        "--tolerance-um",
-        type=float,
-        default=25.0,
-        metavar="UM",
-        help="wanted end-point error, um [25]",
-    )
-    parser.add_argument(
-        "--max-iterations", type=int, default=10, metavar="N", help="stage corrections allowed [10]"
-    )
-    parser.add_argument(
-        "--readings",
-        type=int,
-        default=10,
-        metavar="N",
-        help="tracker readings averaged per measurement (10 Hz) [10]",
-    )
-    parser.add_argument(
-        "--gain",
-        type=float,
-        default=1.0,
-        metavar="G",
-        help="share of the error corrected per step, (0, 1] [1]",
-    )
-    parser.add_argument(
-        "--transform",
-        metavar="TRANSFORM.json",
-        help="tracker-to-base transform (also places the simulated "
-        "tracker) [a tracker 2.8 m from the base]",
-    )
-    parser.add_argument(
-        "--sim-arm-error-deg",
-        type=float,
-        default=0.05,
-        metavar="DEG",
-        help="simulated arm: standard deviation of its fixed joint errors "
-        "the model does not know, deg [0.05]",
-    )
-    parser.add_argument("--seed", type=int, help="random seed of the simulation")
-    parser.add_argument(
-        "--backend",
-        choices=("sim", "live"),
-        default="sim",
-        help="simulated machine (default) or the live UR + Zaber hardware",
-    )
-    parser.add_argument(
-        "--allow-motion",
-        action="store_true",
-        help="live backend: allow this command to move the machine",
-    )
-    parser.add_argument("--json", action="store_true", help="print JSON (SI units)")
-    parser.add_argument("--html", metavar="FIG.html", help="also write the convergence plot")
-    parser.add_argument("--force", action="store_true", help="overwrite an existing --html")
-    add_hardware_arguments(parser)
-    parser.set_defaults(func=run)

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import argparse
 
+from app.cli.commands import help_of
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``emulate`` with its ``ur`` and ``zaber`` subcommands."""
     parser = subparsers.add_parser(
         "emulate",
-        help="run a UR5 or Zaber emulator (for trying augur without hardware)",
+        help=help_of("emulate"),
         description="Run a device emulator until Ctrl-C; it prints what it serves.",
     )
     devices = parser.add_subparsers(dest="device", metavar="DEVICE", required=True)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from app.settings import AnalysisSettings
+from app.formats.request import AnalysisSettings
 from kinematics.model import AXIS_NAMES, INPUT_NAMES
 from kinematics.results import UncertaintyResult
 from kinematics.robots import DHTable

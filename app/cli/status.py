@@ -11,7 +11,8 @@ import argparse
 import math
 import time
 
-from app.cli import UsageError
+from app.cli.commands import help_of
+from app.cli.errors import UsageError
 from hardware.base import BackendError, DeviceHealth
 from hardware.config import ConfigError, add_hardware_arguments, config_from_args
 
@@ -22,7 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``status`` to the command line."""
     parser = subparsers.add_parser(
         "status",
-        help="show which hardware (UR5, Zaber stages) is connected and where it is",
+        help=help_of("status"),
         description="Connect to the configured UR5 and Zaber chain without moving them "
         "and print each device's state and pose.",
     )

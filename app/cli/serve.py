@@ -9,7 +9,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from app.cli import UsageError
+from app.cli.commands import help_of
+from app.cli.errors import UsageError
 
 if TYPE_CHECKING:
     from hardware.base import Backend
@@ -23,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     parser = subparsers.add_parser(
         "serve",
-        help="open the 3-D uncertainty dashboard in a browser",
+        help=help_of("serve"),
         description="Serve the dashboard: the UR5 and stage in 3-D with the live 95 % "
         "ellipsoid, pose and sigma sliders, PDF plots, statistics and report bundles.",
     )
@@ -134,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
-    from app.dashboard.scene import load_stage_geometry
+    from app.dashboard.geometry import load_stage_geometry
 
     try:
         load_stage_geometry(args.assets)  # fail in one line before anything starts

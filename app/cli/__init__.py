@@ -1,0 +1,86 @@
+"""The ``augur`` command line: one subcommand a module, each with ``register(subparsers)``.
+
+Every subcommand module defines ``register(subparsers)`` that adds its parser and sets
+``func`` to a callable taking the parsed namespace and returning an exit status. Only the
+module of the subcommand being run is imported (``app.cli.commands`` lists them with their
+help), so ``augur --help`` and ``augur analyze`` pay for nothing else. Errors meant for the
+user are raised as ``UsageError`` (or ``ValueError`` from the maths) and printed as one
+line on stderr with exit status 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from typing import NoReturn
+
+from app.cli.commands import COMMANDS
+from app.cli.errors import UsageError
+
+__all__ = ["UsageError", "build_parser", "main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (exit status 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _chosen_command(argv: Sequence[str]) -> str | None:
+    """Return the subcommand named in ``argv`` (the first word that is not an option)."""
+    for word in argv:
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Return the top-level parser.
+
+    Args:
+        command: The subcommand whose module is imported to register its full parser; the
+            others get a placeholder with their help only. None imports every module
+            (documentation tools, tests of every parser).
+    """
+    parser = _Parser(
+        prog="augur",
+        description=(
+            "Uncertainty of the tool point of an augmented UR5 + 3-axis Zaber stage: "
+            "analysis, dashboard, hardware."
+        ),
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, help_text) in COMMANDS.items():
+        if command is None or name == command:
+            importlib.import_module(module).register(subparsers)
+        else:
+            subparsers.add_parser(name, help=help_text)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status."""
+    words = list(sys.argv[1:] if argv is None else argv)
+    command = _chosen_command(words)
+    parser = build_parser(command if command is not None else "")
+    args = parser.parse_args(words)
+    try:
+        status = args.func(args)
+    except (UsageError, ValueError) as exc:
+        print(f"augur {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"augur {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # The reader (e.g. ``| head``) went away: not an error of ours.
+        sys.stderr.close()
+        return 0
+    return int(status or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
