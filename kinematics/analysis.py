@@ -1,19 +1,35 @@
-"""One entry point for every propagation method, returning an ``UncertaintyResult``."""
+"""One entry point for every propagation method, returning an ``UncertaintyResult``.
+
+``analyze`` checks its arguments, computes what every method shares (the nominal pose,
+the numerical floor, the first-order propagation and its budget) once, hands it to one
+function per method, and validates first order against Monte Carlo where asked. The
+Monte Carlo draws are made at most once per call, whether for ``mc``, for validation or
+for both.
+"""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics import lotus, montecarlo, sample_kernels, statistics
+from kinematics import montecarlo, sample_kernels, statistics
 from kinematics.chain import Chain, build_chain, end_pose
 from kinematics.inputs import InputModel
 from kinematics.linear import budget, first_order, first_order_warnings
 from kinematics.model import AugmentedRobot, check_inputs
-from kinematics.results import METHODS, AxisPdf, Ellipsoid, UncertaintyResult, Validation
+from kinematics.results import (
+    METHODS,
+    AxisPdf,
+    Budget,
+    Ellipsoid,
+    FirstOrder,
+    UncertaintyResult,
+    Validation,
+)
 from kinematics.second_order import second_order
 from kinematics.statistics import COVERAGE
 from kinematics.validation import validate_first_order
@@ -21,10 +37,84 @@ from kinematics.validation import validate_first_order
 # Below this many trials the coverage intervals rest on a handful of order statistics.
 MIN_SAMPLES = 100
 
+Triple = tuple[float | None, float | None, float | None]
+Notes = tuple[str | None, str | None, str | None]
 
-def _triple(
-    values: NDArray[np.float64], notes: tuple[str | None, ...]
-) -> tuple[float | None, float | None, float | None]:
+
+@dataclass(frozen=True)
+class Options:
+    """How to run a method (see ``analyze`` for each field)."""
+
+    samples: int = 1_000_000
+    seed: int | None = None
+    adaptive: bool = False
+    ndig: int = 2
+    lotus_points: int | None = None
+    cloud_points: int = 2000
+    pdf_bins: int = 101
+    progress: Callable[[int], None] | None = None
+
+
+@dataclass
+class Context:
+    """What every method shares: computed once per ``analyze`` call.
+
+    Attributes:
+        robot: The augmented robot.
+        inputs: The input model.
+        chain: Its pinocchio chain; ``data`` the matching workspace.
+        rot0: Shape (3, 3), the end-point orientation at the nominal inputs.
+        p0: Shape (3,), the nominal end point (m).
+        floor: The numerical floor of a spread at this reach (m).
+        first: The first-order propagation.
+        options: How to run the method.
+        warnings: Collected while the method runs.
+    """
+
+    robot: AugmentedRobot
+    inputs: InputModel
+    chain: Chain
+    data: object
+    rot0: NDArray[np.float64]
+    p0: NDArray[np.float64]
+    floor: float
+    first: FirstOrder
+    options: Options
+    warnings: list[str] = field(default_factory=list)
+    _draws: montecarlo.Draws | None = None
+
+    def draws(self) -> montecarlo.Draws:
+        """Return the Monte Carlo draws of this call, drawing them on first use."""
+        if self._draws is None:
+            self._draws = _run_monte_carlo(self)
+        return self._draws
+
+    @property
+    def seed(self) -> int | None:
+        """Return the seed of the draws made, None when nothing was drawn."""
+        return None if self._draws is None else self._draws.seed
+
+
+@dataclass(frozen=True)
+class Spread:
+    """What one method finds about the position distribution."""
+
+    mean: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    std: NDArray[np.float64]
+    notes: Notes
+    skewness: Triple
+    excess_kurtosis: Triple
+    intervals: NDArray[np.float64]
+    ellipsoid: Ellipsoid
+    pdfs: tuple[AxisPdf, AxisPdf, AxisPdf]
+    shortest: NDArray[np.float64] | None = None
+    orientation_std_deg: NDArray[np.float64] | None = None
+    cloud: NDArray[np.float64] | None = None
+    samples: int | None = None
+
+
+def _triple(values: NDArray[np.float64], notes: Notes) -> Triple:
     out = [
         None if notes[a] is not None or not np.isfinite(values[a]) else float(values[a])
         for a in range(3)
@@ -32,19 +122,19 @@ def _triple(
     return out[0], out[1], out[2]
 
 
-def _notes(std: NDArray[np.float64], floor: float) -> tuple[str | None, str | None, str | None]:
+def _notes(std: NDArray[np.float64], floor: float) -> Notes:
     n = [statistics.undefined_reason(float(s), floor) for s in std]
     return n[0], n[1], n[2]
 
 
 def _analytic_ellipsoid(
-    center: NDArray[np.float64], cov: NDArray[np.float64], floor: float, warnings: list[str]
+    ctx: Context, center: NDArray[np.float64], cov: NDArray[np.float64]
 ) -> Ellipsoid:
-    ell, rank = statistics.chi2_ellipsoid(center, cov, floor)
+    ell, rank = statistics.chi2_ellipsoid(center, cov, ctx.floor)
     if rank < 3:
-        warnings.append(
-            f"the position covariance has rank {rank}: the 95 % region is "
-            f"{'a segment' if rank == 1 else 'an ellipse' if rank == 2 else 'a point'}, "
+        region = "a segment" if rank == 1 else "an ellipse" if rank == 2 else "a point"
+        ctx.warnings.append(
+            f"the position covariance has rank {rank}: the 95 % region is {region}, "
             f"k from chi-square with {max(rank, 1)} degree(s) of freedom"
         )
     return ell
@@ -60,6 +150,204 @@ def _sample_ellipsoid(
     d2 = statistics.mahalanobis_squared(positions, mean, cov, floor)
     k = statistics.sample_k(d2) if weights is None else statistics.weighted_k(d2, weights)
     return statistics.ellipsoid(mean, cov, k)
+
+
+def _run_monte_carlo(ctx: Context) -> montecarlo.Draws:
+    opts = ctx.options
+    if opts.adaptive:
+        outcome = montecarlo.adaptive(
+            ctx.robot, ctx.inputs, opts.ndig, opts.seed, ctx.rot0, ctx.floor, progress=opts.progress
+        )
+        if not outcome.converged:
+            ctx.warnings.append(
+                f"adaptive Monte Carlo stopped at {outcome.draws.positions_m.shape[0]} "
+                f"trials without meeting its tolerance ({opts.ndig} significant digit(s))"
+            )
+        return outcome.draws
+    if opts.samples < montecarlo.MIN_TRIALS:
+        ctx.warnings.append(
+            f"{opts.samples} trials is below JCGM 101's minimum of {montecarlo.MIN_TRIALS} "
+            "for a 95 % coverage interval"
+        )
+    return montecarlo.draw(ctx.robot, ctx.inputs, opts.samples, opts.seed, ctx.rot0)
+
+
+def linear_spread(ctx: Context) -> Spread:
+    """First order, JCGM 100 5.1-5.2: a Gaussian with ``J cov_x J^T``."""
+    ctx.warnings.extend(
+        first_order_warnings(
+            ctx.chain, ctx.data, ctx.inputs.nominal, ctx.inputs, ctx.first.jacobian, ctx.floor
+        )
+    )
+    mean, cov = ctx.p0, ctx.first.covariance_m2
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    notes = _notes(std, ctx.floor)
+    rot_var = np.diag(ctx.first.orientation_covariance_rad2)
+    return Spread(
+        mean=mean,
+        cov=cov,
+        std=std,
+        notes=notes,
+        skewness=_triple(np.zeros(3), notes),
+        excess_kurtosis=_triple(np.zeros(3), notes),
+        intervals=statistics.gaussian_intervals(mean, std),
+        ellipsoid=_analytic_ellipsoid(ctx, mean, cov),
+        pdfs=statistics.gaussian_pdfs(mean, std),
+        orientation_std_deg=np.degrees(np.sqrt(np.clip(rot_var, 0.0, None))),
+    )
+
+
+def second_order_spread(ctx: Context) -> Spread:
+    """Second order, JCGM 100 5.1.2 note, with Cornish-Fisher intervals."""
+    inputs = ctx.inputs
+    if any(inputs.kinds[i] != "normal" for i in inputs.uncertain):
+        ctx.warnings.append(
+            "the JCGM 100 5.1.2 second-order terms assume Gaussian inputs; "
+            "some inputs are not normal: prefer mc"
+        )
+    so = second_order(ctx.chain, ctx.data, inputs, ctx.first.jacobian[:3])
+    mean, cov = ctx.p0 + so.mean_shift_m, so.covariance_m2
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    notes = _notes(std, ctx.floor)
+    return Spread(
+        mean=mean,
+        cov=cov,
+        std=std,
+        notes=notes,
+        skewness=_triple(so.skewness, notes),
+        excess_kurtosis=_triple(so.excess_kurtosis, notes),
+        intervals=statistics.cornish_fisher_intervals(mean, std, so.skewness, so.excess_kurtosis),
+        ellipsoid=_analytic_ellipsoid(ctx, mean, cov),
+        pdfs=statistics.gaussian_pdfs(mean, std),
+    )
+
+
+def mc_spread(ctx: Context) -> Spread:
+    """Monte Carlo, JCGM 101: moments, order-statistic intervals, sample ellipsoid."""
+    draws = ctx.draws()
+    pos = draws.positions_m
+    mom = statistics.moments(pos, ctx.floor)
+    mean, cov = mom.mean, mom.covariance
+    intervals, shortest = statistics.sample_intervals(pos)
+    assert draws.rotvec_rad is not None
+    _, rot_co, _, _ = sample_kernels.mean_and_central_moments(draws.rotvec_rad)
+    return Spread(
+        mean=mean,
+        cov=cov,
+        std=np.sqrt(np.diag(cov)),
+        notes=mom.notes,
+        skewness=mom.skewness,
+        excess_kurtosis=mom.excess_kurtosis,
+        intervals=intervals,
+        shortest=shortest,
+        ellipsoid=_sample_ellipsoid(pos, mean, cov, ctx.floor),
+        pdfs=statistics.histogram_pdfs(pos, ctx.floor, bins=ctx.options.pdf_bins),
+        orientation_std_deg=np.degrees(np.sqrt(np.diag(rot_co) / (pos.shape[0] - 1))),
+        cloud=pos[: ctx.options.cloud_points].copy(),
+        samples=int(pos.shape[0]),
+    )
+
+
+def lotus_spread(ctx: Context) -> Spread:
+    """The paper's eq. 7-9: the input PDF discretised and pushed through the model."""
+    from kinematics import lotus  # scipy.stats and the grid code only where lotus runs
+
+    disc = lotus.push_forward(ctx.robot, ctx.inputs, ctx.rot0, ctx.options.lotus_points)
+    pos, w = disc.positions_m, disc.weights
+    mom = statistics.moments(pos, ctx.floor, weights=w)
+    mean, cov = mom.mean, mom.covariance
+    rot_mean = w @ disc.rotvec_rad
+    pdfs = statistics.histogram_pdfs(
+        pos, ctx.floor, weights=w, bins=ctx.options.pdf_bins, kind="discrete"
+    )
+    return Spread(
+        mean=mean,
+        cov=cov,
+        std=np.sqrt(np.clip(np.diag(cov), 0.0, None)),
+        notes=mom.notes,
+        skewness=mom.skewness,
+        excess_kurtosis=mom.excess_kurtosis,
+        intervals=statistics.weighted_intervals(pos, w),
+        ellipsoid=_sample_ellipsoid(pos, mean, cov, ctx.floor, weights=w),
+        pdfs=pdfs,
+        orientation_std_deg=np.degrees(np.sqrt(w @ (disc.rotvec_rad - rot_mean) ** 2)),
+        samples=int(w.size),
+    )
+
+
+SPREADS: dict[str, Callable[[Context], Spread]] = {
+    "linear": linear_spread,
+    "second-order": second_order_spread,
+    "mc": mc_spread,
+    "lotus": lotus_spread,
+}
+"""Method name -> the function that runs it; the keys are ``results.METHODS``."""
+
+
+def validation_of(ctx: Context) -> Validation:
+    """Check first order against Monte Carlo (JCGM 101 section 8), reusing ``mc``'s draws."""
+    mc_pos = ctx.draws().positions_m
+    _, mc_co, _, _ = sample_kernels.mean_and_central_moments(mc_pos)
+    mc_std = np.sqrt(np.diag(mc_co) / (mc_pos.shape[0] - 1))
+    mc_sym, _ = statistics.sample_intervals(mc_pos)
+    cov_lin = ctx.first.covariance_m2
+    k_first = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov_lin, ctx.floor))
+    validation = validate_first_order(
+        ctx.p0, cov_lin, mc_pos, mc_sym, mc_std, k_first, ctx.floor, ndig=ctx.options.ndig
+    )
+    if not validation.passed:
+        failed = [a for a, ok in zip("xyz", validation.axis_passed, strict=True) if not ok]
+        ctx.warnings.append(
+            "first order is not validated by Monte Carlo (JCGM 101 section 8) along "
+            f"{', '.join(failed)}"
+        )
+    return validation
+
+
+def _check_arguments(method: str, options: Options, validate: bool) -> None:
+    if method not in SPREADS:
+        raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+    draws = method == "mc" or validate
+    if draws and not options.adaptive and options.samples < MIN_SAMPLES:
+        raise ValueError(
+            f"samples is {options.samples}; Monte Carlo needs at least {MIN_SAMPLES} trials"
+        )
+    if options.ndig not in (1, 2):
+        raise ValueError(f"ndig is {options.ndig}; the tolerance takes 1 or 2 significant digits")
+
+
+def prepare(
+    robot: AugmentedRobot, inputs: InputModel, options: Options, chain: Chain | None = None
+) -> Context:
+    """Return what every method shares: nominal pose, floor and first order, computed once."""
+    check_inputs(robot, inputs.nominal)
+    if chain is None or chain.robot is not robot:
+        chain = build_chain(robot)
+    data = chain.data()
+    rot0, p0 = end_pose(chain, data, inputs.nominal)
+    ctx = Context(
+        robot=robot,
+        inputs=inputs,
+        chain=chain,
+        data=data,
+        rot0=rot0,
+        p0=p0,
+        floor=statistics.numerical_floor_m(p0),
+        first=first_order(chain, data, inputs),
+        options=options,
+    )
+    if inputs.uncertain.size == 0:
+        ctx.warnings.append("every standard uncertainty is zero: the position is exact")
+    return ctx
+
+
+def _budget(ctx: Context) -> Budget:
+    if ctx.inputs.covariance is not None:
+        ctx.warnings.append(
+            "the budget lists uncorrelated contributions only; "
+            "correlation terms are in the covariance"
+        )
+    return budget(ctx.first.jacobian[:3], ctx.inputs)
 
 
 def analyze(
@@ -98,156 +386,44 @@ def analyze(
         chain: A pinocchio chain of ``robot`` built beforehand (``build_chain``), so that
             repeated analyses (the dashboard, benchmarks) do not rebuild it.
 
+    Returns:
+        The result of ``method``, carrying the first-order propagation (``first_order``)
+        whatever the method, and its budget for ``linear`` and ``second-order``.
+
     Raises:
         ValueError: for an unknown method, inputs outside their limits, too few samples,
             or lotus with more than two uncertain inputs.
     """
     start = time.perf_counter()
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
-    if (method == "mc" or validate) and not adaptive and samples < MIN_SAMPLES:
-        raise ValueError(f"samples is {samples}; Monte Carlo needs at least {MIN_SAMPLES} trials")
-    if ndig not in (1, 2):
-        raise ValueError(f"ndig is {ndig}; the tolerance takes 1 or 2 significant digits")
-    check_inputs(robot, inputs.nominal)
-    if chain is None or chain.robot is not robot:
-        chain = build_chain(robot)
-    data = chain.data()
-    rot0, p0 = end_pose(chain, data, inputs.nominal)
-    floor = statistics.numerical_floor_m(p0)
-    jac, cov_lin, cov_rot = first_order(chain, data, inputs)
-    warnings: list[str] = []
-    if inputs.uncertain.size == 0:
-        warnings.append("every standard uncertainty is zero: the position is exact")
-    mc_draws: montecarlo.Draws | None = None
-    used_seed: int | None = None
-
-    def run_mc() -> montecarlo.Draws:
-        if adaptive:
-            outcome = montecarlo.adaptive(robot, inputs, ndig, seed, rot0, floor, progress=progress)
-            if not outcome.converged:
-                warnings.append(
-                    f"adaptive Monte Carlo stopped at {outcome.draws.positions_m.shape[0]} "
-                    f"trials without meeting its tolerance ({ndig} significant digit(s))"
-                )
-            return outcome.draws
-        if samples < montecarlo.MIN_TRIALS:
-            warnings.append(
-                f"{samples} trials is below JCGM 101's minimum of {montecarlo.MIN_TRIALS} "
-                "for a 95 % coverage interval"
-            )
-        return montecarlo.draw(robot, inputs, samples, seed, rot0)
-
-    shortest = None
-    orientation = None
-    result_budget = None
-    cloud = None
-    n_samples = None
-    if method in ("linear", "second-order"):
-        result_budget = budget(jac[:3], inputs)
-        if inputs.covariance is not None:
-            warnings.append(
-                "the budget lists uncorrelated contributions only; "
-                "correlation terms are in the covariance"
-            )
-    if method == "linear":
-        warnings.extend(first_order_warnings(chain, data, inputs.nominal, inputs, jac, floor))
-        mean, cov = p0, cov_lin
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        notes = _notes(std, floor)
-        skew = _triple(np.zeros(3), notes)
-        kurt = _triple(np.zeros(3), notes)
-        intervals = statistics.gaussian_intervals(mean, std)
-        ell = _analytic_ellipsoid(mean, cov, floor, warnings)
-        pdfs = statistics.gaussian_pdfs(mean, std)
-        orientation = np.degrees(np.sqrt(np.clip(np.diag(cov_rot), 0.0, None)))
-    elif method == "second-order":
-        if any(inputs.kinds[i] != "normal" for i in inputs.uncertain):
-            warnings.append(
-                "the JCGM 100 5.1.2 second-order terms assume Gaussian inputs; "
-                "some inputs are not normal: prefer mc"
-            )
-        so = second_order(chain, data, inputs, jac[:3])
-        mean, cov = p0 + so.mean_shift_m, so.covariance_m2
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        notes = _notes(std, floor)
-        skew = _triple(so.skewness, notes)
-        kurt = _triple(so.excess_kurtosis, notes)
-        intervals = statistics.cornish_fisher_intervals(mean, std, so.skewness, so.excess_kurtosis)
-        ell = _analytic_ellipsoid(mean, cov, floor, warnings)
-        pdfs = statistics.gaussian_pdfs(mean, std)
-    elif method == "mc":
-        mc_draws = run_mc()
-        used_seed = mc_draws.seed
-        pos = mc_draws.positions_m
-        n_draws = pos.shape[0]
-        mom = statistics.moments(pos, floor)
-        mean, cov = mom.mean, mom.covariance
-        std = np.sqrt(np.diag(cov))
-        notes, skew, kurt = mom.notes, mom.skewness, mom.excess_kurtosis
-        intervals, shortest = statistics.sample_intervals(pos)
-        ell = _sample_ellipsoid(pos, mean, cov, floor)
-        pdfs = statistics.histogram_pdfs(pos, floor, bins=pdf_bins)
-        assert mc_draws.rotvec_rad is not None
-        _, rot_co, _, _ = sample_kernels.mean_and_central_moments(mc_draws.rotvec_rad)
-        orientation = np.degrees(np.sqrt(np.diag(rot_co) / (n_draws - 1)))
-        cloud = pos[:cloud_points].copy()
-        n_samples = int(pos.shape[0])
-    else:
-        disc = lotus.push_forward(robot, inputs, rot0, lotus_points)
-        pos, w = disc.positions_m, disc.weights
-        mom = statistics.moments(pos, floor, weights=w)
-        mean, cov = mom.mean, mom.covariance
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        notes, skew, kurt = mom.notes, mom.skewness, mom.excess_kurtosis
-        intervals = statistics.weighted_intervals(pos, w)
-        ell = _sample_ellipsoid(pos, mean, cov, floor, weights=w)
-        pdfs = statistics.histogram_pdfs(pos, floor, weights=w, bins=pdf_bins, kind="discrete")
-        rot_mean = w @ disc.rotvec_rad
-        orientation = np.degrees(np.sqrt(w @ (disc.rotvec_rad - rot_mean) ** 2))
-        n_samples = int(w.size)
-
-    validation: Validation | None = None
-    if validate:
-        if mc_draws is None:
-            mc_draws = run_mc()
-            used_seed = mc_draws.seed
-        mc_pos = mc_draws.positions_m
-        _, mc_co, _, _ = sample_kernels.mean_and_central_moments(mc_pos)
-        mc_std = np.sqrt(np.diag(mc_co) / (mc_pos.shape[0] - 1))
-        mc_sym, _ = statistics.sample_intervals(mc_pos)
-        k_first = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov_lin, floor))
-        validation = validate_first_order(
-            p0, cov_lin, mc_pos, mc_sym, mc_std, k_first, floor, ndig=ndig
-        )
-        if not validation.passed:
-            failed = [a for a, ok in zip("xyz", validation.axis_passed, strict=True) if not ok]
-            warnings.append(
-                f"first order is not validated by Monte Carlo (JCGM 101 section 8) along "
-                f"{', '.join(failed)}"
-            )
-    pdf_tuple: tuple[AxisPdf, AxisPdf, AxisPdf] = pdfs
+    options = Options(samples, seed, adaptive, ndig, lotus_points, cloud_points, pdf_bins, progress)
+    _check_arguments(method, options, validate)
+    ctx = prepare(robot, inputs, options, chain)
+    # The budget is a first-order statement: reported where first order is the method.
+    result_budget = _budget(ctx) if method in ("linear", "second-order") else None
+    spread = SPREADS[method](ctx)
+    validation = validation_of(ctx) if validate else None
     return UncertaintyResult(
         method=method,
         robot=robot.name,
         inputs=inputs,
-        nominal_position_m=p0,
-        mean_m=mean,
-        std_m=std,
-        covariance_m2=cov,
-        skewness=skew,
-        excess_kurtosis=kurt,
-        moment_notes=notes,
-        coverage_interval_95_m=intervals,
-        shortest_interval_95_m=shortest,
-        ellipsoid_95=ell,
-        pdfs=pdf_tuple,
-        orientation_std_deg=orientation,
+        nominal_position_m=ctx.p0,
+        mean_m=spread.mean,
+        std_m=spread.std,
+        covariance_m2=spread.cov,
+        skewness=spread.skewness,
+        excess_kurtosis=spread.excess_kurtosis,
+        moment_notes=spread.notes,
+        coverage_interval_95_m=spread.intervals,
+        shortest_interval_95_m=spread.shortest,
+        ellipsoid_95=spread.ellipsoid,
+        pdfs=spread.pdfs,
+        orientation_std_deg=spread.orientation_std_deg,
         budget=result_budget,
-        samples=n_samples,
-        cloud_m=cloud,
+        samples=spread.samples,
+        cloud_m=spread.cloud,
         validation=validation,
-        warnings=tuple(warnings),
+        warnings=tuple(ctx.warnings),
         elapsed_s=time.perf_counter() - start,
-        seed=used_seed,
+        seed=ctx.seed,
+        first_order=ctx.first,
     )

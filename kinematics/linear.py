@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from kinematics.chain import Chain, end_jacobian, position_hessian
 from kinematics.inputs import InputModel
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, N_JOINTS
-from kinematics.results import Budget
+from kinematics.results import Budget, FirstOrder
 
 # A first-order term smaller than this many times the second-order one for the same
 # input is not a safe linearisation (the 10 % level at which JCGM 101 section 8 would
@@ -83,10 +83,16 @@ def first_order_warnings(
     return warnings
 
 
-def first_order(
-    chain: Chain, data: object, inputs: InputModel
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Return the Jacobian (6, 9) and the position (m^2) and orientation (rad^2) covariances."""
+def first_order(chain: Chain, data: object, inputs: InputModel) -> FirstOrder:
+    """Return the first-order propagation of ``inputs`` through ``chain`` (JCGM 100 5.1.2).
+
+    The Jacobian (6, 9) at the nominal inputs maps the input covariance to the position
+    (m^2) and orientation (rad^2) covariances, ``J cov_x J^T``.
+    """
     jac = end_jacobian(chain, data, inputs.nominal)  # type: ignore[arg-type]
     cov_x = inputs.cov()
-    return jac, jac[:3] @ cov_x @ jac[:3].T, jac[3:] @ cov_x @ jac[3:].T
+    return FirstOrder(
+        jacobian=jac,
+        covariance_m2=jac[:3] @ cov_x @ jac[:3].T,
+        orientation_covariance_rad2=jac[3:] @ cov_x @ jac[3:].T,
+    )

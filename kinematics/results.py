@@ -91,6 +91,25 @@ class Validation:
 
 
 @dataclass(frozen=True)
+class FirstOrder:
+    """First-order propagation at the nominal inputs (JCGM 100 5.1-5.2).
+
+    Every method computes it (for the budget, the warnings, validation and the first-order
+    overlay of the figures), so it is part of every result and never computed twice.
+
+    Attributes:
+        jacobian: Shape (6, n): d(position, m) and d(orientation rotation vector, rad)
+            with respect to the n inputs, in the inputs' SI units.
+        covariance_m2: Shape (3, 3), ``J_p cov_x J_p^T`` (m^2).
+        orientation_covariance_rad2: Shape (3, 3), ``J_r cov_x J_r^T`` (rad^2).
+    """
+
+    jacobian: NDArray[np.float64]
+    covariance_m2: NDArray[np.float64]
+    orientation_covariance_rad2: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class UncertaintyResult:
     """What every method returns.
 
@@ -118,6 +137,7 @@ class UncertaintyResult:
         warnings: Human-readable warnings.
         elapsed_s: Compute time in s.
         seed: The seed that reproduces Monte Carlo draws (mc, and validation), else None.
+        first_order: The first-order propagation at the nominal inputs (every method).
     """
 
     method: str
@@ -142,3 +162,4 @@ class UncertaintyResult:
     warnings: tuple[str, ...]
     elapsed_s: float
     seed: int | None = None
+    first_order: FirstOrder | None = None

@@ -212,13 +212,34 @@ def chi2_k(p: float, dof: int) -> float:
     return math.sqrt(float(stats.chi2.ppf(p, dof)))
 
 
+def proper_rotation(axes: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return ``axes`` (3, 3, orthonormal columns) as a proper rotation (det +1).
+
+    An eigenvector basis may come out as a reflection; flipping the sign of the last
+    column makes it a rotation and leaves the ellipsoid it spans unchanged (symmetric).
+    """
+    out = np.array(axes, dtype=np.float64)
+    if np.linalg.det(out) < 0.0:
+        out[:, -1] = -out[:, -1]
+    return out
+
+
 def ellipsoid(
     center: NDArray[np.float64], cov: NDArray[np.float64], k: float, p: float = COVERAGE
 ) -> Ellipsoid:
-    """Return the coverage ellipsoid ``(y - center)^T cov^-1 (y - center) <= k^2``."""
+    """Return the coverage ellipsoid ``(y - center)^T cov^-1 (y - center) <= k^2`` (JCGM 102).
+
+    Semi-axes are ``k sqrt(lambda_i)`` along the eigenvectors of ``cov``, largest first;
+    the axes form a proper rotation. This is the one ellipsoid builder: analysis,
+    tracker comparison and the dashboard all use it.
+    """
     vals, vecs = _eig_desc(cov)
     return Ellipsoid(
-        center_m=center.copy(), semi_axes_m=k * np.sqrt(vals), axes=vecs, k=k, coverage=p
+        center_m=np.array(center, dtype=np.float64),
+        semi_axes_m=k * np.sqrt(vals),
+        axes=proper_rotation(vecs),
+        k=k,
+        coverage=p,
     )
 
 
@@ -231,13 +252,8 @@ def chi2_ellipsoid(
     real directions (JCGM 102 7.7 for a Gaussian output; a rank-deficient covariance
     spans an ellipse or a segment).
     """
-    vals, vecs = _eig_desc(cov)
-    rank = int(np.sum(_supported(vals, floor_m)))
-    k = chi2_k(p, rank)
-    ell = Ellipsoid(
-        center_m=center.copy(), semi_axes_m=k * np.sqrt(vals), axes=vecs, k=k, coverage=p
-    )
-    return ell, rank
+    rank = covariance_rank(cov, floor_m)
+    return ellipsoid(center, cov, chi2_k(p, rank), p), rank
 
 
 def mahalanobis_squared(

@@ -26,13 +26,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats as sps
 
+from kinematics import statistics
 from kinematics.results import Ellipsoid
 
 # Leica AT960 3-D point MPE (vendor data sheet, ISO 10360-10): 15 um + 6 um/m.
 AT960_MPE_CONSTANT_M = 15e-6
 AT960_MPE_PER_M = 6e-6
-# chi2_3(0.95) = 7.8147, k = 2.7955 (JCGM 102 7.7; metrology.md section 2).
-K2_95_3D = float(sps.chi2.ppf(0.95, 3))
+# chi2_3(0.95) = 7.8147, k = 2.7955 (JCGM 102 7.7).
+K2_95_3D = statistics.chi2_k(0.95, 3) ** 2
 MPE_READINGS: tuple[str, ...] = ("rectangular", "k2")
 MIN_MEASUREMENTS = 2
 
@@ -261,12 +262,4 @@ def ellipsoid_from_covariance(
     if center.shape != (3,) or not np.all(np.isfinite(center)):
         raise ValueError(f"center_m must be a finite (3,) vector, got shape {center.shape}")
     cov = _check_cov("covariance_m2", covariance_m2)
-    vals, vecs = np.linalg.eigh(cov)
-    order = np.argsort(vals)[::-1]
-    vals, vecs = np.clip(vals[order], 0.0, None), vecs[:, order]
-    if np.linalg.det(vecs) < 0.0:
-        vecs[:, 2] = -vecs[:, 2]
-    k = math.sqrt(float(sps.chi2.ppf(coverage, 3)))
-    return Ellipsoid(
-        center_m=center, semi_axes_m=k * np.sqrt(vals), axes=vecs, k=k, coverage=coverage
-    )
+    return statistics.ellipsoid(center, cov, statistics.chi2_k(coverage, 3), coverage)

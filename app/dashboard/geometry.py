@@ -32,6 +32,7 @@ from kinematics.chain import Chain, build_chain, end_pose
 from kinematics.frames import dh_base_to_urdf_base, matrix_to_wxyz, rotation_dh_to_urdf
 from kinematics.model import AugmentedRobot
 from kinematics.results import UncertaintyResult
+from kinematics.statistics import proper_rotation
 
 URDF_RELATIVE = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
 ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
@@ -233,14 +234,12 @@ def ellipsoid_pose(result: UncertaintyResult, factor: float) -> EllipsoidPose:
 
     The centre's offset from the nominal end point is magnified like the semi-axes, so
     the drawing is the true picture scaled about the nominal point. The axes matrix is
-    made a proper rotation (a reflection flips the sign of one column, the ellipsoid is
-    symmetric). A semi-axis below 2 % of the largest is drawn at 2 % (the Table 2 case
+    made a proper rotation (``kinematics.statistics.proper_rotation``). A semi-axis below
+    2 % of the largest is drawn at 2 % (the Table 2 case
     is flat in z): a flat disc seen edge-on would vanish; the numbers keep the true value.
     """
     ell = result.ellipsoid_95
-    axes_dh = np.array(ell.axes, dtype=np.float64)
-    if np.linalg.det(axes_dh) < 0.0:
-        axes_dh[:, 2] = -axes_dh[:, 2]
+    axes_dh = proper_rotation(np.asarray(ell.axes, dtype=np.float64))
     nominal = np.asarray(result.nominal_position_m)
     center_dh = nominal + factor * (np.asarray(ell.center_m) - nominal)
     semi = np.asarray(ell.semi_axes_m, dtype=np.float64)

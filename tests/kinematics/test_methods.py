@@ -316,3 +316,37 @@ def test_bad_input_is_refused_with_a_clear_message(call, match) -> None:
     inputs = NEAR_LINEAR.to_inputs(robot)
     with pytest.raises(ValueError, match=match):
         call(robot, inputs)
+
+
+@pytest.mark.parametrize("method", ["linear", "second-order", "mc", "lotus"])
+def test_every_method_carries_one_first_order_and_proper_ellipsoid_axes(method: str) -> None:
+    # The first order inside any result is the linear method's covariance (the same
+    # J cov_x J^T, computed once), and every ellipsoid's axes form a rotation (det +1).
+    settings = only_q1(joints_deg=(10, -80, 60, -30, 70, 20)) if method == "lotus" else NEAR_LINEAR
+    robot = settings.to_robot()
+    inputs = settings.to_inputs(robot)
+    result = analyze(robot, inputs, method, samples=20_000, seed=3)
+    linear = analyze(robot, inputs, "linear")
+    assert result.first_order is not None and linear.first_order is not None
+    np.testing.assert_allclose(
+        result.first_order.covariance_m2, linear.covariance_m2, rtol=1e-12, atol=1e-30
+    )
+    assert np.linalg.det(result.ellipsoid_95.axes) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_tracker_ellipsoid_is_the_statistics_ellipsoid() -> None:
+    # One builder: the tracker comparison's Gaussian ellipsoid is statistics.ellipsoid
+    # with k = sqrt(chi2_3(0.95)) = 2.7955 (JCGM 102 7.7).
+    from kinematics.statistics import ellipsoid, proper_rotation
+    from kinematics.tracker_compare import ellipsoid_from_covariance
+
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(3, 3))
+    cov = a @ a.T * 1e-8
+    center = np.array([0.1, -0.2, 0.3])
+    got = ellipsoid_from_covariance(center, cov)
+    ref = ellipsoid(center, cov, 2.7955, 0.95)
+    np.testing.assert_allclose(got.semi_axes_m, ref.semi_axes_m, rtol=2e-5)
+    np.testing.assert_allclose(np.abs(got.axes), np.abs(ref.axes), atol=1e-12)
+    reflection = np.diag([1.0, 1.0, -1.0])
+    assert np.linalg.det(proper_rotation(reflection)) == pytest.approx(1.0)
