@@ -5,6 +5,10 @@ the numerical floor, the first-order propagation and its budget) once, hands it 
 function per method, and validates first order against Monte Carlo where asked. The
 Monte Carlo draws are made at most once per call, whether for ``mc``, for validation or
 for both.
+
+Imports are kept to what a method runs: first order needs numpy and pinocchio only; the
+compiled Monte Carlo kernels (numba) and lotus' scipy.stats load with the first method
+that uses them.
 """
 
 from __future__ import annotations
@@ -12,11 +16,12 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics import montecarlo, sample_kernels, statistics
+from kinematics import statistics
 from kinematics.chain import Chain, build_chain, end_pose
 from kinematics.inputs import InputModel
 from kinematics.linear import budget, first_order, first_order_warnings
@@ -32,7 +37,9 @@ from kinematics.results import (
 )
 from kinematics.second_order import second_order
 from kinematics.statistics import COVERAGE
-from kinematics.validation import validate_first_order
+
+if TYPE_CHECKING:
+    from kinematics import montecarlo
 
 # Below this many trials the coverage intervals rest on a handful of order statistics.
 MIN_SAMPLES = 100
@@ -153,6 +160,8 @@ def _sample_ellipsoid(
 
 
 def _run_monte_carlo(ctx: Context) -> montecarlo.Draws:
+    from kinematics import montecarlo  # numba and the compiled kernels: only when drawing
+
     opts = ctx.options
     if opts.adaptive:
         outcome = montecarlo.adaptive(
@@ -224,6 +233,8 @@ def second_order_spread(ctx: Context) -> Spread:
 
 def mc_spread(ctx: Context) -> Spread:
     """Monte Carlo, JCGM 101: moments, order-statistic intervals, sample ellipsoid."""
+    from kinematics import sample_kernels
+
     draws = ctx.draws()
     pos = draws.positions_m
     mom = statistics.moments(pos, ctx.floor)
@@ -286,6 +297,9 @@ SPREADS: dict[str, Callable[[Context], Spread]] = {
 
 def validation_of(ctx: Context) -> Validation:
     """Check first order against Monte Carlo (JCGM 101 section 8), reusing ``mc``'s draws."""
+    from kinematics import sample_kernels
+    from kinematics.validation import validate_first_order
+
     mc_pos = ctx.draws().positions_m
     _, mc_co, _, _ = sample_kernels.mean_and_central_moments(mc_pos)
     mc_std = np.sqrt(np.diag(mc_co) / (mc_pos.shape[0] - 1))

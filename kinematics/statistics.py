@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from statistics import NormalDist  # the standard library's, not this module
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
-from kinematics import sample_kernels
 from kinematics.results import AxisPdf, Ellipsoid
 
 COVERAGE = 0.95
@@ -71,6 +70,8 @@ def moments(
     """
     if weights is None:
         n = values.shape[0]
+        from kinematics import sample_kernels  # numba: only where samples are reduced
+
         mean, co, s3, s4 = sample_kernels.mean_and_central_moments(values)
         cov = co / (n - 1)
         m2 = np.diag(co) / n
@@ -171,7 +172,7 @@ def gaussian_intervals(
     mean: NDArray[np.float64], std: NDArray[np.float64], p: float = COVERAGE
 ) -> NDArray[np.float64]:
     """Return shape (3, 2): ``mean -/+ z std`` with z the normal (1 + p)/2 quantile."""
-    z = Z95 if p == COVERAGE else float(stats.norm.ppf(0.5 + p / 2))
+    z = Z95 if p == COVERAGE else normal_quantile(0.5 + p / 2)
     return np.column_stack([mean - z * std, mean + z * std])
 
 
@@ -198,10 +199,49 @@ def covariance_rank(cov: NDArray[np.float64], floor_m: float) -> int:
     return int(np.sum(_supported(vals, floor_m)))
 
 
-# k for the default coverage, by degrees of freedom, computed once (scipy's ppf costs
-# about 0.1 ms a call, the whole budget of a linear analysis).
-_K95 = {dof: math.sqrt(float(stats.chi2.ppf(COVERAGE, dof))) for dof in (1, 2, 3)}
-Z95 = float(stats.norm.ppf(0.5 + COVERAGE / 2))
+def normal_quantile(p: float) -> float:
+    """Return the standard normal quantile of probability ``p`` in (0, 1).
+
+    The standard library's (Wichura's algorithm AS 241, accurate to about 1e-16), so a
+    first-order analysis needs no scipy.stats import (about 0.5 s of start-up).
+    """
+    return NormalDist().inv_cdf(p)
+
+
+def _chi3_quantile(p: float) -> float:
+    """Return k with P(chi_3 <= k) = p: Newton on the closed-form chi CDF for 3 dof.
+
+    ``F(k) = erf(k / sqrt 2) - sqrt(2 / pi) k exp(-k^2 / 2)``, density
+    ``sqrt(2 / pi) k^2 exp(-k^2 / 2)``; from the normal quantile's start it converges to
+    rounding in a few steps.
+    """
+    c = math.sqrt(2.0 / math.pi)
+    k = max(normal_quantile(0.5 + p / 2), 1e-3) + 1.0
+    for _ in range(50):
+        gauss = math.exp(-0.5 * k * k)
+        step = (math.erf(k / math.sqrt(2.0)) - c * k * gauss - p) / (c * k * k * gauss)
+        k -= step
+        if abs(step) <= 4.0 * math.ulp(k):
+            break
+    return k
+
+
+def _chi_quantile(p: float, dof: int) -> float:
+    """Return k with k^2 the chi-square quantile p; closed forms for 1 to 3 dof, else scipy."""
+    if dof == 1:
+        return normal_quantile(0.5 + p / 2)
+    if dof == 2:
+        return math.sqrt(-2.0 * math.log1p(-p))
+    if dof == 3:
+        return _chi3_quantile(p)
+    from scipy import stats  # only for more than three degrees of freedom
+
+    return math.sqrt(float(stats.chi2.ppf(p, dof)))
+
+
+# k for the default coverage, by degrees of freedom, computed once.
+_K95 = {dof: _chi_quantile(COVERAGE, dof) for dof in (1, 2, 3)}
+Z95 = normal_quantile(0.5 + COVERAGE / 2)
 
 
 def chi2_k(p: float, dof: int) -> float:
@@ -209,7 +249,7 @@ def chi2_k(p: float, dof: int) -> float:
     dof = max(dof, 1)
     if p == COVERAGE and dof in _K95:
         return _K95[dof]
-    return math.sqrt(float(stats.chi2.ppf(p, dof)))
+    return _chi_quantile(p, dof)
 
 
 def proper_rotation(axes: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -270,6 +310,8 @@ def mahalanobis_squared(
     vals, vecs = _eig_desc(cov)
     keep = _supported(vals, floor_m)
     whiten = vecs[:, keep].T / np.sqrt(vals[keep])[:, None]
+    from kinematics import sample_kernels
+
     return sample_kernels.squared_norms(values, center, whiten)
 
 
@@ -316,6 +358,8 @@ def histogram_pdfs(
     divided by the bin width. An axis whose spread is below the numerical floor is a
     point mass, returned as a single grid point with infinite density.
     """
+    from kinematics import sample_kernels
+
     lows, highs = sample_kernels.column_ranges(values)
     counts = None
     if weights is None:
@@ -353,9 +397,7 @@ def cornish_fisher_intervals(
     g1 = np.nan_to_num(skewness)
     g2 = np.nan_to_num(excess_kurtosis)
     out = np.empty((3, 2))
-    for j, zq in enumerate(
-        (float(stats.norm.ppf(0.5 - p / 2)), float(stats.norm.ppf(0.5 + p / 2)))
-    ):
+    for j, zq in enumerate((normal_quantile(0.5 - p / 2), normal_quantile(0.5 + p / 2))):
         w = (
             zq
             + (zq**2 - 1) * g1 / 6

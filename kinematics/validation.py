@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
 from kinematics.montecarlo import tolerance
 from kinematics.results import Validation
-from kinematics.statistics import COVERAGE, mahalanobis_squared
+from kinematics.statistics import COVERAGE, mahalanobis_squared, normal_quantile
 
 
 def validate_first_order(
@@ -41,7 +40,7 @@ def validate_first_order(
         k_first: Coverage factor of the first-order ellipsoid.
         floor_m: Numerical floor of the spread, m.
     """
-    z = float(stats.norm.ppf(0.5 + p / 2))
+    z = normal_quantile(0.5 + p / 2)
     u_first = np.sqrt(np.clip(np.diag(cov_first), 0.0, None))
     d_low = np.abs(y - z * u_first - mc_symmetric[:, 0])
     d_high = np.abs(y + z * u_first - mc_symmetric[:, 1])

@@ -1,0 +1,53 @@
+"""What each entry point imports, and the stdlib quantiles that keep scipy.stats out of it."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import pytest
+from scipy import stats
+
+from kinematics import statistics
+
+
+@pytest.mark.parametrize("p", [0.5, 0.6827, 0.9, 0.95, 0.99, 0.999])
+@pytest.mark.parametrize("dof", [1, 2, 3])
+def test_chi_quantiles_match_scipy(p: float, dof: int) -> None:
+    # scipy's chi2.ppf is itself accurate to a few ulp; 1e-13 leaves room for both.
+    assert statistics.chi2_k(p, dof) == pytest.approx(math.sqrt(stats.chi2.ppf(p, dof)), rel=1e-13)
+    assert statistics.normal_quantile(p) == pytest.approx(stats.norm.ppf(p), rel=1e-13)
+
+
+def test_more_degrees_of_freedom_fall_back_to_scipy() -> None:
+    assert statistics.chi2_k(0.95, 5) == pytest.approx(math.sqrt(stats.chi2.ppf(0.95, 5)))
+
+
+def _modules_after(code: str) -> set[str]:
+    out = subprocess.run(
+        [sys.executable, "-c", code + "\nimport sys; print('MODULES', *sys.modules)"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return set(out.split("MODULES")[-1].split())
+
+
+HEAVY = {"numba", "scipy.stats", "viser", "plotly"}
+
+
+def test_a_linear_analysis_imports_no_jit_and_no_scipy_stats() -> None:
+    loaded = _modules_after(
+        "from app.cli import main\nmain(['analyze', '--method', 'linear', '--json'])"
+    )
+    assert "pinocchio" in loaded  # the Jacobian is pinocchio's
+    assert not HEAVY & loaded
+
+
+def test_help_imports_no_subcommand() -> None:
+    loaded = _modules_after(
+        "from app.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass"
+    )
+    assert not {m for m in loaded if m.startswith(("kinematics", "hardware", "numpy"))}
+    assert "app.cli.analyze" not in loaded
