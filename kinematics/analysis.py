@@ -89,12 +89,21 @@ class Context:
     options: Options
     warnings: list[str] = field(default_factory=list)
     _draws: montecarlo.Draws | None = None
+    _intervals: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     def draws(self) -> montecarlo.Draws:
         """Return the Monte Carlo draws of this call, drawing them on first use."""
         if self._draws is None:
             self._draws = _run_monte_carlo(self)
         return self._draws
+
+    def sample_intervals(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return the draws' symmetric and shortest 95 % intervals, each (3, 2), once a call."""
+        if self._intervals is None:
+            draws = self.draws()
+            ranges = (draws.sums.low, draws.sums.high)
+            self._intervals = statistics.sample_intervals(draws.positions_m, ranges=ranges)
+        return self._intervals
 
     @property
     def seed(self) -> int | None:
@@ -233,27 +242,25 @@ def second_order_spread(ctx: Context) -> Spread:
 
 def mc_spread(ctx: Context) -> Spread:
     """Monte Carlo, JCGM 101: moments, order-statistic intervals, sample ellipsoid."""
-    from kinematics import sample_kernels
-
     draws = ctx.draws()
     pos = draws.positions_m
-    mom = statistics.moments(pos, ctx.floor)
-    mean, cov = mom.mean, mom.covariance
-    intervals, shortest = statistics.sample_intervals(pos)
-    assert draws.rotvec_rad is not None
-    _, rot_co, _, _ = sample_kernels.mean_and_central_moments(draws.rotvec_rad)
+    summary = statistics.sample_summary(pos, draws.sums, ctx.floor, bins=ctx.options.pdf_bins)
+    ctx._intervals = (summary.symmetric, summary.shortest)
+    mom = summary.moments
+    rot_std = draws.orientation_std_rad()
+    assert rot_std is not None  # drawn with the nominal orientation
     return Spread(
-        mean=mean,
-        cov=cov,
-        std=np.sqrt(np.diag(cov)),
+        mean=mom.mean,
+        cov=mom.covariance,
+        std=np.sqrt(np.diag(mom.covariance)),
         notes=mom.notes,
         skewness=mom.skewness,
         excess_kurtosis=mom.excess_kurtosis,
-        intervals=intervals,
-        shortest=shortest,
-        ellipsoid=_sample_ellipsoid(pos, mean, cov, ctx.floor),
-        pdfs=statistics.histogram_pdfs(pos, ctx.floor, bins=ctx.options.pdf_bins),
-        orientation_std_deg=np.degrees(np.sqrt(np.diag(rot_co) / (pos.shape[0] - 1))),
+        intervals=summary.symmetric,
+        shortest=summary.shortest,
+        ellipsoid=summary.ellipsoid,
+        pdfs=summary.pdfs,
+        orientation_std_deg=np.degrees(rot_std),
         cloud=pos[: ctx.options.cloud_points].copy(),
         samples=int(pos.shape[0]),
     )
@@ -297,13 +304,13 @@ SPREADS: dict[str, Callable[[Context], Spread]] = {
 
 def validation_of(ctx: Context) -> Validation:
     """Check first order against Monte Carlo (JCGM 101 section 8), reusing ``mc``'s draws."""
-    from kinematics import sample_kernels
     from kinematics.validation import validate_first_order
 
-    mc_pos = ctx.draws().positions_m
-    _, mc_co, _, _ = sample_kernels.mean_and_central_moments(mc_pos)
+    draws = ctx.draws()
+    mc_pos = draws.positions_m
+    _, mc_co, _, _ = draws.sums.central()
     mc_std = np.sqrt(np.diag(mc_co) / (mc_pos.shape[0] - 1))
-    mc_sym, _ = statistics.sample_intervals(mc_pos)
+    mc_sym, _ = ctx.sample_intervals()
     cov_lin = ctx.first.covariance_m2
     k_first = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov_lin, ctx.floor))
     validation = validate_first_order(

@@ -121,6 +121,28 @@ def _positions_kernel(nominal, deviations, c, out):  # type: ignore[no-untyped-d
         out[s, 2] = pose[2]
 
 
+@numba.njit(cache=True, inline="always")
+def _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref):  # type: ignore[no-untyped-def]
+    """Return the rotation vector (rad, base axes) of ``E R_ref^T`` (the log map)."""
+    g00 = e00 * ref[0, 0] + e01 * ref[0, 1] + e02 * ref[0, 2]
+    g11 = e10 * ref[1, 0] + e11 * ref[1, 1] + e12 * ref[1, 2]
+    g22 = e20 * ref[2, 0] + e21 * ref[2, 1] + e22 * ref[2, 2]
+    g01 = e00 * ref[1, 0] + e01 * ref[1, 1] + e02 * ref[1, 2]
+    g10 = e10 * ref[0, 0] + e11 * ref[0, 1] + e12 * ref[0, 2]
+    g02 = e00 * ref[2, 0] + e01 * ref[2, 1] + e02 * ref[2, 2]
+    g20 = e20 * ref[0, 0] + e21 * ref[0, 1] + e22 * ref[0, 2]
+    g12 = e10 * ref[2, 0] + e11 * ref[2, 1] + e12 * ref[2, 2]
+    g21 = e20 * ref[1, 0] + e21 * ref[1, 1] + e22 * ref[1, 2]
+    cos_angle = min(1.0, max(-1.0, 0.5 * (g00 + g11 + g22 - 1.0)))
+    angle = math.acos(cos_angle)
+    # angle / (2 sin angle), with its series below 1e-4 rad where sin loses digits.
+    if angle < 1e-4:
+        scale = 0.5 + angle * angle / 12.0
+    else:
+        scale = 0.5 * angle / math.sin(angle)
+    return scale * (g21 - g12), scale * (g02 - g20), scale * (g10 - g01)
+
+
 @numba.njit(cache=True, nogil=True)
 def poses_chunk(nominal, deviations, c, ref, out, rotvec):  # type: ignore[no-untyped-def]
     """Fill positions ``out`` (N, 3) and orientation errors ``rotvec`` (N, 3) (rad).
@@ -135,26 +157,78 @@ def poses_chunk(nominal, deviations, c, ref, out, rotvec):  # type: ignore[no-un
         out[s, 0] = p0
         out[s, 1] = p1
         out[s, 2] = p2
-        # Orientation error E = R R_ref^T in base axes, as a rotation vector (log map).
-        g00 = e00 * ref[0, 0] + e01 * ref[0, 1] + e02 * ref[0, 2]
-        g11 = e10 * ref[1, 0] + e11 * ref[1, 1] + e12 * ref[1, 2]
-        g22 = e20 * ref[2, 0] + e21 * ref[2, 1] + e22 * ref[2, 2]
-        g01 = e00 * ref[1, 0] + e01 * ref[1, 1] + e02 * ref[1, 2]
-        g10 = e10 * ref[0, 0] + e11 * ref[0, 1] + e12 * ref[0, 2]
-        g02 = e00 * ref[2, 0] + e01 * ref[2, 1] + e02 * ref[2, 2]
-        g20 = e20 * ref[0, 0] + e21 * ref[0, 1] + e22 * ref[0, 2]
-        g12 = e10 * ref[2, 0] + e11 * ref[2, 1] + e12 * ref[2, 2]
-        g21 = e20 * ref[1, 0] + e21 * ref[1, 1] + e22 * ref[1, 2]
-        cos_angle = min(1.0, max(-1.0, 0.5 * (g00 + g11 + g22 - 1.0)))
-        angle = math.acos(cos_angle)
-        # angle / (2 sin angle), with its series below 1e-4 rad where sin loses digits.
-        if angle < 1e-4:
-            scale = 0.5 + angle * angle / 12.0
-        else:
-            scale = 0.5 * angle / math.sin(angle)
-        rotvec[s, 0] = scale * (g21 - g12)
-        rotvec[s, 1] = scale * (g02 - g20)
-        rotvec[s, 2] = scale * (g10 - g01)
+        w = _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref)
+        rotvec[s, 0] = w[0]
+        rotvec[s, 1] = w[1]
+        rotvec[s, 2] = w[2]
+
+
+# Layout of the sums one chunk of Monte Carlo trials leaves (``chunk_with_sums``).
+SUM_P1, SUM_P2, SUM_P3, SUM_P4 = 0, 3, 12, 15
+SUM_LOW, SUM_HIGH, SUM_R1, SUM_R2 = 18, 21, 24, 27
+N_SUMS = 30
+
+
+@numba.njit(cache=True, nogil=True)
+def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # type: ignore[no-untyped-def]
+    """Fill positions ``out`` (N, 3) and add this chunk's power sums to ``sums`` (30,).
+
+    One pass over the trials of a chunk (deviations (9, N)): the position of each, and
+    the sums JCGM 101 7.6's moments need, taken about a shifted origin (``origin``, the
+    nominal end point, so the sums keep their digits): sum d, sum d d^T (row-major 3 x 3),
+    sum d^3, sum d^4 with d = p - origin; the per-axis minimum and maximum; and, with
+    orientation (``ref`` (3, 3)), sums of the rotation vector w and of w^2. ``rotvec``
+    (N, 3) receives w when it has N rows and is left alone when it has none. Serial and
+    GIL-free, for worker threads.
+    """
+    orient = ref.shape[0] == 3
+    keep = rotvec.shape[0] == deviations.shape[1]
+    for s in range(deviations.shape[1]):
+        p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22 = _pose_one(
+            nominal, deviations, s, c
+        )
+        out[s, 0] = p0
+        out[s, 1] = p1
+        out[s, 2] = p2
+        d0 = p0 - origin[0]
+        d1 = p1 - origin[1]
+        d2 = p2 - origin[2]
+        sums[0] += d0
+        sums[1] += d1
+        sums[2] += d2
+        sums[3] += d0 * d0
+        sums[4] += d0 * d1
+        sums[5] += d0 * d2
+        sums[7] += d1 * d1
+        sums[8] += d1 * d2
+        sums[11] += d2 * d2
+        sums[12] += d0 * d0 * d0
+        sums[13] += d1 * d1 * d1
+        sums[14] += d2 * d2 * d2
+        sums[15] += (d0 * d0) * (d0 * d0)
+        sums[16] += (d1 * d1) * (d1 * d1)
+        sums[17] += (d2 * d2) * (d2 * d2)
+        sums[18] = min(sums[18], p0)
+        sums[19] = min(sums[19], p1)
+        sums[20] = min(sums[20], p2)
+        sums[21] = max(sums[21], p0)
+        sums[22] = max(sums[22], p1)
+        sums[23] = max(sums[23], p2)
+        if orient:
+            w0, w1, w2 = _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref)
+            sums[24] += w0
+            sums[25] += w1
+            sums[26] += w2
+            sums[27] += w0 * w0
+            sums[28] += w1 * w1
+            sums[29] += w2 * w2
+            if keep:
+                rotvec[s, 0] = w0
+                rotvec[s, 1] = w1
+                rotvec[s, 2] = w2
+    sums[6] = sums[4]
+    sums[9] = sums[5]
+    sums[10] = sums[8]
 
 
 def _check_batch(x: NDArray[np.float64]) -> None:

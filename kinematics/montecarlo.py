@@ -5,7 +5,9 @@ Chunk k draws from its own generator, spawned as child k of the seed's
 ``SeedSequence``, so results depend on the seed only, not on how many threads ran (SFC64, numpy's
 fastest bit generator, a chaotic generator with a guaranteed period of at least 2^64);
 chunks run on worker threads (numpy's generators and the compiled chain release the
-GIL).
+GIL). The same pass over a chunk that computes its positions adds up the power sums of
+the moments (JCGM 101 7.6), the range and the orientation's sums; chunk sums are added
+in chunk order, so they too are independent of the thread count.
 """
 
 from __future__ import annotations
@@ -20,9 +22,19 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.batch import chain_constants, poses_chunk, positions_chunk
+from kinematics.batch import (
+    N_SUMS,
+    SUM_HIGH,
+    SUM_LOW,
+    SUM_R1,
+    SUM_R2,
+    chain_constants,
+    chunk_with_sums,
+    positions_chunk,
+)
 from kinematics.inputs import SQRT3, InputModel
 from kinematics.model import N_INPUTS, AugmentedRobot
+from kinematics.sample_kernels import PowerSums
 from kinematics.statistics import COVERAGE, symmetric_ranks
 
 CHUNK = 1 << 16
@@ -39,13 +51,27 @@ class Draws:
 
     Attributes:
         positions_m: Shape (M, 3).
-        rotvec_rad: Shape (M, 3), orientation errors about the nominal orientation, or None.
+        rotvec_rad: Shape (M, 3), orientation errors about the nominal orientation, where
+            asked for (``keep_rotvec``), else None.
         seed: The integer seed that reproduces the draws.
+        sums: Power sums and range of ``positions_m`` (one pass, about the nominal point).
+        orientation_sums: Shape (2, 3), sums of the orientation errors w and of w^2
+            (rad, rad^2), or None without a reference orientation.
     """
 
     positions_m: NDArray[np.float64]
     rotvec_rad: NDArray[np.float64] | None
     seed: int
+    sums: PowerSums
+    orientation_sums: NDArray[np.float64] | None = None
+
+    def orientation_std_rad(self) -> NDArray[np.float64] | None:
+        """Return shape (3,): standard deviations of the orientation errors (divisor M - 1)."""
+        if self.orientation_sums is None:
+            return None
+        m = self.positions_m.shape[0]
+        s1, s2 = self.orientation_sums
+        return np.sqrt(np.clip((s2 - s1 * s1 / m) / (m - 1), 0.0, None))
 
 
 def fresh_seed() -> int:
@@ -83,6 +109,25 @@ def _fill_deviations(
             row[:] = recorded[rng.integers(0, recorded.size, n)]
 
 
+def _power_sums(
+    chunk_sums: NDArray[np.float64], count: int, origin: NDArray[np.float64]
+) -> PowerSums:
+    """Add the chunks' sums (k, 30) in chunk order (the result is thread-count independent)."""
+    total = np.zeros(N_SUMS)
+    for row in chunk_sums:
+        total += row
+    return PowerSums(
+        count=count,
+        origin=origin,
+        s1=total[0:3].copy(),
+        s2=total[3:12].reshape(3, 3).copy(),
+        s3=total[12:15].copy(),
+        s4=total[15:18].copy(),
+        low=chunk_sums[:, SUM_LOW : SUM_LOW + 3].min(axis=0),
+        high=chunk_sums[:, SUM_HIGH : SUM_HIGH + 3].max(axis=0),
+    )
+
+
 def draw(
     robot: AugmentedRobot,
     inputs: InputModel,
@@ -90,8 +135,11 @@ def draw(
     seed: int | None,
     rot_ref: NDArray[np.float64] | None,
     first_child: int = 0,
+    *,
+    keep_rotvec: bool = False,
+    threads: int | None = None,
 ) -> Draws:
-    """Draw ``trials`` input samples and return the end-point positions (and orientations).
+    """Draw ``trials`` input samples; return the end-point positions and their sums.
 
     Args:
         robot: The model.
@@ -101,6 +149,8 @@ def draw(
         rot_ref: Shape (3, 3), nominal end-point rotation; None skips the orientation.
         first_child: Index of the first spawned generator (adaptive batches continue
             the stream of one seed).
+        keep_rotvec: Also return every orientation error (M, 3), not only their sums.
+        threads: Worker threads (default: one per core); the result does not depend on it.
     """
     if trials < 1:
         raise ValueError(f"Monte Carlo needs at least 1 trial, got {trials}")
@@ -111,9 +161,13 @@ def draw(
     # k-th): spawning every earlier child again made adaptive batch h cost O(h).
     children = [np.random.SeedSequence(seed, spawn_key=(first_child + k,)) for k in range(n_chunks)]
     consts = chain_constants(robot)
+    origin = nominal_position(inputs.nominal, consts)
     positions = np.empty((trials, 3))
-    rotvec = None if rot_ref is None else np.empty((trials, 3))
-    ref = None if rot_ref is None else np.ascontiguousarray(rot_ref)
+    rotvec = np.empty((trials if keep_rotvec and rot_ref is not None else 0, 3))
+    ref = np.zeros((0, 3)) if rot_ref is None else np.ascontiguousarray(rot_ref, np.float64)
+    chunk_sums = np.zeros((n_chunks, N_SUMS))
+    chunk_sums[:, SUM_LOW : SUM_LOW + 3] = np.inf
+    chunk_sums[:, SUM_HIGH : SUM_HIGH + 3] = -np.inf
     local = threading.local()
 
     def run(k: int) -> None:
@@ -124,19 +178,42 @@ def draw(
             buf = np.zeros((N_INPUTS, stop - start))
             local.buf = buf
         _fill_deviations(inputs, np.random.Generator(np.random.SFC64(children[k])), buf)
-        if rotvec is None:
-            positions_chunk(inputs.nominal, buf, consts, positions[start:stop])
-        else:
-            poses_chunk(inputs.nominal, buf, consts, ref, positions[start:stop], rotvec[start:stop])
+        rows = rotvec[start:stop] if rotvec.shape[0] else rotvec
+        chunk_with_sums(
+            inputs.nominal, buf, consts, ref, origin, positions[start:stop], rows, chunk_sums[k]
+        )
 
-    workers = max(1, min(os.cpu_count() or 1, n_chunks))
+    workers = max(1, min(threads or os.cpu_count() or 1, n_chunks))
     if workers == 1:
         for k in range(n_chunks):
             run(k)
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
             list(pool.map(run, range(n_chunks)))
-    return Draws(positions_m=positions, rotvec_rad=rotvec, seed=seed)
+    orientation = None
+    if rot_ref is not None:
+        orientation = np.stack(
+            [
+                chunk_sums[:, SUM_R1 : SUM_R1 + 3].sum(axis=0),
+                chunk_sums[:, SUM_R2 : SUM_R2 + 3].sum(axis=0),
+            ]
+        )
+    return Draws(
+        positions_m=positions,
+        rotvec_rad=rotvec if rotvec.shape[0] else None,
+        seed=seed,
+        sums=_power_sums(chunk_sums, trials, origin),
+        orientation_sums=orientation,
+    )
+
+
+def nominal_position(
+    nominal: NDArray[np.float64], consts: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Return shape (3,): the end point at ``nominal`` (9,) by the batched chain itself."""
+    out = np.empty((1, 3))
+    positions_chunk(np.ascontiguousarray(nominal, np.float64), np.zeros((N_INPUTS, 1)), consts, out)
+    return out[0]
 
 
 def tolerance(u: float, ndig: int) -> float:
@@ -228,11 +305,33 @@ def adaptive(
                 break
         if (h + 1) * ADAPTIVE_BATCH > max_trials:
             break
-    positions = np.concatenate([d.positions_m for d in parts])
-    rot = None if rot_ref is None else np.concatenate([d.rotvec_rad for d in parts])  # type: ignore[misc]
     return AdaptiveOutcome(
-        draws=Draws(positions_m=positions, rotvec_rad=rot, seed=seed),
+        draws=_concatenate(parts, seed),
         batches=len(parts),
         converged=converged,
         delta_m=delta,
+    )
+
+
+def _concatenate(parts: list[Draws], seed: int) -> Draws:
+    """Return the draws of all batches as one (the sums share the nominal origin)."""
+    first = parts[0].sums
+    sums = PowerSums(
+        count=sum(d.sums.count for d in parts),
+        origin=first.origin,
+        s1=np.sum([d.sums.s1 for d in parts], axis=0),
+        s2=np.sum([d.sums.s2 for d in parts], axis=0),
+        s3=np.sum([d.sums.s3 for d in parts], axis=0),
+        s4=np.sum([d.sums.s4 for d in parts], axis=0),
+        low=np.min([d.sums.low for d in parts], axis=0),
+        high=np.max([d.sums.high for d in parts], axis=0),
+    )
+    rot = [d.rotvec_rad for d in parts if d.rotvec_rad is not None]
+    orient = [d.orientation_sums for d in parts if d.orientation_sums is not None]
+    return Draws(
+        positions_m=np.concatenate([d.positions_m for d in parts]),
+        rotvec_rad=np.concatenate(rot) if len(rot) == len(parts) else None,
+        seed=seed,
+        sums=sums,
+        orientation_sums=np.sum(orient, axis=0) if len(orient) == len(parts) else None,
     )

@@ -8,11 +8,58 @@ threads. Tested against numpy's own statistics.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 _BLOCKS = 64
+
+
+@dataclass(frozen=True)
+class PowerSums:
+    """Power sums of a sample of N points in 3-D about a shifted origin, and its range.
+
+    What one pass over the sample leaves (``kinematics.batch.chunk_with_sums``); sums of
+    parts about the same origin add. With d = p - origin: ``s1 = sum d`` (3,),
+    ``s2 = sum d d^T`` (3, 3), ``s3 = sum d^3``, ``s4 = sum d^4`` (3,), elementwise.
+
+    Attributes:
+        count: N.
+        origin: Shape (3,), near the mean (the nominal end point) so the sums keep digits.
+        s1, s2, s3, s4: The sums.
+        low, high: Shape (3,), per-axis minimum and maximum.
+    """
+
+    count: int
+    origin: NDArray[np.float64]
+    s1: NDArray[np.float64]
+    s2: NDArray[np.float64]
+    s3: NDArray[np.float64]
+    s4: NDArray[np.float64]
+    low: NDArray[np.float64]
+    high: NDArray[np.float64]
+
+    def central(
+        self,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Return what ``mean_and_central_moments`` returns, from the sums.
+
+        With mu = s1 / N the mean's offset from the origin: co-moment sums
+        ``s2 - N mu mu^T``, third ``s3 - 3 mu diag(s2) + 2 N mu^3``, fourth
+        ``s4 - 4 mu s3 + 6 mu^2 diag(s2) - 3 N mu^4`` (binomial expansion about the mean).
+        The origin is within a small part of a standard deviation of the mean, so the
+        subtractions lose no significant digits.
+        """
+        n = self.count
+        mu = self.s1 / n
+        sq = np.diag(self.s2)
+        co = self.s2 - n * np.outer(mu, mu)
+        c3 = self.s3 - 3.0 * mu * sq + 2.0 * n * mu**3
+        c4 = self.s4 - 4.0 * mu * self.s3 + 6.0 * mu**2 * sq - 3.0 * n * mu**4
+        return self.origin + mu, co, c3, c4
 
 
 @numba.njit(cache=True, parallel=True)
@@ -145,3 +192,219 @@ def column_ranges(values: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDA
     """Return (min (d,), max (d,)) of each column of ``values`` (N, d)."""
     low, high = _minmax_kernel(np.ascontiguousarray(values, dtype=np.float64), _BLOCKS)
     return low.min(axis=0), high.max(axis=0)
+
+
+# Bins of the counting pass that brackets the tails (``tails``): the tail of 5 % of 1e6
+# values then lies in a few bins beyond its cut, so the values gathered and sorted are
+# barely more than the tail itself.
+_TAIL_BINS = 4096
+
+
+@numba.njit(cache=True, nogil=True)
+def _tail_pools(values, count, lows, highs):  # type: ignore[no-untyped-def]
+    """Return (pool_low, ends_low, pool_high, ends_high): candidates for each column's tails.
+
+    Counts on ``_TAIL_BINS`` equal bins of [lows[a], highs[a]] find the bin where the
+    lowest ``count`` values of column a end and the one where the highest begin; every
+    value up to (from) that bin goes to the pool, column after column (``ends`` marks
+    where each column's pool ends). The bin index is monotone in the value, so each pool
+    holds its tail, plus the rest of the cut bin. Two passes over the rows.
+    """
+    n, d = values.shape
+    bins = _TAIL_BINS
+    scale = np.empty(d)
+    for a in range(d):
+        width = (highs[a] - lows[a]) / bins
+        scale[a] = 1.0 / width if width > 0.0 else 0.0
+    counts = np.zeros((d, bins), dtype=np.int64)
+    for s in range(n):
+        for a in range(d):
+            counts[a, max(0, min(bins - 1, int((values[s, a] - lows[a]) * scale[a])))] += 1
+    cut_low = np.zeros(d, dtype=np.int64)
+    cut_high = np.full(d, bins - 1, dtype=np.int64)
+    ends_low = np.zeros(d + 1, dtype=np.int64)
+    ends_high = np.zeros(d + 1, dtype=np.int64)
+    for a in range(d):
+        total = counts[a, 0]
+        while total < count:
+            cut_low[a] += 1
+            total += counts[a, cut_low[a]]
+        ends_low[a + 1] = ends_low[a] + total
+        total = counts[a, bins - 1]
+        while total < count:
+            cut_high[a] -= 1
+            total += counts[a, cut_high[a]]
+        ends_high[a + 1] = ends_high[a] + total
+    pool_low = np.empty(ends_low[d])
+    pool_high = np.empty(ends_high[d])
+    fill_low = ends_low[:d].copy()
+    fill_high = ends_high[:d].copy()
+    for s in range(n):
+        for a in range(d):
+            v = values[s, a]
+            b = max(0, min(bins - 1, int((v - lows[a]) * scale[a])))
+            if b <= cut_low[a]:
+                pool_low[fill_low[a]] = v
+                fill_low[a] += 1
+            if b >= cut_high[a]:
+                pool_high[fill_high[a]] = v
+                fill_high[a] += 1
+    return pool_low, ends_low, pool_high, ends_high
+
+
+def tails(
+    values: NDArray[np.float64],
+    count: int,
+    ranges: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the ``count`` smallest and largest values of each column, sorted, (d, count) each.
+
+    Selection by counting instead of sorting all N values (or numpy's partition, which
+    copies each column): only the candidates of the tails are sorted. Equal to
+    ``np.sort(values, axis=0)[:count].T`` and ``[-count:].T`` exactly, as only whole
+    values are moved.
+
+    Args:
+        values: Shape (N, d), finite.
+        count: 1 <= count <= N.
+        ranges: The columns' (minimum (d,), maximum (d,)) if known (saves a pass).
+    """
+    vals = np.ascontiguousarray(values, dtype=np.float64)
+    n, d = vals.shape
+    if not 1 <= count <= n:
+        raise ValueError(f"count must be in [1, {n}], got {count}")
+    lows, highs = column_ranges(vals) if ranges is None else ranges
+    pool_low, ends_low, pool_high, ends_high = _tail_pools(
+        vals, count, np.asarray(lows, np.float64), np.asarray(highs, np.float64)
+    )
+    low = np.empty((d, count))
+    high = np.empty((d, count))
+    for a in range(d):
+        low[a] = np.sort(pool_low[ends_low[a] : ends_low[a + 1]])[:count]
+        high[a] = np.sort(pool_high[ends_high[a] : ends_high[a + 1]])[-count:]
+    return low, high
+
+
+@numba.njit(cache=True, nogil=True)
+def _summary_kernel(  # type: ignore[no-untyped-def]
+    values, low, width, center, whiten, cut_low, cut_high, cut_d2, counts, pools, sizes
+):
+    """One pass over rows ``values`` (n, 3): histogram counts, tail and distance pools.
+
+    counts (3, bins) gets the rows' bins on [low, low + bins width] (as
+    ``_histogram_kernel``). pools (7, cap) receive, per axis, the values <= cut_low (rows
+    0-2) and >= cut_high (rows 3-5), and the squared distances |whiten (v - center)|^2
+    >= cut_d2 (row 6); sizes (7,) counts every candidate, also those beyond cap (then the
+    pool is incomplete and the caller falls back to an exact selection).
+    """
+    n = values.shape[0]
+    bins = counts.shape[1]
+    cap = pools.shape[1]
+    r = whiten.shape[0]
+    for s in range(n):
+        for a in range(3):
+            v = values[s, a]
+            if width[a] > 0.0:
+                k = int((v - low[a]) / width[a])
+                counts[a, min(bins - 1, max(0, k))] += 1.0
+            if v <= cut_low[a]:
+                if sizes[a] < cap:
+                    pools[a, sizes[a]] = v
+                sizes[a] += 1
+            if v >= cut_high[a]:
+                if sizes[3 + a] < cap:
+                    pools[3 + a, sizes[3 + a]] = v
+                sizes[3 + a] += 1
+        total = 0.0
+        for i in range(r):
+            acc = 0.0
+            for a in range(3):
+                acc += whiten[i, a] * (values[s, a] - center[a])
+            total += acc * acc
+        if total >= cut_d2:
+            if sizes[6] < cap:
+                pools[6, sizes[6]] = total
+            sizes[6] += 1
+
+
+@dataclass(frozen=True)
+class Pools:
+    """What ``summary_pass`` gathered.
+
+    Attributes:
+        counts: Shape (3, bins), histogram counts of each axis on its [low, high].
+        low, high: Per axis, every value at or below (at or above) the axis' cut, sorted;
+            None where the pool outgrew its room.
+        d2: Every squared distance at or above its cut, sorted; None if it outgrew.
+    """
+
+    counts: NDArray[np.float64]
+    low: tuple[NDArray[np.float64] | None, ...]
+    high: tuple[NDArray[np.float64] | None, ...]
+    d2: NDArray[np.float64] | None
+
+
+def summary_pass(
+    values: NDArray[np.float64],
+    ranges: tuple[NDArray[np.float64], NDArray[np.float64]],
+    bins: int,
+    center: NDArray[np.float64],
+    whiten: NDArray[np.float64],
+    cuts: tuple[NDArray[np.float64], NDArray[np.float64], float],
+    room: int,
+    threads: int = 2,
+) -> Pools:
+    """Histogram ``values`` (N, 3) and gather the candidates of its order statistics at once.
+
+    One pass, split over ``threads`` row ranges (the counts add and the pools are sorted,
+    so the result does not depend on the split).
+
+    Args:
+        values: Shape (N, 3), finite.
+        ranges: Per-axis (minimum (3,), maximum (3,)) of ``values``.
+        bins: Histogram bins.
+        center, whiten: The squared distance of v is ``|whiten (v - center)|^2``
+            (whiten (r, 3)).
+        cuts: (low (3,), high (3,), d2): pool values at or beyond these.
+        room: Room of each pool per thread.
+        threads: Row ranges run at once (the kernel releases the GIL).
+    """
+    vals = np.ascontiguousarray(values, dtype=np.float64)
+    n = vals.shape[0]
+    low = np.asarray(ranges[0], np.float64)
+    width = (np.asarray(ranges[1], np.float64) - low) / bins
+    wht = np.ascontiguousarray(whiten, np.float64)
+    ctr = np.ascontiguousarray(center, np.float64)
+    cut_low = np.asarray(cuts[0], np.float64)
+    cut_high = np.asarray(cuts[1], np.float64)
+    parts = max(1, min(threads, n // 4096))
+    bounds = np.linspace(0, n, parts + 1).astype(np.int64)
+    counts = np.zeros((parts, 3, bins))
+    pools = np.empty((parts, 7, room))
+    sizes = np.zeros((parts, 7), dtype=np.int64)
+
+    def run(j: int) -> None:
+        rows = vals[bounds[j] : bounds[j + 1]]
+        _summary_kernel(
+            rows, low, width, ctr, wht, cut_low, cut_high, cuts[2], counts[j], pools[j], sizes[j]
+        )
+
+    if parts == 1:
+        run(0)
+    else:
+        with ThreadPoolExecutor(max_workers=parts) as pool:
+            list(pool.map(run, range(parts)))
+    gathered: list[NDArray[np.float64] | None] = []
+    for row in range(7):
+        if np.any(sizes[:, row] > room):
+            gathered.append(None)
+            continue
+        gathered.append(
+            np.sort(np.concatenate([pools[j, row, : sizes[j, row]] for j in range(parts)]))
+        )
+    return Pools(
+        counts=counts.sum(axis=0),
+        low=tuple(gathered[0:3]),
+        high=tuple(gathered[3:6]),
+        d2=gathered[6],
+    )

@@ -10,11 +10,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from statistics import NormalDist  # the standard library's, not this module
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.results import AxisPdf, Ellipsoid
+
+if TYPE_CHECKING:
+    from kinematics.sample_kernels import PowerSums
 
 COVERAGE = 0.95
 # Rounding noise of a position computed through the chain is a few ulp of the arm's
@@ -88,6 +92,28 @@ def moments(
         m2 = w @ (dev * dev)
         m3 = w @ (dev * dev * dev)
         m4 = w @ (dev * dev * dev * dev)
+    return _shape(mean, cov, m2, m3, m4, floor_m)
+
+
+def moments_from_sums(sums: PowerSums, floor_m: float) -> Moments:
+    """Return what ``moments`` returns for the sample whose power sums are ``sums``.
+
+    The same statistics (JCGM 101 7.6, covariance with divisor N - 1), computed from the
+    sums one pass over the sample left instead of two further passes over it.
+    """
+    n = sums.count
+    mean, co, s3, s4 = sums.central()
+    return _shape(mean, co / (n - 1), np.diag(co) / n, s3 / n, s4 / n, floor_m)
+
+
+def _shape(
+    mean: NDArray[np.float64],
+    cov: NDArray[np.float64],
+    m2: NDArray[np.float64],
+    m3: NDArray[np.float64],
+    m4: NDArray[np.float64],
+    floor_m: float,
+) -> Moments:
     std = np.sqrt(np.diag(cov))
     skew: list[float | None] = []
     kurt: list[float | None] = []
@@ -125,28 +151,40 @@ def symmetric_ranks(m: int, p: float = COVERAGE) -> tuple[int, int]:
 
 
 def sample_intervals(
-    values: NDArray[np.float64], p: float = COVERAGE
+    values: NDArray[np.float64],
+    p: float = COVERAGE,
+    ranges: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Return probabilistically symmetric and shortest coverage intervals, each (3, 2).
 
     JCGM 101 7.7: with the M values sorted, the symmetric interval is given by
     ``symmetric_ranks``; the shortest is the ``[y_(r), y_(r+q)]`` of least length over
-    ``r = 1 .. M - q``. Only the two tails, ranks below ``M - q`` and from ``q`` on, are
-    sorted (after a partition): they hold every candidate end of either interval.
+    ``r = 1 .. M - q``. Only the two tails, the M - q lowest and the M - q highest
+    values, hold an end of either interval; they are selected (``sample_kernels.tails``)
+    and sorted, the rest is never ordered.
+
+    Args:
+        values: Shape (M, 3).
+        p: Coverage probability.
+        ranges: Per-axis (minimum, maximum) of ``values`` when already known.
     """
+    from kinematics import sample_kernels
+
     m = values.shape[0]
     low, high = symmetric_ranks(m, p)
     q = high - low
-    symmetric = np.empty((3, 2))
-    shortest = np.empty((3, 2))
-    for a in range(3):
-        col = values[:, a].copy()
-        col.partition([m - q - 1, q])
-        low_tail = np.sort(col[: m - q])  # ranks 0 .. M-q-1
-        high_tail = np.sort(col[q:])  # ranks q .. M-1
-        symmetric[a] = (low_tail[low], high_tail[low])
-        best = int(np.argmin(high_tail - low_tail))
-        shortest[a] = (low_tail[best], high_tail[best])
+    low_tail, high_tail = sample_kernels.tails(values, m - q, ranges)  # ranks 0.., q..
+    return _intervals_of_tails(low_tail, high_tail, low)
+
+
+def _intervals_of_tails(
+    low_tail: NDArray[np.float64], high_tail: NDArray[np.float64], low_rank: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (symmetric, shortest) intervals (3, 2) from the sorted tails (3, M - q) each."""
+    symmetric = np.column_stack([low_tail[:, low_rank], high_tail[:, low_rank]])
+    best = np.argmin(high_tail - low_tail, axis=1)
+    rows = np.arange(low_tail.shape[0])
+    shortest = np.column_stack([low_tail[rows, best], high_tail[rows, best]])
     return symmetric, shortest
 
 
@@ -350,6 +388,7 @@ def histogram_pdfs(
     weights: NDArray[np.float64] | None = None,
     bins: int = 101,
     kind: str = "histogram",
+    ranges: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> tuple[AxisPdf, AxisPdf, AxisPdf]:
     """Return per-axis densities (1/m) on ``bins`` equal bins, normalised to integrate to 1.
 
@@ -360,26 +399,130 @@ def histogram_pdfs(
     """
     from kinematics import sample_kernels
 
-    lows, highs = sample_kernels.column_ranges(values)
-    counts = None
+    lows, highs = sample_kernels.column_ranges(values) if ranges is None else ranges
     if weights is None:
-        counts = sample_kernels.histograms(values, lows, highs, bins)
+        return _pdfs_from_counts(
+            lows, highs, sample_kernels.histograms(values, lows, highs, bins), floor_m, kind
+        )
     pdfs = []
     for a in range(3):
         low, high = float(lows[a]), float(highs[a])
         if high - low <= floor_m:
-            point = AxisPdf(
-                grid_m=np.array([0.5 * (low + high)]), density_per_m=np.array([np.inf]), kind=kind
-            )
-            pdfs.append(point)
+            pdfs.append(_point_mass(low, high, kind))
             continue
         edges = np.linspace(low, high, bins + 1)
-        if counts is None:
-            dens, _ = np.histogram(values[:, a], bins=edges, weights=weights, density=True)
-        else:
-            dens = counts[a] / (counts[a].sum() * np.diff(edges))
+        dens, _ = np.histogram(values[:, a], bins=edges, weights=weights, density=True)
         pdfs.append(AxisPdf(grid_m=0.5 * (edges[1:] + edges[:-1]), density_per_m=dens, kind=kind))
     return pdfs[0], pdfs[1], pdfs[2]
+
+
+def _point_mass(low: float, high: float, kind: str) -> AxisPdf:
+    return AxisPdf(
+        grid_m=np.array([0.5 * (low + high)]), density_per_m=np.array([np.inf]), kind=kind
+    )
+
+
+def _pdfs_from_counts(
+    lows: NDArray[np.float64],
+    highs: NDArray[np.float64],
+    counts: NDArray[np.float64],
+    floor_m: float,
+    kind: str = "histogram",
+) -> tuple[AxisPdf, AxisPdf, AxisPdf]:
+    """Return the densities of histogram ``counts`` (3, bins) on equal bins of [low, high]."""
+    pdfs = []
+    for a in range(3):
+        low, high = float(lows[a]), float(highs[a])
+        if high - low <= floor_m:
+            pdfs.append(_point_mass(low, high, kind))
+            continue
+        edges = np.linspace(low, high, counts.shape[1] + 1)
+        dens = counts[a] / (counts[a].sum() * np.diff(edges))
+        pdfs.append(AxisPdf(grid_m=0.5 * (edges[1:] + edges[:-1]), density_per_m=dens, kind=kind))
+    return pdfs[0], pdfs[1], pdfs[2]
+
+
+@dataclass(frozen=True)
+class SampleSummary:
+    """The JCGM 101 statistics of a Monte Carlo sample of end points.
+
+    Attributes:
+        moments: Mean, covariance, shape (7.6).
+        symmetric, shortest: Shape (3, 2), the 95 % coverage intervals (7.7).
+        ellipsoid: The sample coverage ellipsoid (JCGM 102 7.7.2).
+        pdfs: Histogram densities of each axis.
+    """
+
+    moments: Moments
+    symmetric: NDArray[np.float64]
+    shortest: NDArray[np.float64]
+    ellipsoid: Ellipsoid
+    pdfs: tuple[AxisPdf, AxisPdf, AxisPdf]
+
+
+# The pools gather beyond a guess of the quantiles that bound them, taken this many times
+# further out in probability (so a guess that is somewhat off still holds them).
+_POOL_MARGIN = 1.6
+
+
+def sample_summary(
+    values: NDArray[np.float64],
+    sums: PowerSums,
+    floor_m: float,
+    bins: int = 101,
+    p: float = COVERAGE,
+) -> SampleSummary:
+    """Return moments, coverage intervals, ellipsoid and PDFs of ``values`` (M, 3).
+
+    The same statistics as ``moments_from_sums``, ``sample_intervals``,
+    ``mahalanobis_squared`` with ``sample_k`` and ``histogram_pdfs``, from one further pass
+    over the sample: the order statistics needed (the M - q lowest and highest values per
+    axis, the distances from rank ceil(pM) on) are gathered beyond a guess of where they
+    lie, from the moments (Cornish-Fisher), and sorted; where a guess does not hold them
+    the exact selection runs instead, so the result never depends on the guess.
+    """
+    from kinematics import sample_kernels
+
+    m = values.shape[0]
+    mom = moments_from_sums(sums, floor_m)
+    ranges = (sums.low, sums.high)
+    lo_rank, hi_rank = symmetric_ranks(m, p)
+    need = m - (hi_rank - lo_rank)
+    vals, vecs = _eig_desc(mom.covariance)
+    keep = _supported(vals, floor_m)
+    whiten = vecs[:, keep].T / np.sqrt(vals[keep])[:, None]
+    k_rank = min(m, math.ceil(p * m)) - 1
+    tail_p = min(0.5, _POOL_MARGIN * need / m)
+    guess = cornish_fisher_intervals(
+        mom.mean,
+        np.sqrt(np.diag(mom.covariance)),
+        np.array([np.nan if g is None else g for g in mom.skewness]),
+        np.array([np.nan if g is None else g for g in mom.excess_kurtosis]),
+        p=1.0 - 2.0 * tail_p,
+    )
+    cut_d2 = chi2_k(max(0.0, 1.0 - _POOL_MARGIN * (m - k_rank) / m), int(keep.sum())) ** 2
+    room = max(4096, int(2.0 * _POOL_MARGIN * need))
+    pools = sample_kernels.summary_pass(
+        values, ranges, bins, mom.mean, whiten, (guess[:, 0], guess[:, 1], cut_d2), room
+    )
+    if all(t is not None and t.size >= need for t in pools.low + pools.high):
+        low_tail = np.stack([t[:need] for t in pools.low])  # type: ignore[index]
+        high_tail = np.stack([t[-need:] for t in pools.high])  # type: ignore[index]
+        symmetric, shortest = _intervals_of_tails(low_tail, high_tail, lo_rank)
+    else:
+        symmetric, shortest = sample_intervals(values, p, ranges)
+    top = m - k_rank
+    if pools.d2 is not None and pools.d2.size >= top and keep.any():
+        k = math.sqrt(float(pools.d2[pools.d2.size - top]))
+    else:
+        k = sample_k(mahalanobis_squared(values, mom.mean, mom.covariance, floor_m), p)
+    return SampleSummary(
+        moments=mom,
+        symmetric=symmetric,
+        shortest=shortest,
+        ellipsoid=ellipsoid(mom.mean, mom.covariance, k, p),
+        pdfs=_pdfs_from_counts(sums.low, sums.high, pools.counts, floor_m),
+    )
 
 
 def cornish_fisher_intervals(
