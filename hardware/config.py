@@ -29,10 +29,6 @@ else:  # pragma: no cover - exercised on 3.10 only
 
 # X-LSM050A native unit (Zaber product specifications): one microstep is 0.047625 um.
 DEFAULT_MICROSTEP_M = 0.047625e-6
-# ur_rtde's RTDE port is fixed at 30004 (its constructors take no port), the dashboard
-# server at 29999, the script port at 30003 and the primary interface at 30001: UR fixes
-# them, so only the host is configurable.
-UR_PRIMARY_PORT = 30001
 # Cautious defaults for moveJ: a tenth of the UR5's 3.15 rad/s joint speed.
 DEFAULT_JOINT_SPEED_RAD_S = 0.3
 DEFAULT_JOINT_ACCELERATION_RAD_S2 = 1.0
@@ -258,80 +254,109 @@ def config_from_mapping(data: Mapping[str, Any], source: str = "<config>") -> La
     """
     top = _Reader(source, data, "", _TOP_KEYS)
     kwargs: dict[str, Any] = {"source": source}
-
-    ur = top.table_("ur", _UR_KEYS)
-    if ur is not None:
-        host = ur.string("host")
-        if host:
-            try:
-                kwargs["ur_host"] = check_host(host, "UR host")
-            except ValueError as exc:
-                raise ur.fail("host", host, "a host name or IP address") from exc
-        freq = ur.number("rtde_frequency_hz", 1.0, 500.0, "Hz")
-        if freq is not None:
-            kwargs["ur_frequency_hz"] = freq
-        limits = ur.ranges("joint_limits_deg", 6, "deg")
-        if limits is not None:
-            try:
-                rad = as_limits(np.radians(limits), 6, "joint limits")
-            except ValueError as exc:
-                raise ur.fail("joint_limits_deg", limits, f"lower < upper ({exc})") from exc
-            if np.any(np.abs(rad) > 2.0 * math.pi + 1e-9):
-                raise ur.fail("joint_limits_deg", limits, "limits within [-360, 360] deg")
-            kwargs["joint_limits_rad"] = tuple((float(lo), float(hi)) for lo, hi in rad)
-
-    zaber = top.table_("zaber", _ZABER_KEYS)
-    if zaber is not None:
-        conn = zaber.string("connection")
-        if conn:
-            try:
-                kwargs["zaber"] = parse_zaber_spec(conn)
-            except ValueError as exc:
-                raise ConfigError(f"{source}: zaber.connection: {exc}") from exc
-        step = zaber.number("microstep_um", 1e-4, 100.0, "um")
-        if step is not None:
-            kwargs["microstep_m"] = step * 1e-6
-        travel = zaber.ranges("travel_mm", 3, "mm")
-        if travel is not None:
-            try:
-                travel_m = as_limits(np.array(travel) * 1e-3, 3, "stage travel")
-            except ValueError as exc:
-                raise zaber.fail("travel_mm", travel, f"lower < upper ({exc})") from exc
-            kwargs["stage_travel_m"] = tuple((float(lo), float(hi)) for lo, hi in travel_m)
-        axes = zaber.table_("axes", set(STAGE_AXES))
-        if axes is not None:
-            default = LabConfig().zaber_axes
-            addresses = [
-                _axis_address(axes, name) if name in axes.table else default[i]
-                for i, name in enumerate(STAGE_AXES)
-            ]
-            if len(set(addresses)) != 3:
-                raise axes.fail("", axes.table, "three different device/axis pairs")
-            kwargs["zaber_axes"] = tuple(addresses)
-
-    motion = top.table_("motion", _MOTION_KEYS)
-    if motion is not None:
-        # UR5 limits: 180 deg/s joint speed, and ur_rtde refuses accelerations above 40 rad/s^2.
-        speed = motion.number("joint_speed_deg_s", 0.1, 180.0, "deg/s")
-        if speed is not None:
-            kwargs["joint_speed_rad_s"] = math.radians(speed)
-        acc = motion.number("joint_acceleration_deg_s2", 0.1, 2000.0, "deg/s^2")
-        if acc is not None:
-            kwargs["joint_acceleration_rad_s2"] = math.radians(acc)
-
-    unc = top.table_("uncertainty", _UNCERTAINTY_KEYS)
-    if unc is not None:
-        sigma = unc.number("joint_encoder_sigma_urad", 0.0, 1e5, "urad")
-        if sigma is not None:
-            kwargs["joint_noise_sigma_rad"] = sigma * 1e-6
-        rep = unc.number("stage_repeatability_um", 0.0, 1000.0, "um")
-        if rep is not None:
-            kwargs["stage_repeatability_m"] = rep * 1e-6
-        acc_um = unc.number("stage_accuracy_um", 0.0, 1000.0, "um")
-        if acc_um is not None:
-            kwargs["stage_accuracy_m"] = acc_um * 1e-6
-
+    for name, keys, read in (
+        ("ur", _UR_KEYS, _ur_settings),
+        ("zaber", _ZABER_KEYS, _zaber_settings),
+        ("motion", _MOTION_KEYS, _motion_settings),
+        ("uncertainty", _UNCERTAINTY_KEYS, _uncertainty_settings),
+    ):
+        table = top.table_(name, keys)
+        if table is not None:
+            kwargs.update(read(table))
     return LabConfig(**kwargs)
+
+
+def _scaled(reader: _Reader, key: str, lo: float, hi: float, unit: str, scale: float) -> Any:
+    """Return ``reader.number(key, ...)`` times ``scale``, or None where the key is absent."""
+    value = reader.number(key, lo, hi, unit)
+    return None if value is None else value * scale
+
+
+def _present(**values: Any) -> dict[str, Any]:
+    return {k: v for k, v in values.items() if v is not None}
+
+
+def _ur_settings(ur: _Reader) -> dict[str, Any]:
+    host = ur.string("host")
+    checked = None
+    if host:
+        try:
+            checked = check_host(host, "UR host")
+        except ValueError as exc:
+            raise ur.fail("host", host, "a host name or IP address") from exc
+    frequency = ur.number("rtde_frequency_hz", 1.0, 500.0, "Hz")
+    joint_limits = None
+    limits = ur.ranges("joint_limits_deg", 6, "deg")
+    if limits is not None:
+        try:
+            rad = as_limits(np.radians(limits), 6, "joint limits")
+        except ValueError as exc:
+            raise ur.fail("joint_limits_deg", limits, f"lower < upper ({exc})") from exc
+        if np.any(np.abs(rad) > 2.0 * math.pi + 1e-9):
+            raise ur.fail("joint_limits_deg", limits, "limits within [-360, 360] deg")
+        joint_limits = tuple((float(lo), float(hi)) for lo, hi in rad)
+    return _present(
+        ur_host=checked,
+        ur_frequency_hz=frequency,
+        joint_limits_rad=joint_limits,
+    )
+
+
+def _zaber_settings(zaber: _Reader) -> dict[str, Any]:
+    conn = zaber.string("connection")
+    spec = None
+    if conn:
+        try:
+            spec = parse_zaber_spec(conn)
+        except ValueError as exc:
+            raise ConfigError(f"{zaber.source}: zaber.connection: {exc}") from exc
+    microstep = _scaled(zaber, "microstep_um", 1e-4, 100.0, "um", 1e-6)
+    travel_limits = None
+    travel = zaber.ranges("travel_mm", 3, "mm")
+    if travel is not None:
+        try:
+            travel_m = as_limits(np.array(travel) * 1e-3, 3, "stage travel")
+        except ValueError as exc:
+            raise zaber.fail("travel_mm", travel, f"lower < upper ({exc})") from exc
+        travel_limits = tuple((float(lo), float(hi)) for lo, hi in travel_m)
+    return _present(
+        zaber=spec,
+        microstep_m=microstep,
+        stage_travel_m=travel_limits,
+        zaber_axes=_zaber_axes(zaber.table_("axes", set(STAGE_AXES))),
+    )
+
+
+def _zaber_axes(axes: _Reader | None) -> tuple[AxisAddress, ...] | None:
+    if axes is None:
+        return None
+    default = LabConfig().zaber_axes
+    addresses = [
+        _axis_address(axes, name) if name in axes.table else default[i]
+        for i, name in enumerate(STAGE_AXES)
+    ]
+    if len(set(addresses)) != 3:
+        raise axes.fail("", axes.table, "three different device/axis pairs")
+    return tuple(addresses)
+
+
+def _motion_settings(motion: _Reader) -> dict[str, Any]:
+    # UR5 limits: 180 deg/s joint speed, and ur_rtde refuses accelerations above 40 rad/s^2.
+    rad = math.pi / 180.0
+    return _present(
+        joint_speed_rad_s=_scaled(motion, "joint_speed_deg_s", 0.1, 180.0, "deg/s", rad),
+        joint_acceleration_rad_s2=_scaled(
+            motion, "joint_acceleration_deg_s2", 0.1, 2000.0, "deg/s^2", rad
+        ),
+    )
+
+
+def _uncertainty_settings(unc: _Reader) -> dict[str, Any]:
+    return _present(
+        joint_noise_sigma_rad=_scaled(unc, "joint_encoder_sigma_urad", 0.0, 1e5, "urad", 1e-6),
+        stage_repeatability_m=_scaled(unc, "stage_repeatability_um", 0.0, 1000.0, "um", 1e-6),
+        stage_accuracy_m=_scaled(unc, "stage_accuracy_um", 0.0, 1000.0, "um", 1e-6),
+    )
 
 
 def load_config(path: str | Path) -> LabConfig:

@@ -21,6 +21,8 @@ from hardware.zaber import ZaberStages
 class LiveBackend:
     """UR5 + Zaber stages implementing :class:`hardware.base.Backend`.
 
+    Also a :class:`hardware.base.Homeable` and a :class:`hardware.base.CalibrationSource`.
+
     Args:
         config: Lab configuration; ``ur_host`` and/or ``zaber`` must be set.
         allow_motion: Whether ``move_to``/``home_stages`` may command the devices.
@@ -127,6 +129,11 @@ class LiveBackend:
         if self.stages is None:
             raise BackendError(f"{self.name}: no Zaber stages configured")
         self.stages.home()
+
+    def stages_homed(self) -> bool | None:
+        """Return whether every stage has its reference; None without a fresh reading."""
+        reading = None if self.stages is None else self.stages.reading()
+        return None if reading is None else all(reading.homed)
 
     def stop(self) -> None:
         """Send stop to the arm and the stages, both even if one fails.

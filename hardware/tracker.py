@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from hardware.base import Backend, BackendError
+from hardware.base import Backend, BackendError, TruePoseSource
 from kinematics.batch import batch_positions
 from kinematics.chain import build_chain, end_pose
 from kinematics.inputs import InputModel, sample_deviations
@@ -87,12 +87,11 @@ class Tracker(Protocol):
 def backend_pose_source(backend: Backend) -> PoseSource:
     """Return a callable giving the pose (joints rad (6,), stage m (3,)) to observe.
 
-    A backend with ``true_pose()`` (the simulation) gives its error-free pose; any other
-    gives its latest reported state.
+    A :class:`hardware.base.TruePoseSource` (the simulation) gives its error-free pose;
+    any other backend its latest reported state.
     """
-    true_pose = getattr(backend, "true_pose", None)
-    if callable(true_pose):
-        return true_pose  # type: ignore[no-any-return]
+    if isinstance(backend, TruePoseSource):
+        return backend.true_pose
 
     def reported() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         state = backend.state()

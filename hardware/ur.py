@@ -30,23 +30,31 @@ import rtde_control
 import rtde_receive
 from numpy.typing import ArrayLike, NDArray
 
-from hardware.base import BackendError, DeviceHealth, MotionNotAllowedError, wait_for_reading
+from hardware.base import (
+    BackendError,
+    DeviceHealth,
+    MotionNotAllowedError,
+    poll_with_backoff,
+    wait_for_reading,
+)
 from hardware.limits import as_limits, check_joints
-from hardware.ur_calibration import CalibrationParseError, UrCalibration, find_calibration
+from hardware.ur_calibration import (
+    DASHBOARD_PORT,
+    PRIMARY_PORT,
+    RTDE_PORT,
+    SCRIPT_PORT,
+    CalibrationParseError,
+    UrCalibration,
+    find_calibration,
+)
 from hardware.ur_calibration import split_messages as split_primary_messages
 
-RTDE_PORT = 30004
-DASHBOARD_PORT = 29999
-SCRIPT_PORT = 30003
-PRIMARY_PORT = 30001
 # The receive recipe: only what augur needs (ur_rtde's default asks for ~55 variables).
 RECIPE = ["timestamp", "actual_q", "actual_qd", "robot_mode", "safety_mode", "runtime_state"]
 # A reading older than this is stale: 30 RTDE periods at 125 Hz, so a lost connection
 # shows within a quarter of a second even when isConnected() has not noticed yet.
 STALE_AFTER_S = 0.25
 _PROBE_TIMEOUT_S = 0.5
-_BACKOFF_FIRST_S = 0.2
-_BACKOFF_MAX_S = 2.0
 _CONTROL_RETRY_S = 5.0
 # stopJ deceleration: firm but not a hard stop (UR5 joints allow up to ~40 rad/s^2).
 STOP_DECELERATION_RAD_S2 = 4.0
@@ -462,23 +470,18 @@ class URArm:
         return None
 
     def _run(self) -> None:
-        backoff = _BACKOFF_FIRST_S
-        while not self._closing.is_set():
-            try:
-                self._connect()
-            except BackendError as exc:
-                self._drop(f"{self.host}: {exc}")
-                self._closing.wait(backoff)
-                backoff = min(2.0 * backoff, _BACKOFF_MAX_S)
-                continue
-            backoff = _BACKOFF_FIRST_S
-            assert self._receiver is not None
-            try:
-                why = self._poll(self._receiver)
-            except RuntimeError as exc:
-                # ur_rtde raises RuntimeError for a missing recipe variable or a broken
-                # connection: reconnect rather than let the poll thread die.
-                why = f"RTDE read failed: {exc}"
-            if why is None:
-                return
-            self._drop(f"{self.host}: {why}")
+        poll_with_backoff(
+            self._closing,
+            self._connect,
+            self._poll_connected,
+            lambda why: self._drop(f"{self.host}: {why}"),
+        )
+
+    def _poll_connected(self) -> str | None:
+        assert self._receiver is not None
+        try:
+            return self._poll(self._receiver)
+        except RuntimeError as exc:
+            # ur_rtde raises RuntimeError for a missing recipe variable or a broken
+            # connection: reconnect rather than let the poll thread die.
+            return f"RTDE read failed: {exc}"

@@ -21,6 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+# The UR controller's fixed ports, defined here once for the client (hardware.ur) and the
+# emulator (hardware.emulators.ur). UR fixes them (ur_rtde's constructors take no port),
+# so only the host is configurable.
+RTDE_PORT = 30004
+DASHBOARD_PORT = 29999
+SCRIPT_PORT = 30003
+PRIMARY_PORT = 30001
+
 MESSAGE_ROBOT_STATE = 16
 SUBPACKAGE_KINEMATICS_INFO = 5
 KINEMATICS_INFO_FORMAT = ">6I6d6d6d6dI"

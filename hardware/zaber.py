@@ -25,7 +25,13 @@ from numpy.typing import ArrayLike, NDArray
 from zaber_motion import exceptions as zm_exc
 from zaber_motion.ascii import Connection, Device, Response
 
-from hardware.base import BackendError, DeviceHealth, MotionNotAllowedError, wait_for_reading
+from hardware.base import (
+    BackendError,
+    DeviceHealth,
+    MotionNotAllowedError,
+    poll_with_backoff,
+    wait_for_reading,
+)
 from hardware.config import AxisAddress, ZaberSpec
 from hardware.limits import STAGE_AXES, as_limits, check_stage
 
@@ -36,9 +42,6 @@ _DETECT_TIMEOUT_MS = 250
 _POLL_PERIOD_S = 0.05
 # A reading older than this is stale: ten missed polls, or one request timeout plus margin.
 STALE_AFTER_S = 0.75
-# Reconnection backoff: first retry soon, then no more often than every 2 s.
-_BACKOFF_FIRST_S = 0.2
-_BACKOFF_MAX_S = 2.0
 
 T = TypeVar("T")
 
@@ -65,6 +68,31 @@ def _describe(exc: zm_exc.MotionLibException) -> str:
     text = " ".join(str(exc).split())
     prefix = f"{type(exc).__name__}: "
     return text[len(prefix) :] if text.startswith(prefix) else text
+
+
+# The one table from zaber-motion's exceptions to what the user is told, most specific
+# first (BadData and BadCommand are CommandFailed; SerialPortBusy is ConnectionFailed).
+# An exception not listed is still reported, with its class name: see ``failure``.
+_FAILURES: tuple[tuple[type[zm_exc.MotionLibException], str], ...] = (
+    (zm_exc.BadDataException, "device refused the value (BADDATA)"),
+    (zm_exc.BadCommandException, "device refused the command (BADCOMMAND)"),
+    (zm_exc.CommandFailedException, "device rejected the command"),
+    (zm_exc.RequestTimeoutException, "no answer from the chain"),
+    (zm_exc.SerialPortBusyException, "serial port is busy"),
+    (zm_exc.ConnectionClosedException, "connection closed"),
+    (zm_exc.ConnectionFailedException, "connection failed"),
+    (zm_exc.NoDeviceFoundException, "no Zaber device answered"),
+    (zm_exc.InvalidResponseException, "garbled reply"),
+    (zm_exc.OsFailedException, "the operating system refused"),
+)
+
+
+def failure(exc: zm_exc.MotionLibException) -> str:
+    """Return one line saying what ``exc`` means, with the library's own message."""
+    for kind, meaning in _FAILURES:
+        if isinstance(exc, kind):
+            return f"{meaning}: {_describe(exc)}"
+    return f"{type(exc).__name__}: {_describe(exc)}"
 
 
 class ZaberStages:
@@ -209,24 +237,13 @@ class ZaberStages:
         return device
 
     def _call(self, what: str, fn: Callable[[], T], stop_on_error: bool = False) -> T:
-        """Run one library call, turning each library exception into a clear BackendError."""
+        """Run one library call, turning every library exception into a clear BackendError."""
         try:
             return fn()
-        except zm_exc.BadDataException as exc:
-            failure = f"device refused the value (BADDATA): {_describe(exc)}"
-        except zm_exc.BadCommandException as exc:
-            failure = f"device refused the command (BADCOMMAND): {_describe(exc)}"
-        except zm_exc.CommandFailedException as exc:
-            failure = f"device rejected the command: {_describe(exc)}"
-        except zm_exc.RequestTimeoutException as exc:
-            failure = f"no answer from the chain: {_describe(exc)}"
-        except zm_exc.ConnectionClosedException as exc:
-            failure = f"connection closed: {_describe(exc)}"
-        except zm_exc.ConnectionFailedException as exc:
-            failure = f"connection failed: {_describe(exc)}"
-        if stop_on_error:
-            self._stop_quietly()
-        raise BackendError(f"{self.name}: {what}: {failure}")
+        except zm_exc.MotionLibException as exc:
+            if stop_on_error:
+                self._stop_quietly()
+            raise BackendError(f"{self.name}: {what}: {failure(exc)}") from exc
 
     def _stop_quietly(self) -> None:
         """Best-effort stop after a refused move, so no axis is left half-commanded."""
@@ -244,28 +261,17 @@ class ZaberStages:
                 connection = Connection.open_tcp(spec.target, spec.port)
             else:
                 connection = Connection.open_serial_port(spec.target)
-        except zm_exc.SerialPortBusyException as exc:
-            raise BackendError(f"serial port {spec.target} is busy: {_describe(exc)}") from exc
-        except zm_exc.ConnectionFailedException as exc:
-            raise BackendError(f"cannot open {spec}: {_describe(exc)}") from exc
-        except zm_exc.OsFailedException as exc:
-            raise BackendError(f"cannot open {spec}: {_describe(exc)}") from exc
+        except zm_exc.MotionLibException as exc:
+            raise BackendError(f"cannot open {spec}: {failure(exc)}") from exc
         try:
             # Detection waits one timeout for broadcast replies; devices on the chain
             # answer within milliseconds, so a shorter wait keeps (re)connection quick.
             connection.default_request_timeout = _DETECT_TIMEOUT_MS
             found = connection.detect_devices(identify_devices=False)
             connection.default_request_timeout = _REQUEST_TIMEOUT_MS
-        except zm_exc.NoDeviceFoundException as exc:
-            connection.close()
-            raise BackendError(f"no Zaber device answered on {spec}") from exc
-        except zm_exc.RequestTimeoutException as exc:
-            connection.close()
-            raise BackendError(f"no answer from {spec}: {_describe(exc)}") from exc
-        except zm_exc.ConnectionClosedException as exc:
-            raise BackendError(f"{spec} closed the connection: {_describe(exc)}") from exc
-        except zm_exc.ConnectionFailedException as exc:
-            raise BackendError(f"connection to {spec} failed: {_describe(exc)}") from exc
+        except zm_exc.MotionLibException as exc:
+            _close_quietly(connection)
+            raise BackendError(f"{spec}: {failure(exc)}") from exc
         devices = {d.device_address: d for d in found}
         missing = [
             f"stage {n} (device {a.device})"
@@ -287,12 +293,7 @@ class ZaberStages:
             self._connected = False
             self._message = message
         if connection is not None:
-            try:
-                connection.close()
-            except zm_exc.ConnectionClosedException:
-                pass  # already closed by the other side: nothing left to release
-            except zm_exc.ConnectionFailedException:
-                pass
+            _close_quietly(connection)
 
     def _poll_once(self) -> StageReading:
         positions, busy, homed = [], [], []
@@ -311,51 +312,39 @@ class ZaberStages:
             homed.append(reply.warning_flag != "WR")
         return StageReading(
             np.array(positions),
-            tuple(busy),
-            tuple(homed),
-            time.monotonic(),  # type: ignore[arg-type]
+            (busy[0], busy[1], busy[2]),
+            (homed[0], homed[1], homed[2]),
+            time.monotonic(),
         )
 
     def _run(self) -> None:
-        backoff = _BACKOFF_FIRST_S
+        poll_with_backoff(self._closing, self._connect, self._poll, self._disconnect)
+
+    def _poll(self) -> str | None:
+        """Poll until the chain fails; return why (None when closing)."""
         while not self._closing.is_set():
             try:
-                self._connect()
+                reading = self._poll_once()
+            except zm_exc.MotionLibException as exc:
+                # Any library failure: reconnect rather than let the poll die.
+                return f"{self.spec}: {failure(exc)}"
+            except ValueError as exc:
+                return f"{self.spec}: position reply is not a number: {exc}"
             except BackendError as exc:
-                self._disconnect(str(exc))
-                self._closing.wait(backoff)
-                backoff = min(2.0 * backoff, _BACKOFF_MAX_S)
-                continue
-            backoff = _BACKOFF_FIRST_S
-            while not self._closing.is_set():
-                failure = None
-                try:
-                    reading = self._poll_once()
-                except zm_exc.RequestTimeoutException as exc:
-                    failure = f"no answer from the chain: {_describe(exc)}"
-                except zm_exc.ConnectionClosedException as exc:
-                    failure = f"connection lost: {_describe(exc)}"
-                except zm_exc.ConnectionFailedException as exc:
-                    failure = f"connection failed: {_describe(exc)}"
-                except zm_exc.CommandFailedException as exc:
-                    failure = f"position read refused: {_describe(exc)}"
-                except zm_exc.InvalidResponseException as exc:
-                    failure = f"garbled reply: {_describe(exc)}"
-                except zm_exc.MotionLibException as exc:
-                    # Any other library failure: reconnect rather than let the poll die.
-                    failure = f"{type(exc).__name__}: {_describe(exc)}"
-                except ValueError as exc:
-                    failure = f"position reply is not a number: {exc}"
-                except BackendError as exc:
-                    failure = str(exc)
-                if failure is not None:
-                    self._disconnect(f"{self.spec}: {failure}")
-                    break
-                with self._lock:
-                    self._reading = reading
-                    self._connected = True
-                    unhomed = [a for a, h in zip(STAGE_AXES, reading.homed, strict=True) if not h]
-                    self._message = "connected" + (
-                        f"; not homed: {', '.join(unhomed)}" if unhomed else ""
-                    )
-                self._closing.wait(_POLL_PERIOD_S)
+                return f"{self.spec}: {exc}"
+            unhomed = [a for a, h in zip(STAGE_AXES, reading.homed, strict=True) if not h]
+            with self._lock:
+                self._reading = reading
+                self._connected = True
+                self._message = "connected" + (
+                    f"; not homed: {', '.join(unhomed)}" if unhomed else ""
+                )
+            self._closing.wait(_POLL_PERIOD_S)
+        return None
+
+
+def _close_quietly(connection: Connection) -> None:
+    try:
+        connection.close()
+    except zm_exc.MotionLibException:
+        pass  # already closed by the other side: nothing left to release

@@ -44,12 +44,15 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from hardware.ur_calibration import UrCalibration, encode_kinematics_info
+from hardware.ur_calibration import (
+    DASHBOARD_PORT,
+    PRIMARY_PORT,
+    RTDE_PORT,
+    SCRIPT_PORT,
+    UrCalibration,
+    encode_kinematics_info,
+)
 
-RTDE_PORT = 30004
-DASHBOARD_PORT = 29999
-SCRIPT_PORT = 30003
-PRIMARY_PORT = 30001
 # CB3 controller software 3.15.7: ur_rtde then streams at 125 Hz (e-Series would be 500).
 CONTROLLER_VERSION = (3, 15, 7, 106331)
 POLYSCOPE_VERSION = "URSoftware 3.15.7.106331 (Mar 04 2021)"
@@ -89,7 +92,6 @@ _CMD_NAMES = {
     CMD_STOPJ: "stopj",
     CMD_STOP_SCRIPT: "stop_script",
 }
-MOTION_CMDS = (CMD_MOVEJ,)
 
 _TYPE_FORMATS = {
     "DOUBLE": "d",
@@ -481,32 +483,11 @@ class _Controller:
 
     def value(self, name: str) -> object:
         """Return the current value of an RTDE output variable."""
-        kind = output_type(name)
-        if name == "timestamp":
-            return time.monotonic() - self.t0
-        if name in ("actual_q", "target_q"):
-            return tuple(self.q)
-        if name in ("actual_qd", "target_qd"):
-            return tuple(self.qd)
-        if name in ("actual_TCP_pose", "target_TCP_pose"):
-            return tuple(tcp_pose(self.q, self.cal))
-        if name == "robot_mode":
-            return ROBOT_MODE_RUNNING
-        if name == "safety_mode":
-            return SAFETY_MODE_NORMAL
-        if name == "safety_status":
-            return SAFETY_MODE_NORMAL
-        if name == "joint_mode":
-            return (JOINT_MODE_RUNNING,) * 6
-        if name == "robot_status_bits":
-            # bit 0 power on, bit 1 program running.
-            return 1 | (2 if self.program_running else 0)
-        if name == "safety_status_bits":
-            return 1  # bit 0: normal mode
-        if name == "runtime_state":
-            return RUNTIME_PLAYING if self.program_running else RUNTIME_STOPPED
-        if name in ("speed_scaling", "target_speed_fraction", "speed_slider_fraction"):
-            return 1.0
+        if name in _CONSTANT_OUTPUTS:
+            return _CONSTANT_OUTPUTS[name]
+        dynamic = _DYNAMIC_OUTPUTS.get(name)
+        if dynamic is not None:
+            return dynamic(self)
         m = _REGISTER_RE.match(name)
         if m is not None:
             direction, reg_kind, number = m.group(1), m.group(2), int(m.group(3))
@@ -515,7 +496,7 @@ class _Controller:
             if reg_kind == "double":
                 return (self.out_double if direction == "output" else self.in_double)[number]
             return bool(self.bits.get(name, 0))
-        return _zero(kind)
+        return _zero(output_type(name))
 
     def write_input(self, name: str, value: object) -> None:
         m = _REGISTER_RE.match(name)
@@ -530,6 +511,44 @@ class _Controller:
             self.in_double[number] = float(value)  # type: ignore[arg-type]
         else:
             self.bits[name] = int(bool(value))
+
+
+# RTDE outputs with a fixed value in this emulator: a running robot in normal safety mode.
+_CONSTANT_OUTPUTS: dict[str, object] = {
+    "robot_mode": ROBOT_MODE_RUNNING,
+    "safety_mode": SAFETY_MODE_NORMAL,
+    "safety_status": SAFETY_MODE_NORMAL,
+    "joint_mode": (JOINT_MODE_RUNNING,) * 6,
+    "safety_status_bits": 1,  # bit 0: normal mode
+    "speed_scaling": 1.0,
+    "target_speed_fraction": 1.0,
+    "speed_slider_fraction": 1.0,
+}
+# RTDE outputs computed from the controller's state.
+_DYNAMIC_OUTPUTS: dict[str, Callable[[_Controller], object]] = {
+    "timestamp": lambda c: time.monotonic() - c.t0,
+    "actual_q": lambda c: tuple(c.q),
+    "target_q": lambda c: tuple(c.q),
+    "actual_qd": lambda c: tuple(c.qd),
+    "target_qd": lambda c: tuple(c.qd),
+    "actual_TCP_pose": lambda c: tuple(tcp_pose(c.q, c.cal)),
+    "target_TCP_pose": lambda c: tuple(tcp_pose(c.q, c.cal)),
+    # bit 0 power on, bit 1 program running.
+    "robot_status_bits": lambda c: 1 | (2 if c.program_running else 0),
+    "runtime_state": lambda c: RUNTIME_PLAYING if c.program_running else RUNTIME_STOPPED,
+}
+
+
+# Dashboard server commands with a fixed answer in this emulator.
+_DASHBOARD_FIXED = {
+    "PolyscopeVersion": POLYSCOPE_VERSION,
+    "get serial number": SERIAL_NUMBER,
+    "robotmode": "Robotmode: RUNNING",
+    "is in remote control": "true",
+    "safetystatus": "Safetystatus: NORMAL",
+    "safetymode": "Safetymode: NORMAL",
+    "quit": "Disconnected",
+}
 
 
 def _zero(kind: str) -> object:
@@ -561,6 +580,129 @@ def _recv_exact(conn: socket.socket, n: int) -> bytes:
             raise ConnectionError("peer closed")
         data += chunk
     return data
+
+
+class _RtdeSession:
+    """One RTDE client: its recipes, its data stream and one handler per package type."""
+
+    def __init__(
+        self,
+        conn: socket.socket,
+        controller: _Controller,
+        log: Callable[[str], None],
+        closing: threading.Event,
+    ) -> None:
+        self.conn, self.controller, self.log, self.closing = conn, controller, log, closing
+        self.send_lock = threading.Lock()
+        self.outputs: dict[int, tuple[list[str], list[str], float]] = {}
+        self.inputs: dict[int, tuple[list[str], list[str]]] = {}
+        self.streaming = threading.Event()
+        self.gone = threading.Event()
+        self.handlers: dict[int, Callable[[bytes], None]] = {
+            ord("V"): self._version,
+            ord("v"): lambda _p: self.send(b"v", struct.pack(">4I", *CONTROLLER_VERSION)),
+            ord("O"): self._setup_outputs,
+            ord("I"): self._setup_inputs,
+            ord("S"): self._start,
+            ord("P"): self._pause,
+            ord("U"): self._data,
+            ord("M"): lambda _p: None,  # client text message: nothing to answer
+        }
+
+    def serve(self) -> None:
+        self.log("rtde: client connected")
+        try:
+            while not self.closing.is_set():
+                size, kind = struct.unpack(">HB", _recv_exact(self.conn, 3))
+                payload = _recv_exact(self.conn, size - 3)
+                handler = self.handlers.get(kind)
+                if handler is None:
+                    self.log(f"rtde: unknown package type {kind} ignored")
+                else:
+                    handler(payload)
+        finally:
+            self.gone.set()
+            self.log("rtde: client disconnected")
+
+    def send(self, kind: bytes, payload: bytes) -> None:
+        with self.send_lock:
+            self.conn.sendall(struct.pack(">HB", 3 + len(payload), kind[0]) + payload)
+
+    def _version(self, payload: bytes) -> None:
+        (version,) = struct.unpack(">H", payload)
+        self.send(b"V", struct.pack(">B", 1 if version in (1, 2) else 0))
+
+    def _setup_outputs(self, payload: bytes) -> None:
+        (freq,) = struct.unpack(">d", payload[:8])
+        # ur_rtde ends the list with a comma: drop empty names.
+        names = [n for n in payload[8:].decode().split(",") if n]
+        types = [output_type(n) for n in names]
+        unknown = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
+        rid = 0 if unknown else len(self.outputs) + 1
+        if rid:
+            self.outputs[rid] = (names, types, freq)
+        self.log(
+            f"rtde: output recipe {rid}: {len(names)} variables at {freq:g} Hz"
+            + (f" (unknown: {unknown})" if unknown else "")
+        )
+        self.send(b"O", bytes([rid]) + ",".join(types).encode())
+
+    def _setup_inputs(self, payload: bytes) -> None:
+        names = [n for n in payload.decode().split(",") if n]
+        types = [input_type(n) for n in names]
+        rid = 0 if "NOT_FOUND" in types else len(self.inputs) + 1
+        if rid:
+            self.inputs[rid] = (names, types)
+        self.send(b"I", bytes([rid]) + ",".join(types).encode())
+
+    def _start(self, _payload: bytes) -> None:
+        self.send(b"S", b"\x01")
+        if not self.streaming.is_set():
+            self.streaming.set()
+            threading.Thread(target=self._stream, daemon=True).start()
+
+    def _pause(self, _payload: bytes) -> None:
+        self.streaming.clear()
+        self.send(b"P", b"\x01")
+
+    def _data(self, payload: bytes) -> None:
+        rid = payload[0]
+        if rid not in self.inputs:
+            self.log(f"rtde: data for unknown input recipe {rid} ignored")
+            return
+        names, types = self.inputs[rid]
+        fmt = ">" + "".join(_TYPE_FORMATS[t] for t in types)
+        flat = list(struct.unpack(fmt, payload[1:]))
+        with self.controller.lock:
+            for n, t in zip(names, types, strict=True):
+                fmt_t = _TYPE_FORMATS[t]
+                count = int(fmt_t[:-1]) if len(fmt_t) > 1 else 1
+                value, flat = (flat[0] if count == 1 else tuple(flat[:count]), flat[count:])
+                self.controller.write_input(n, value)
+            self.controller.step(0.0)
+
+    def _stream(self) -> None:
+        # Lowest common rate of the recipes, capped at the CB3's 125 Hz.
+        rate = min([MAX_RTDE_HZ, *[f for _, _, f in self.outputs.values() if f > 0]])
+        period = 1.0 / rate
+        next_t = time.monotonic()
+        while self.streaming.is_set() and not self.gone.is_set() and not self.closing.is_set():
+            with self.controller.lock:
+                packets = [
+                    bytes([rid])
+                    + b"".join(
+                        _pack(t, self.controller.value(n))
+                        for n, t in zip(names, types, strict=True)
+                    )
+                    for rid, (names, types, _) in self.outputs.items()
+                ]
+            try:
+                for p in packets:
+                    self.send(b"U", p)
+            except OSError:
+                return
+            next_t += period
+            time.sleep(max(0.0, next_t - time.monotonic()))
 
 
 class UrControllerEmulator:
@@ -647,105 +789,7 @@ class UrControllerEmulator:
     # --- RTDE -----------------------------------------------------------------------------
 
     def _serve_rtde(self, conn: socket.socket) -> None:
-        send_lock = threading.Lock()
-        outputs: dict[int, tuple[list[str], list[str], float]] = {}
-        inputs: dict[int, tuple[list[str], list[str]]] = {}
-        streaming = threading.Event()
-        gone = threading.Event()
-
-        def send(kind: bytes, payload: bytes) -> None:
-            with send_lock:
-                conn.sendall(struct.pack(">HB", 3 + len(payload), kind[0]) + payload)
-
-        def stream() -> None:
-            # Lowest common rate of the recipes, capped at the CB3's 125 Hz.
-            rate = min([MAX_RTDE_HZ, *[f for _, _, f in outputs.values() if f > 0]])
-            period = 1.0 / rate
-            next_t = time.monotonic()
-            while streaming.is_set() and not gone.is_set() and not self._closing.is_set():
-                with self.controller.lock:
-                    packets = [
-                        bytes([rid])
-                        + b"".join(
-                            _pack(t, self.controller.value(n))
-                            for n, t in zip(names, types, strict=True)
-                        )
-                        for rid, (names, types, _) in outputs.items()
-                    ]
-                try:
-                    for p in packets:
-                        send(b"U", p)
-                except OSError:
-                    return
-                next_t += period
-                time.sleep(max(0.0, next_t - time.monotonic()))
-
-        self.log("rtde: client connected")
-        try:
-            while not self._closing.is_set():
-                size, kind = struct.unpack(">HB", _recv_exact(conn, 3))
-                payload = _recv_exact(conn, size - 3)
-                if kind == ord("V"):
-                    (version,) = struct.unpack(">H", payload)
-                    send(b"V", struct.pack(">B", 1 if version in (1, 2) else 0))
-                elif kind == ord("v"):
-                    send(b"v", struct.pack(">4I", *CONTROLLER_VERSION))
-                elif kind == ord("O"):
-                    (freq,) = struct.unpack(">d", payload[:8])
-                    # ur_rtde ends the list with a comma: drop empty names.
-                    names = [n for n in payload[8:].decode().split(",") if n]
-                    types = [output_type(n) for n in names]
-                    ok = "NOT_FOUND" not in types
-                    rid = len(outputs) + 1 if ok else 0
-                    if ok:
-                        outputs[rid] = (names, types, freq)
-                    unknown = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
-                    self.log(
-                        f"rtde: output recipe {rid}: {len(names)} variables at {freq:g} Hz"
-                        + (f" (unknown: {unknown})" if unknown else "")
-                    )
-                    send(b"O", bytes([rid]) + ",".join(types).encode())
-                elif kind == ord("I"):
-                    names = [n for n in payload.decode().split(",") if n]
-                    types = [input_type(n) for n in names]
-                    ok = "NOT_FOUND" not in types
-                    rid = len(inputs) + 1 if ok else 0
-                    if ok:
-                        inputs[rid] = (names, types)
-                    send(b"I", bytes([rid]) + ",".join(types).encode())
-                elif kind == ord("S"):
-                    send(b"S", b"\x01")
-                    if not streaming.is_set():
-                        streaming.set()
-                        threading.Thread(target=stream, daemon=True).start()
-                elif kind == ord("P"):
-                    streaming.clear()
-                    send(b"P", b"\x01")
-                elif kind == ord("U"):
-                    rid = payload[0]
-                    if rid not in inputs:
-                        self.log(f"rtde: data for unknown input recipe {rid} ignored")
-                        continue
-                    names, types = inputs[rid]
-                    fmt = ">" + "".join(_TYPE_FORMATS[t] for t in types)
-                    flat = list(struct.unpack(fmt, payload[1:]))
-                    with self.controller.lock:
-                        for n, t in zip(names, types, strict=True):
-                            fmt_t = _TYPE_FORMATS[t]
-                            count = int(fmt_t[:-1]) if len(fmt_t) > 1 else 1
-                            value, flat = (
-                                flat[0] if count == 1 else tuple(flat[:count]),
-                                flat[count:],
-                            )
-                            self.controller.write_input(n, value)
-                        self.controller.step(0.0)
-                elif kind == ord("M"):
-                    continue  # client text message: nothing to answer
-                else:
-                    self.log(f"rtde: unknown package type {kind} ignored")
-        finally:
-            gone.set()
-            self.log("rtde: client disconnected")
+        _RtdeSession(conn, self.controller, self.log, self._closing).serve()
 
     # --- dashboard ------------------------------------------------------------------------
 
@@ -768,28 +812,16 @@ class UrControllerEmulator:
     def _dashboard_reply(self, command: str) -> str:
         c = self.controller
         with c.lock:
-            if command == "PolyscopeVersion":
-                return POLYSCOPE_VERSION
-            if command == "get serial number":
-                return SERIAL_NUMBER
-            if command == "robotmode":
-                return "Robotmode: RUNNING"
+            if command in _DASHBOARD_FIXED:
+                return _DASHBOARD_FIXED[command]
             if command == "programState":
                 return "PLAYING rtde_control" if c.program_running else "STOPPED <unnamed>"
             if command == "running":
                 return f"Program running: {'true' if c.program_running else 'false'}"
-            if command == "is in remote control":
-                return "true"
-            if command == "safetystatus":
-                return "Safetystatus: NORMAL"
-            if command == "safetymode":
-                return "Safetymode: NORMAL"
             if command == "stop":
                 self.log("dashboard: stop")
                 c.stop_program("dashboard stop")
                 return "Stopped"
-            if command == "quit":
-                return "Disconnected"
         return f"could not understand: '{command}'"
 
     # --- script port ----------------------------------------------------------------------

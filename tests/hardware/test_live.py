@@ -164,5 +164,6 @@ def test_status_exits_2_when_nothing_is_reachable(capsys: pytest.CaptureFixture[
         f"UR5 (RTDE {host}): NOT CONNECTED; {host}: RTDE: nothing listens on {host}:30004 "
         "(connection refused)",
         "Zaber stages (/dev/ttyAUGUR_NO_SUCH_PORT): NOT CONNECTED; cannot open "
-        "/dev/ttyAUGUR_NO_SUCH_PORT: Cannot open serial port: no such file or directory",
+        "/dev/ttyAUGUR_NO_SUCH_PORT: connection failed: Cannot open serial port: no such file "
+        "or directory",
     ]

@@ -143,6 +143,41 @@ def test_device_refusal_is_reported_and_stops_every_axis() -> None:
         emulator.close()
 
 
+def test_an_unlisted_library_exception_becomes_backend_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # DeviceNotIdentifiedException (what a Units call raises offline) is in no row of the
+    # table: it must still arrive as one BackendError naming it, and the refused move must
+    # still stop every axis.
+    from zaber_motion import exceptions as zm_exc
+    from zaber_motion.ascii import Axis
+
+    import hardware.zaber as zaber
+
+    unlisted = zm_exc.DeviceNotIdentifiedException
+    assert not any(issubclass(unlisted, kind) for kind, _ in zaber._FAILURES)
+
+    def refuse(self: Axis, *args: object, **kwargs: object) -> None:
+        raise unlisted("device 1 is not identified")
+
+    monkeypatch.setattr(Axis, "move_absolute", refuse)
+    emulator = ZaberChainEmulator("127.0.0.1", 0, homed=True).start()
+    stages = _stages(emulator.port, allow_motion=True)
+    try:
+        assert stages.wait_connected(5.0)
+        with pytest.raises(BackendError) as info:
+            stages.move_to([0.01, 0.0, 0.0])
+        assert str(info.value) == (
+            f"{stages.name}: move stage x to 209974 microsteps (10.0000 mm): "
+            "DeviceNotIdentifiedException: device 1 is not identified"
+        )
+        assert isinstance(info.value.__cause__, unlisted)
+        wait_for(lambda: any(r.command == "stop" for r in emulator.requests), 1.0, "stop")
+    finally:
+        stages.close()
+        emulator.close()
+
+
 def test_connection_loss_is_shown_and_recovered(chain: ZaberChainEmulator) -> None:
     stages = _stages(chain.port, allow_motion=False)
     try:
