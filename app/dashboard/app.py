@@ -37,7 +37,7 @@ from app.dashboard.scene import RobotScene
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.request import AnalysisSettings
-from hardware.base import Backend, BackendError
+from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
 from kinematics.chain import Chain, build_chain
 from kinematics.model import INPUT_NAMES, AugmentedRobot
 from kinematics.results import UncertaintyResult
@@ -244,7 +244,7 @@ class Dashboard:
             if not live:
                 self._model = None
             self.controls.set_pose_editable(not self.machine.mirroring)
-            if getattr(old, "motion_allowed", False) and not live:
+            if old.motion_allowed and not live:
                 old.stop()  # nothing this dashboard started keeps moving unwatched
             old.close()
         self.request_update()
@@ -252,11 +252,11 @@ class Dashboard:
     def select_dh(self, choice: str) -> None:
         """Use the nominal DH table or the one the UR controller publishes; analyse again."""
         if choice == "controller":
-            read = getattr(self.backend, "read_ur_calibration", None)
+            backend = self.backend
             try:
-                if read is None or not self.machine.live:
+                if not isinstance(backend, CalibrationSource) or not self.machine.live:
                     raise BackendError("only a live UR5 publishes its calibration")
-                cal = read()
+                cal = backend.read_ur_calibration()
             except (BackendError, ValueError) as exc:
                 self.machine.message = f"**controller DH table not read**: {exc}"
                 self.machine.dh.value = DH_LABELS["nominal"]
@@ -296,11 +296,11 @@ class Dashboard:
 
     def _tell_backend(self, settings: AnalysisSettings) -> None:
         """Keep a simulated backend at the slider pose (it then reports that pose back)."""
-        set_pose = getattr(self.backend, "set_pose", None)
-        if set_pose is None or self.machine.live:
+        backend = self.backend
+        if not isinstance(backend, PoseSettable) or self.machine.live:
             return
         inputs = settings.to_inputs(robot_model(settings.robot))
-        set_pose(inputs.nominal[:6], inputs.nominal[6:])
+        backend.set_pose(inputs.nominal[:6], inputs.nominal[6:])
 
     def _update_method_note(self, settings: AnalysisSettings) -> None:
         reason = lotus_unavailable_reason(settings)

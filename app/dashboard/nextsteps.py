@@ -216,7 +216,7 @@ class NextStepsPanel:
                 self.tolerance = gui.add_number("Tolerance (µm)", 25.0, min=0.1, max=1e4, step=0.5)
                 self.readings = gui.add_number("Readings per step", 10, min=1, max=100, step=1)
                 self.max_iterations = gui.add_number("Max corrections", 10, min=0, max=50, step=1)
-                can_move = bool(getattr(backend, "motion_allowed", False))
+                can_move = backend.motion_allowed
                 self.run_button = gui.add_button(
                     "Run closed loop",
                     disabled=not can_move,
@@ -491,7 +491,7 @@ class NextStepsPanel:
             self.loop_status.content = f"**Closed loop refused or failed:** {exc}"
             return
         finally:
-            self.run_button.disabled = not bool(getattr(self.backend, "motion_allowed", False))
+            self.run_button.disabled = not self.backend.motion_allowed
         self.run = run
         self.loop_status.content = (
             f"**{run.reason}**: {run.message} (final {run.final_error_m * 1e6:.1f} µm, "

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hardware.base import Backend, BackendError
+from hardware.base import Backend, BackendError, MotionReporting
 from hardware.tracker import Tracker
 from kinematics.fine_positioning import (
     FineStep,
@@ -91,8 +91,8 @@ def wait_until_settled(
 ) -> None:
     """Block until the machine has reached a commanded pose and stands still.
 
-    A backend with ``is_moving()`` (the simulation) is asked directly. Otherwise the
-    readings must be near the target (1e-3 rad, 0.2 mm: loose, since a stage's reading
+    A :class:`hardware.base.MotionReporting` backend (the simulation) is asked directly.
+    Otherwise the readings must be near the target (1e-3 rad, 0.2 mm: loose, since a stage's reading
     differs from its command by its accuracy error) and unchanged over three polls
     (1e-4 rad, 0.5 um: above encoder noise, below any motion).
 
@@ -100,7 +100,6 @@ def wait_until_settled(
         BackendError: Not settled within ``timeout_s``, or a device lost.
     """
     deadline = time.monotonic() + timeout_s
-    is_moving = getattr(backend, "is_moving", None)
     previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     still = 0
     while True:
@@ -108,8 +107,8 @@ def wait_until_settled(
             return
         if time.monotonic() > deadline:
             raise BackendError(f"{backend.name}: the move did not finish within {timeout_s:g} s")
-        if callable(is_moving):
-            if not is_moving():
+        if isinstance(backend, MotionReporting):
+            if not backend.is_moving():
                 return
         else:
             state = backend.state()
