@@ -20,6 +20,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "app.cli.status",
         "show which hardware (UR5, Zaber stages) is connected and where it is",
     ),
+    "home": (
+        "app.cli.home",
+        "home the Zaber stages (moves them; needs --allow-motion)",
+    ),
     "serve": ("app.cli.serve", "open the 3-D uncertainty dashboard in a browser"),
     "encoders": (
         "app.cli.encoders",

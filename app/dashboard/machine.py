@@ -20,7 +20,7 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from hardware.base import Backend, BackendError, MachineState
+from hardware.base import Backend, BackendError, Homeable, MachineState, MotionNotAllowedError
 
 _LOG = logging.getLogger(__name__)
 
@@ -82,6 +82,7 @@ class MachinePanel:
     ) -> None:
         self.backend = backend
         self.live = live
+        self.allow_motion = allow_motion
         self._on_pose = on_pose
         self._target = target
         self._last_pose: tuple[bytes, bytes] | None = None
@@ -112,6 +113,7 @@ class MachinePanel:
             self.dh.on_update(lambda _e: on_dh(self.selected_dh()))
         self.edit_target: Any = None
         self.move_button: Any = None
+        self.home_button: Any = None
         if allow_motion:
             self.edit_target = gui.add_checkbox(
                 "edit target pose",
@@ -122,6 +124,13 @@ class MachinePanel:
                 "Move machine to slider pose", color="orange", icon=viser.Icon.PLAYER_PLAY
             )
             self.move_button.on_click(lambda _e: self.move())
+            self.home_button = gui.add_button(
+                "Home stages",
+                color="orange",
+                icon=viser.Icon.HOME,
+                hint="drive every Zaber stage to its home sensor (end of travel)",
+            )
+            self.home_button.on_click(lambda _e: self.home())
         self.stop_button.on_click(lambda _e: self.stop())
         self.message = ""
         self._show_live_controls()
@@ -139,7 +148,7 @@ class MachinePanel:
         return "controller" if label == DH_LABELS["controller"] else "nominal"
 
     def _show_live_controls(self) -> None:
-        for handle in (self.edit_target, self.move_button, self.dh):
+        for handle in (self.edit_target, self.move_button, self.home_button, self.dh):
             if handle is not None:
                 handle.visible = self.live
         if not self.live and self.edit_target is not None:
@@ -182,6 +191,22 @@ class MachinePanel:
             self.message = f"move refused: {exc}"
         else:
             self.message = "moving to the slider pose"
+
+    def home(self) -> None:
+        """Home the stages: only with motion allowed and on a backend that has stages."""
+        backend = self.backend
+        if not self.allow_motion:
+            self.message = "home refused: the server was started without --allow-motion"
+            return
+        if not isinstance(backend, Homeable):
+            self.message = f"home refused: {backend.name} has no stages to home"
+            return
+        try:
+            backend.home_stages()
+        except (MotionNotAllowedError, BackendError) as exc:
+            self.message = f"home refused: {exc}"
+        else:
+            self.message = "homing the stages"
 
     def poll_once(self) -> MachineState:
         """Read the backend once, refresh the status and forward a changed live pose."""
