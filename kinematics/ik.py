@@ -430,7 +430,9 @@ def solve_batch(
     n = target.shape[0]
     q6_free = np.full(n, st[5] + dh.theta[5])
     refined, res_p, res_r = _raw_solutions(dh, target, q6_free)
-    good = np.isfinite(refined).all(axis=-1) & (res_p < POSITION_TOL_M) & (res_r < ROTATION_TOL_RAD)
+    good: NDArray[np.bool_] = (
+        np.isfinite(refined).all(axis=-1) & (res_p < POSITION_TOL_M) & (res_r < ROTATION_TOL_RAD)
+    )
     refined = np.where(good[:, None], refined, np.nan)
     rep = nearest_representative(refined, st, dh.joint_limits_rad)
     in_limits = np.isfinite(rep).all(axis=-1)
