@@ -435,7 +435,7 @@ def solve_batch(
     )
     refined = np.where(good[:, None], refined, np.nan)
     rep = nearest_representative(refined, st, dh.joint_limits_rad)
-    in_limits = np.isfinite(rep).all(axis=-1)
+    in_limits: NDArray[np.bool_] = np.asarray(np.isfinite(rep).all(axis=-1))
     return BatchSolutions(
         q=np.where(in_limits[:, None], rep, np.nan).reshape(n, 8, N_JOINTS),
         exists=good.reshape(n, 8),
