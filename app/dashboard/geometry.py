@@ -14,157 +14,29 @@ nominal end point, and the factor is written next to the ellipsoid.
 
 from __future__ import annotations
 
-import importlib.metadata
-import sys
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
+# The stage outline and the URDF are files: read in app.formats, re-exported here for the
+# scene and the tests that import them from this module.
+from app.formats.robot_geometry import ASSETS_DIR as ASSETS_DIR
+from app.formats.robot_geometry import MM as MM
+from app.formats.robot_geometry import STAGE_GEOMETRY_FILE as STAGE_GEOMETRY_FILE
+from app.formats.robot_geometry import URDF_RELATIVE as URDF_RELATIVE
+from app.formats.robot_geometry import Box as Box
+from app.formats.robot_geometry import StageGeometry as StageGeometry
+from app.formats.robot_geometry import load_stage_geometry as load_stage_geometry
+from app.formats.robot_geometry import stack_layout as stack_layout
+from app.formats.robot_geometry import ur5_urdf_path as ur5_urdf_path
 from kinematics.chain import Chain, build_chain, end_pose
 from kinematics.frames import dh_base_to_urdf_base, matrix_to_wxyz, rotation_dh_to_urdf
 from kinematics.model import AugmentedRobot
 from kinematics.results import UncertaintyResult
 
-URDF_RELATIVE = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
-"""The repository's ``assets/`` folder (``augur serve --assets`` points elsewhere)."""
-STAGE_GEOMETRY_FILE = "xlsm050a.toml"
-MM = 1e-3
 MIN_AXIS_FRACTION = 0.02
 """Smallest drawn semi-axis as a fraction of the largest (display only)."""
-
-
-def ur5_urdf_path() -> Path:
-    """Return the path of example-robot-data's ``ur5_robot.urdf`` (meshes beside it)."""
-    dist = importlib.metadata.distribution("example-robot-data")
-    path = Path(str(dist.locate_file(URDF_RELATIVE)))
-    if not path.is_file():
-        raise FileNotFoundError(f"example-robot-data has no UR5 URDF at {path}")
-    return path
-
-
-@dataclass(frozen=True)
-class StageGeometry:
-    """Display outline of one X-LSM050A and of the stack parts, in m.
-
-    Attributes:
-        body: (length, width, height) of the stage body without carriage.
-        carriage: (length, width, height) of the carriage.
-        motor: (length, side) of the in-line motor.
-        plate: (x, y, z) size of the flange adapter plate.
-        bracket: (x, y, z) size of the angle bracket holding the z stage.
-    """
-
-    body: tuple[float, float, float]
-    carriage: tuple[float, float, float]
-    motor: tuple[float, float]
-    plate: tuple[float, float, float]
-    bracket: tuple[float, float, float]
-
-
-def load_stage_geometry(assets_dir: Path | None = None) -> StageGeometry:
-    """Read the stage outline (mm in the file, m returned) from ``xlsm050a.toml``.
-
-    Args:
-        assets_dir: Folder holding the file; default the repository's ``assets/``.
-
-    Raises:
-        FileNotFoundError: naming the path looked at and the ``--assets`` flag.
-    """
-    source = (assets_dir if assets_dir is not None else ASSETS_DIR) / STAGE_GEOMETRY_FILE
-    if not source.is_file():
-        raise FileNotFoundError(
-            f"stage geometry {source} not found; pass the folder holding "
-            f"{STAGE_GEOMETRY_FILE} with --assets DIR"
-        )
-    with open(source, "rb") as handle:
-        data = tomllib.load(handle)
-    try:
-        return _geometry_from(data, source)
-    except KeyError as exc:
-        raise ValueError(f"{source}: missing key {exc}") from exc
-
-
-def _geometry_from(data: dict[str, Any], source: Path) -> StageGeometry:
-    st, stack = data["stage"], data["stack"]
-
-    def triple(values: list[float]) -> tuple[float, float, float]:
-        if len(values) != 3:
-            raise ValueError(f"{source}: expected three sizes in mm, got {values}")
-        return (values[0] * MM, values[1] * MM, values[2] * MM)
-
-    return StageGeometry(
-        body=triple([st["body_length_mm"], st["body_width_mm"], st["body_height_mm"]]),
-        carriage=triple(
-            [st["carriage_length_mm"], st["carriage_width_mm"], st["carriage_height_mm"]]
-        ),
-        motor=(st["motor_length_mm"] * MM, st["motor_side_mm"] * MM),
-        plate=triple(stack["adapter_plate_mm"]),
-        bracket=triple(stack["z_bracket_mm"]),
-    )
-
-
-@dataclass(frozen=True)
-class Box:
-    """An axis-aligned box in the stage frame: centre (3,) and size (3,) in m, a colour key."""
-
-    center: tuple[float, float, float]
-    size: tuple[float, float, float]
-    color: str
-
-
-def stack_layout(
-    geometry: StageGeometry, travel_m: NDArray[np.float64], stage_m: NDArray[np.float64]
-) -> dict[str, Box]:
-    """Return the boxes of the three stacked stages for displacements ``stage_m`` (3,) m.
-
-    Stacked outward from the flange (+z of the stage frame): adapter plate, the x stage
-    (body along x), the y stage on the x carriage (body along y), and the z stage standing
-    on the y carriage on an angle bracket (body along z). Each carriage sits at
-    ``travel_low - travel_span / 2 + s`` from its body centre, so it moves by exactly the
-    stage displacement. ``travel_m`` has shape (3, 2).
-    """
-    bl, bw, bh = geometry.body
-    cl, cw, ch = geometry.carriage
-    ml, ms = geometry.motor
-    px, py, pz = geometry.plate
-    kx, ky, kz = geometry.bracket
-    span = travel_m[:, 1] - travel_m[:, 0]
-    offs = [float(stage_m[i] - travel_m[i, 0] - span[i] / 2) for i in range(3)]
-    boxes: dict[str, Box] = {"plate": Box((0.0, 0.0, pz / 2), (px, py, pz), "plate")}
-    # x stage: body along x on the plate.
-    z = pz
-    boxes["x_body"] = Box((0.0, 0.0, z + bh / 2), (bl, bw, bh), "body")
-    boxes["x_motor"] = Box((-(bl + ml) / 2, 0.0, z + ms / 2), (ml, ms, ms), "motor")
-    z += bh
-    x_c = offs[0]
-    boxes["x_carriage"] = Box((x_c, 0.0, z + ch / 2), (cl, cw, ch), "carriage")
-    z += ch
-    # y stage: body along y, centred on the x carriage.
-    boxes["y_body"] = Box((x_c, 0.0, z + bh / 2), (bw, bl, bh), "body")
-    boxes["y_motor"] = Box((x_c, -(bl + ml) / 2, z + ms / 2), (ms, ml, ms), "motor")
-    z += bh
-    y_c = offs[1]
-    boxes["y_carriage"] = Box((x_c, y_c, z + ch / 2), (cw, cl, ch), "carriage")
-    z += ch
-    # z stage: an angle bracket on the y carriage, the body standing along z behind it.
-    boxes["z_bracket"] = Box((x_c, y_c, z + ky / 2), (kx, cl, ky), "bracket")
-    z += ky
-    body_y = y_c - cl / 2 + bh / 2
-    boxes["z_body"] = Box((x_c, body_y, z + bl / 2), (bw, bh, bl), "body")
-    boxes["z_motor"] = Box((x_c, body_y, z + bl + ml / 2), (ms, ms, ml), "motor")
-    boxes["z_carriage"] = Box(
-        (x_c, body_y + bh / 2 + ch / 2, z + bl / 2 + offs[2]), (cw, ch, cl), "carriage"
-    )
-    return boxes
 
 
 URDF_ROBOT = "ur5"
