@@ -168,10 +168,10 @@ def build_collision_model(
             rigid = parent_of[a] == parent_of[b]
             if not rigid and frozenset((_link_of(a), _link_of(b))) not in disabled:
                 add(a, b)
-    for box in box_names:
+    for box_name in box_names:
         for a in arm_names:
             if _link_of(a) not in _FLANGE_LINKS:
-                add(a, box)
+                add(a, box_name)
     for a in arm_names + box_names:
         if _link_of(a) not in _ON_FLOOR:
             add(a, FLOOR_NAME)
