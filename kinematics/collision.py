@@ -231,3 +231,25 @@ def collision_free(cm: CollisionModel, x: ArrayLike) -> NDArray[np.bool_]:
     for i, xi in enumerate(xs):
         out[i] = not pin.computeCollisions(cm.model, model_data, cm.geometry, geom_data, xi, True)
     return out
+
+
+class CollisionChecker:
+    """A collision model with its own pinocchio data, for many checks in one thread.
+
+    Not thread-safe: each thread (the dashboard worker, a dask task) makes its own.
+    """
+
+    def __init__(self, cm: CollisionModel) -> None:
+        self.model = cm
+        self._data = cm.new_data()
+
+    def clear(self, x: NDArray[np.float64]) -> bool:
+        """Return True when configuration ``x`` (9,) is free of collision (stops at the first)."""
+        data, gdata = self._data
+        return not pin.computeCollisions(
+            self.model.model, data, self.model.geometry, gdata, np.asarray(x, np.float64), True
+        )
+
+    def pairs(self, x: ArrayLike) -> tuple[str, ...]:
+        """Return every colliding pair at ``x`` (9,), for reports."""
+        return collisions(self.model, x, self._data)
