@@ -50,11 +50,13 @@ class Chain:
         return data
 
 
-def _dh_link(d: float, a: float, alpha: float) -> pin.SE3:
-    """Return ``Tz(d) Tx(a) Rx(alpha)``, the fixed part of a standard DH link."""
+def _dh_link(d: float, a: float, alpha: float, beta: float = 0.0) -> pin.SE3:
+    """Return ``Tz(d) Tx(a) Rx(alpha) Ry(beta)``, the fixed part of a DH link (Hayati's beta)."""
     ca, sa = np.cos(alpha), np.sin(alpha)
-    rot = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
-    return pin.SE3(rot, np.array([a, 0.0, d]))
+    rot_x = np.array([[1.0, 0.0, 0.0], [0.0, ca, -sa], [0.0, sa, ca]])
+    cb, sb = np.cos(beta), np.sin(beta)
+    rot_y = np.array([[cb, 0.0, sb], [0.0, 1.0, 0.0], [-sb, 0.0, cb]])
+    return pin.SE3(rot_x @ rot_y, np.array([a, 0.0, d]))
 
 
 def _rz(theta: float) -> pin.SE3:
@@ -81,10 +83,14 @@ def build_chain(robot: AugmentedRobot) -> Chain:
             np.array([lower]),
             np.array([upper]),
         )
-        placement = _dh_link(float(dh.d[i]), float(dh.a[i]), float(dh.alpha[i]))
+        placement = _dh_link(
+            float(dh.d[i]), float(dh.a[i]), float(dh.alpha[i]), float(dh.beta[i])
+        )
     flange = model.addFrame(pin.Frame("flange", parent, 0, placement, pin.FrameType.OP_FRAME))
     mount = pin.SE3(stage.flange2stage[:3, :3], stage.flange2stage[:3, 3])
-    axes = stage.axes_stage()
+    # Unnormalised axes: pinocchio moves a prismatic joint by q times its axis, so the
+    # scale error of each stage axis is its axis' length minus one.
+    axes = stage.displacement_axes()
     joint_placement = placement * mount
     for k, name in enumerate(("sx", "sy", "sz")):
         lower, upper = stage.travel_m[k]

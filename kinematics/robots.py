@@ -1,6 +1,8 @@
 """Denavit-Hartenberg tables of the supported arms and the stage that rides on the flange.
 
-Standard DH (the paper's eq. 1, Table 1): ``T_i = Rz(theta_i + q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``.
+Standard DH (the paper's eq. 1, Table 1): ``T_i = Rz(theta_i + q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``,
+followed by Hayati's ``Ry(beta_i)`` (zero in the nominal tables; a calibration sets it for
+the nearly parallel joints 2 and 3, where a tilt would otherwise need d of hundreds of m).
 Nominal UR tables are those published by Universal Robots (metres, radians); see
 ``shared/notes/metrology.md`` section 1.
 """
@@ -58,6 +60,8 @@ class DHTable:
         alpha: Shape (6,), link twists in rad.
         theta: Shape (6,), joint-angle offsets in rad added to the joint readings.
         joint_limits_rad: Shape (6, 2), lower and upper joint limits in rad.
+        beta: Shape (6,), Hayati rotations about the link's final y axis in rad, applied
+            after ``Rx(alpha_i)``; zero for a plain DH table.
     """
 
     name: str
@@ -68,9 +72,10 @@ class DHTable:
     joint_limits_rad: NDArray[np.float64] = field(
         default_factory=lambda: _UR_JOINT_LIMITS_RAD.copy()
     )
+    beta: NDArray[np.float64] = field(default_factory=lambda: np.zeros(6))
 
     def __post_init__(self) -> None:
-        for key in ("d", "a", "alpha", "theta"):
+        for key in ("d", "a", "alpha", "theta", "beta"):
             object.__setattr__(self, key, _vector6(key, getattr(self, key)))
         limits = np.asarray(self.joint_limits_rad, dtype=np.float64)
         if limits.shape != (6, 2) or not np.all(limits[:, 0] < limits[:, 1]):
@@ -112,6 +117,7 @@ def calibrated_dh(
         alpha=nominal.alpha + _vector6("delta_alpha", delta_alpha),
         theta=nominal.theta + _vector6("delta_theta", delta_theta),
         joint_limits_rad=nominal.joint_limits_rad,
+        beta=nominal.beta,
     )
 
 
@@ -151,6 +157,8 @@ class StageConfig:
         flange2stage: Shape (4, 4), homogeneous transform from flange to stage frame.
         squareness_rad: Shape (3,), the angles (xy, xz, yz) in rad.
         travel_m: Shape (3, 2), lower and upper travel of x, y, z in m (0 is home).
+        scale: Shape (3,), relative scale error of each axis (dimensionless; 1e-6 is
+            1 ppm): a commanded displacement s moves ``s (1 + scale)`` along the axis.
     """
 
     flange2stage: NDArray[np.float64] = field(default_factory=lambda: np.eye(4))
@@ -158,6 +166,7 @@ class StageConfig:
     travel_m: NDArray[np.float64] = field(
         default_factory=lambda: np.tile([0.0, XLSM050A_TRAVEL_M], (3, 1))
     )
+    scale: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         mount = np.asarray(self.flange2stage, dtype=np.float64)
@@ -180,6 +189,13 @@ class StageConfig:
             raise ValueError(
                 f"travel_m must have shape (3, 2) with lower < upper, got {travel.tolist()}"
             )
+        scale = np.asarray(self.scale, dtype=np.float64)
+        # 1 % is far beyond any stage's scale error; larger is a unit mistake (ppm typed as 1).
+        if scale.shape != (3,) or not np.all(np.abs(scale) < 0.01):
+            raise ValueError(
+                f"scale must be 3 relative errors each within +/-0.01, got {scale.tolist()}"
+            )
+        object.__setattr__(self, "scale", scale)
         object.__setattr__(self, "flange2stage", mount)
         object.__setattr__(self, "squareness_rad", square)
         object.__setattr__(self, "travel_m", travel)
@@ -192,3 +208,10 @@ class StageConfig:
         uz = np.array([np.sin(xz), np.sin(yz), 1.0])
         uz /= np.linalg.norm(uz)
         return np.column_stack([ux, uy, uz])
+
+    def displacement_axes(self) -> NDArray[np.float64]:
+        """Return shape (3, 3): column k is axis k's displacement per commanded metre.
+
+        ``axes_stage`` scaled by ``1 + scale``; equal to it for a stage without scale error.
+        """
+        return self.axes_stage() * (1.0 + self.scale)[None, :]
