@@ -9,6 +9,7 @@ for both.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -17,14 +18,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import montecarlo, sample_kernels, statistics
-from kinematics.chain import Chain, build_chain, end_pose
+from kinematics.chain import Chain, build_chain
+from kinematics.derivatives import nominal_pose
 from kinematics.inputs import InputModel
 from kinematics.linear import budget, first_order, first_order_warnings
-from kinematics.model import AugmentedRobot, check_inputs
+from kinematics.model import N_INPUTS, AugmentedRobot, check_inputs
 from kinematics.results import (
     METHODS,
     AxisPdf,
-    Budget,
     Ellipsoid,
     FirstOrder,
     UncertaintyResult,
@@ -320,11 +321,11 @@ def prepare(
     robot: AugmentedRobot, inputs: InputModel, options: Options, chain: Chain | None = None
 ) -> Context:
     """Return what every method shares: nominal pose, floor and first order, computed once."""
-    check_inputs(robot, inputs.nominal)
+    check_inputs(robot, inputs.nominal[:N_INPUTS])
     if chain is None or chain.robot is not robot:
         chain = build_chain(robot)
     data = chain.data()
-    rot0, p0 = end_pose(chain, data, inputs.nominal)
+    rot0, p0 = nominal_pose(chain, data, inputs)
     ctx = Context(
         robot=robot,
         inputs=inputs,
@@ -341,13 +342,33 @@ def prepare(
     return ctx
 
 
-def _budget(ctx: Context) -> Budget:
-    if ctx.inputs.covariance is not None:
-        ctx.warnings.append(
-            "the budget lists uncorrelated contributions only; "
-            "correlation terms are in the covariance"
-        )
-    return budget(ctx.first.jacobian[:3], ctx.inputs)
+# Trials per input of the one-at-a-time Monte Carlo budget: a tenth of the main run,
+# at least JCGM 101's 10^4 batch (a share's relative standard error ~ sqrt(2 / M), 1.4 %)
+# and at most 2 10^5 (0.3 %), so that ~60 inputs cost about one main run.
+OAT_TRIALS = (10_000, 200_000)
+
+
+def one_at_a_time_shares(ctx: Context) -> NDArray[np.float64]:
+    """Return shape (3, n): each uncertain input's Monte Carlo variance share, alone.
+
+    Every uncertain input is drawn alone (its marginal distribution, the others at their
+    nominal values) and pushed through the exact model; its share of an axis is its
+    variance over the sum of those variances. Interactions between inputs are not
+    attributed (they are what first order misses together with the curvature).
+    """
+    inputs = ctx.inputs
+    opts = ctx.options
+    trials = int(np.clip(opts.samples // 10, *OAT_TRIALS))
+    seed = ctx.seed if ctx.seed is not None else opts.seed
+    variance = np.zeros((3, inputs.size))
+    for j in inputs.uncertain:
+        alone = np.zeros(inputs.size)
+        alone[j] = inputs.std[j]
+        model = dataclasses.replace(inputs, std=alone, covariance=None)
+        draws = montecarlo.draw(ctx.robot, model, trials, seed, None, first_child=1000 + int(j))
+        variance[:, j] = draws.positions_m.var(axis=0, ddof=1)
+    total = variance.sum(axis=1, keepdims=True)
+    return np.divide(variance, total, out=np.zeros_like(variance), where=total > 0.0)
 
 
 def analyze(
@@ -398,10 +419,13 @@ def analyze(
     options = Options(samples, seed, adaptive, ndig, lotus_points, cloud_points, pdf_bins, progress)
     _check_arguments(method, options, validate)
     ctx = prepare(robot, inputs, options, chain)
-    # The budget is a first-order statement: reported where first order is the method.
-    result_budget = _budget(ctx) if method in ("linear", "second-order") else None
+    # The first-order budget comes with every method (first order is computed anyway);
+    # where Monte Carlo rejects first order, one-at-a-time Monte Carlo shares stand beside it.
+    result_budget = budget(ctx.first.jacobian[:3], inputs)
     spread = SPREADS[method](ctx)
     validation = validation_of(ctx) if validate else None
+    if validation is not None and not validation.passed and inputs.uncertain.size:
+        result_budget = dataclasses.replace(result_budget, mc_shares=one_at_a_time_shares(ctx))
     return UncertaintyResult(
         method=method,
         robot=robot.name,

@@ -83,9 +83,7 @@ def build_chain(robot: AugmentedRobot) -> Chain:
             np.array([lower]),
             np.array([upper]),
         )
-        placement = _dh_link(
-            float(dh.d[i]), float(dh.a[i]), float(dh.alpha[i]), float(dh.beta[i])
-        )
+        placement = _dh_link(float(dh.d[i]), float(dh.a[i]), float(dh.alpha[i]), float(dh.beta[i]))
     flange = model.addFrame(pin.Frame("flange", parent, 0, placement, pin.FrameType.OP_FRAME))
     mount = pin.SE3(stage.flange2stage[:3, :3], stage.flange2stage[:3, 3])
     # Unnormalised axes: pinocchio moves a prismatic joint by q times its axis, so the

@@ -1,8 +1,9 @@
 """First-order propagation (JCGM 100 5.1-5.2; the paper's eq. 6 generalised to J Sigma J^T).
 
-``cov_p = J cov_x J^T`` with J the (3, 9) position Jacobian of the end point; the
-orientation uses the (3, 9) angular rows. The uncertainty budget is each input's share
-``(J_aj u_j)^2 / u_a(y)^2`` of each axis' variance.
+``cov_p = J cov_x J^T`` with J the (3, n) position Jacobian of the end point with respect
+to every input (analytic: ``kinematics.derivatives``); the orientation uses the (3, n)
+angular rows. The uncertainty budget is each input's share ``(J_aj u_j)^2 / u_a(y)^2`` of
+each axis' variance, with the correlation terms as one more entry.
 """
 
 from __future__ import annotations
@@ -10,9 +11,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.chain import Chain, end_jacobian, position_hessian
+from kinematics.chain import Chain
+from kinematics.derivatives import pose_jacobian, position_hessian
 from kinematics.inputs import InputModel
-from kinematics.model import AXIS_NAMES, INPUT_NAMES, N_JOINTS
+from kinematics.model import AXIS_NAMES, N_JOINTS
+from kinematics.parameters import GROUP_OF
 from kinematics.results import Budget, FirstOrder
 
 # A first-order term smaller than this many times the second-order one for the same
@@ -25,15 +28,26 @@ SINGULAR_RATIO = 1e-3
 
 
 def budget(jac_p: NDArray[np.float64], inputs: InputModel) -> Budget:
-    """Return the first-order budget for position Jacobian ``jac_p`` (3, 9).
+    """Return the first-order budget for position Jacobian ``jac_p`` (3, n).
 
-    Contributions are ``(J_aj u_j)^2`` (m^2); shares divide them by the axis' variance
-    from the same uncorrelated terms, so each row sums to 1 (or is zero).
+    Contributions are ``(J_aj u_j)^2`` (m^2); the correlation terms are what the full
+    ``J cov J^T`` adds to their sum. Shares are zero on an axis whose variance is below
+    1e-12 of its gross terms (a cancellation: the shares would be noise over noise).
     """
     contrib = (jac_p * inputs.std[None, :]) ** 2
-    total = contrib.sum(axis=1, keepdims=True)
-    shares = np.divide(contrib, total, out=np.zeros_like(contrib), where=total > 0.0)
-    return Budget(input_names=INPUT_NAMES, contributions_m2=contrib, shares=shares)
+    variance = np.sum((jac_p @ inputs.cov()) * jac_p, axis=1)
+    correlation = variance - contrib.sum(axis=1)
+    gross = contrib.sum(axis=1) + np.abs(correlation)
+    ok = (variance > 1e-12 * gross)[:, None] & (gross > 0.0)[:, None]
+    shares = np.divide(contrib, variance[:, None], out=np.zeros_like(contrib), where=ok)
+    return Budget(
+        input_names=inputs.names,
+        contributions_m2=contrib,
+        shares=shares,
+        groups=tuple(GROUP_OF[n] for n in inputs.names),
+        correlation_m2=correlation,
+        variance_m2=variance,
+    )
 
 
 def first_order_warnings(
@@ -51,7 +65,7 @@ def first_order_warnings(
     distribution is closer to a scaled chi-square), and a near-singular arm.
     """
     warnings: list[str] = []
-    hess = position_hessian(chain, data, x)  # type: ignore[arg-type]
+    hess = position_hessian(chain, data, inputs)
     idx = inputs.uncertain
     u = inputs.std[idx]
     first = np.linalg.norm(jac[:3, idx], axis=0) * u
@@ -59,7 +73,7 @@ def first_order_warnings(
     for j, f, s in zip(idx, first, second, strict=True):
         if s > floor_m and f < LINEARITY_MARGIN * s:
             warnings.append(
-                f"first order is invalid for {INPUT_NAMES[j]}: its first-order effect "
+                f"first order is invalid for {inputs.names[j]}: its first-order effect "
                 f"({f:.3g} m) is not large against its second-order effect "
                 f"({s:.3g} m) at this pose; use mc or second-order"
             )
@@ -86,10 +100,10 @@ def first_order_warnings(
 def first_order(chain: Chain, data: object, inputs: InputModel) -> FirstOrder:
     """Return the first-order propagation of ``inputs`` through ``chain`` (JCGM 100 5.1.2).
 
-    The Jacobian (6, 9) at the nominal inputs maps the input covariance to the position
+    The Jacobian (6, n) at the nominal inputs maps the input covariance to the position
     (m^2) and orientation (rad^2) covariances, ``J cov_x J^T``.
     """
-    jac = end_jacobian(chain, data, inputs.nominal)  # type: ignore[arg-type]
+    jac = pose_jacobian(chain, data, inputs)
     cov_x = inputs.cov()
     return FirstOrder(
         jacobian=jac,

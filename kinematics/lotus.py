@@ -16,8 +16,10 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from kinematics.batch import chain_constants, poses_chunk
-from kinematics.inputs import SQRT3, InputModel
-from kinematics.model import INPUT_NAMES, N_INPUTS, AugmentedRobot
+from kinematics.batch_full import full_deviated, needs_full_model
+from kinematics.inputs import HALF_WIDTH, InputModel
+from kinematics.model import N_INPUTS, AugmentedRobot
+from kinematics.parameters import indices
 
 MAX_INPUTS = 2
 # Gaussian grids cover +/- 8 sigma: the mass left out (1.2e-15) is below double
@@ -49,8 +51,9 @@ def input_grid(
     """Return (deviations (m,), probabilities (m,)) discretising one input's distribution.
 
     Normal: n cell centres on +/- 8 sigma, weights the normal probability of each cell
-    (differences of the CDF, renormalised). Uniform: n equal cells on
-    +/- sqrt(3) u. Empirical: the distinct recorded values with their frequencies.
+    (differences of the CDF, renormalised). Uniform, triangular, arcsine: n cells on
+    their support, weights the exact probability of each cell from the CDF. Empirical:
+    the distinct recorded values with their frequencies.
     """
 
     u = inputs.std[index]
@@ -60,13 +63,19 @@ def input_grid(
         assert recorded is not None
         values, counts = np.unique(recorded, return_counts=True)
         return values, counts / counts.sum()
-    half = GAUSS_SPAN * u if kind == "normal" else SQRT3 * u
+    half = GAUSS_SPAN * u if kind == "normal" else HALF_WIDTH[kind] * u
     edges = np.linspace(-half, half, n + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
+    t = edges / half  # in [-1, 1]
     if kind == "normal":
-        weights = np.diff(stats.norm.cdf(edges / u))
-    else:
-        weights = np.full(n, 1.0 / n)
+        cdf = stats.norm.cdf(edges / u)
+    elif kind == "uniform":
+        cdf = 0.5 * (t + 1.0)
+    elif kind == "triangular":
+        cdf = np.where(t < 0.0, 0.5 * (1.0 + t) ** 2, 1.0 - 0.5 * (1.0 - t) ** 2)
+    else:  # arcsine
+        cdf = 0.5 + np.arcsin(np.clip(t, -1.0, 1.0)) / np.pi
+    weights = np.diff(cdf)
     return centres, weights / weights.sum()
 
 
@@ -86,12 +95,12 @@ def push_forward(
     if idx.size == 0:
         raise ValueError("lotus needs at least one uncertain input; every sigma is zero")
     if idx.size > MAX_INPUTS:
-        names = ", ".join(INPUT_NAMES[i] for i in idx)
+        names = ", ".join(inputs.names[i] for i in idx)
         raise ValueError(
             f"lotus handles at most {MAX_INPUTS} uncertain inputs (its cost grows as n^inputs); "
             f"{idx.size} are uncertain ({names}): use mc, or set the other sigmas to zero"
         )
-    if inputs.covariance is not None:
+    if inputs.correlated().size:
         raise ValueError("lotus is defined here for independent inputs; use mc for correlated ones")
     n = DEFAULT_POINTS[idx.size] if points is None else points
     if n < 3:
@@ -106,19 +115,28 @@ def push_forward(
         dev_cols = [a.ravel(), b.ravel()]
         weights = (wa * wb).ravel()
     m = weights.size
-    dev = np.zeros((N_INPUTS, m))
+    dev = np.zeros((inputs.size, m))
     for col, i in zip(dev_cols, idx, strict=True):
         dev[i] = col
-    positions = np.empty((m, 3))
-    rotvec = np.empty((m, 3))
-    poses_chunk(
-        inputs.nominal,
-        dev,
-        chain_constants(robot),
-        np.ascontiguousarray(rot_ref),
-        positions,
-        rotvec,
-    )
+    ref = np.ascontiguousarray(rot_ref)
+    if needs_full_model(robot, inputs.extended):
+        rows = indices(inputs.names)
+        positions, rot = full_deviated(
+            robot, inputs.parameter_vector(), rows, dev, inputs.cte_per_k, ref
+        )
+        assert rot is not None
+        rotvec = rot
+    else:
+        positions = np.empty((m, 3))
+        rotvec = np.empty((m, 3))
+        poses_chunk(
+            inputs.nominal[:N_INPUTS],
+            dev[:N_INPUTS],
+            chain_constants(robot),
+            ref,
+            positions,
+            rotvec,
+        )
     return DiscreteOutput(
         positions_m=positions, rotvec_rad=rotvec, weights=weights, points_per_input=len(grids[0][0])
     )

@@ -21,8 +21,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.batch import chain_constants, poses_chunk, positions_chunk
-from kinematics.inputs import SQRT3, InputModel
+from kinematics.batch_full import full_constants, full_poses_chunk, needs_full_model
+from kinematics.inputs import InputModel, fill_deviations
 from kinematics.model import N_INPUTS, AugmentedRobot
+from kinematics.parameters import indices
 from kinematics.statistics import COVERAGE, symmetric_ranks
 
 CHUNK = 1 << 16
@@ -53,36 +55,6 @@ def fresh_seed() -> int:
     return int(np.random.SeedSequence().generate_state(2, np.uint32).view(np.uint64)[0] >> 1)
 
 
-def _fill_deviations(
-    inputs: InputModel, rng: np.random.Generator, buf: NDArray[np.float64]
-) -> None:
-    """Fill ``buf`` (9, n) with one chunk of input deviations (JCGM 101 6.4)."""
-    n = buf.shape[1]
-    idx = inputs.uncertain
-    if inputs.covariance is not None:
-        sub = inputs.covariance[np.ix_(idx, idx)]
-        vals, vecs = np.linalg.eigh(sub)  # a PSD covariance may be singular: no Cholesky
-        factor = vecs * np.sqrt(np.clip(vals, 0.0, None))
-        z = rng.standard_normal((idx.size, n))
-        buf[idx] = factor @ z
-        return
-    for i in idx:
-        row = buf[i]
-        kind = inputs.kinds[i]
-        if kind == "normal":
-            rng.standard_normal(out=row)
-            row *= inputs.std[i]
-        elif kind == "uniform":
-            half = SQRT3 * inputs.std[i]
-            rng.random(out=row)
-            row *= 2.0 * half
-            row -= half
-        else:
-            recorded = inputs.empirical[i]
-            assert recorded is not None  # make_inputs guarantees it
-            row[:] = recorded[rng.integers(0, recorded.size, n)]
-
-
 def draw(
     robot: AugmentedRobot,
     inputs: InputModel,
@@ -110,24 +82,34 @@ def draw(
     # Child k of the seed, built directly (what SeedSequence.spawn would return as its
     # k-th): spawning every earlier child again made adaptive batch h cost O(h).
     children = [np.random.SeedSequence(seed, spawn_key=(first_child + k,)) for k in range(n_chunks)]
-    consts = chain_constants(robot)
     positions = np.empty((trials, 3))
     rotvec = None if rot_ref is None else np.empty((trials, 3))
     ref = None if rot_ref is None else np.ascontiguousarray(rot_ref)
     local = threading.local()
+    # Beyond the pose (DH, mounting, stage, thermal parameters) only the full kernel knows
+    # the model; the nine-input kernel stays the fast path for the pose alone.
+    push = _full_push(robot, inputs, ref) if needs_full_model(robot, inputs.extended) else None
+    consts = chain_constants(robot)
 
     def run(k: int) -> None:
         start = k * CHUNK
         stop = min(trials, start + CHUNK)
         buf = getattr(local, "buf", None)
         if buf is None or buf.shape[1] != stop - start:
-            buf = np.zeros((N_INPUTS, stop - start))
+            buf = np.zeros((inputs.size, stop - start))
             local.buf = buf
-        _fill_deviations(inputs, np.random.Generator(np.random.SFC64(children[k])), buf)
-        if rotvec is None:
-            positions_chunk(inputs.nominal, buf, consts, positions[start:stop])
+        fill_deviations(inputs, np.random.Generator(np.random.SFC64(children[k])), buf)
+        rows = None if rotvec is None else rotvec[start:stop]
+        if push is not None:
+            push(buf, positions[start:stop], rows)
+        elif rows is None:
+            positions_chunk(
+                inputs.nominal[:N_INPUTS], buf[:N_INPUTS], consts, positions[start:stop]
+            )
         else:
-            poses_chunk(inputs.nominal, buf, consts, ref, positions[start:stop], rotvec[start:stop])
+            poses_chunk(
+                inputs.nominal[:N_INPUTS], buf[:N_INPUTS], consts, ref, positions[start:stop], rows
+            )
 
     workers = max(1, min(os.cpu_count() or 1, n_chunks))
     if workers == 1:
@@ -137,6 +119,26 @@ def draw(
         with ThreadPoolExecutor(max_workers=workers) as pool:
             list(pool.map(run, range(n_chunks)))
     return Draws(positions_m=positions, rotvec_rad=rotvec, seed=seed)
+
+
+def _full_push(
+    robot: AugmentedRobot, inputs: InputModel, ref: NDArray[np.float64] | None
+) -> Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None], None]:
+    """Return ``push(deviations (n, m), positions (m, 3), rotvec (m, 3) or None)``, full model."""
+    consts = full_constants(robot, inputs.cte_per_k)
+    base = inputs.parameter_vector()
+    rows = indices(inputs.names).astype(np.int64)
+    eye = np.eye(3) if ref is None else ref
+    empty = np.empty((0, 3))
+
+    def push(
+        dev: NDArray[np.float64], out: NDArray[np.float64], rot: NDArray[np.float64] | None
+    ) -> None:
+        full_poses_chunk(
+            base, rows, dev, consts, eye, out, empty if rot is None else rot, rot is not None
+        )
+
+    return push
 
 
 def tolerance(u: float, ndig: int) -> float:

@@ -52,18 +52,72 @@ class AxisPdf:
 
 @dataclass(frozen=True)
 class Budget:
-    """First-order uncertainty budget: each input's share of each axis' variance.
+    """First-order uncertainty budget: each input's share of each axis' variance (JCGM 100 5.1).
+
+    The first-order variance of axis a is the sum of the inputs' contributions
+    ``(J_aj u_j)^2`` and of the correlation terms ``sum_{i != j} J_ai cov_ij J_aj``;
+    shares divide both by that variance, so per axis ``shares`` plus
+    ``correlation_shares`` sum to 1 (zeros where the variance vanishes). The total share
+    divides the sums over the three axes by the trace, so it ranks the sources of the
+    radial spread. Groups (``kinematics.parameters.GROUPS``) add up their inputs.
 
     Attributes:
-        input_names: The nine input names.
-        contributions_m2: Shape (3, 9), ``(J_ij u_j)^2`` in m^2.
-        shares: Shape (3, 9), contributions divided by the axis variance (rows sum to 1
-            where the axis variance is non-zero; zeros otherwise).
+        input_names: The n input names.
+        contributions_m2: Shape (3, n), ``(J_aj u_j)^2`` in m^2.
+        shares: Shape (3, n), contributions over the axis variance.
+        groups: n group names, one per input.
+        correlation_m2: Shape (3,), the correlation terms of each axis variance (m^2).
+        variance_m2: Shape (3,), the first-order variance of each axis (m^2).
+        mc_shares: Shape (3, n), Monte Carlo one-at-a-time shares (each uncertain input
+            alone, its variance over the sum of those variances), where first order
+            failed validation; else None.
     """
 
     input_names: tuple[str, ...]
     contributions_m2: NDArray[np.float64]
     shares: NDArray[np.float64]
+    groups: tuple[str, ...] = ()
+    correlation_m2: NDArray[np.float64] | None = None
+    variance_m2: NDArray[np.float64] | None = None
+    mc_shares: NDArray[np.float64] | None = None
+
+    def _variance(self) -> NDArray[np.float64]:
+        if self.variance_m2 is not None:
+            return self.variance_m2
+        return self.contributions_m2.sum(axis=1)
+
+    @property
+    def correlation_shares(self) -> NDArray[np.float64]:
+        """Return shape (3,): the correlation terms' share of each axis variance."""
+        if self.correlation_m2 is None:
+            return np.zeros(3)
+        var = self._variance()
+        return np.divide(
+            self.correlation_m2, var, out=np.zeros(3), where=self.shares.sum(axis=1) > 0.0
+        )
+
+    @property
+    def total_shares(self) -> NDArray[np.float64]:
+        """Return shape (n,): each input's share of the trace of the position covariance."""
+        trace = float(self._variance().sum())
+        if trace <= 0.0 or not np.any(self.shares):
+            return np.zeros(len(self.input_names))
+        return self.contributions_m2.sum(axis=0) / trace
+
+    @property
+    def group_names(self) -> tuple[str, ...]:
+        """Return the groups present, in the order they first appear."""
+        return tuple(dict.fromkeys(self.groups))
+
+    def group_sum(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Return ``values`` (..., n) summed per group, shape (..., len(group_names))."""
+        groups = np.array(self.groups)
+        return np.stack([values[..., groups == g].sum(axis=-1) for g in self.group_names], -1)
+
+    def ranked(self) -> tuple[int, ...]:
+        """Return the input indices sorted by total share, largest first (ties by name order)."""
+        total = self.total_shares
+        return tuple(int(i) for i in np.argsort(-total, kind="stable"))
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.chain import Chain, position_hessian, position_third_diagonal
+from kinematics.chain import Chain
+from kinematics.derivatives import position_hessian, position_third_diagonal
 from kinematics.inputs import InputModel
 
 
@@ -45,17 +46,16 @@ def second_order(
     Args:
         chain, data: The pinocchio chain and a data for it.
         inputs: Uncorrelated inputs (the JCGM 100 note is stated for them).
-        jac_p: Shape (3, 9), the position Jacobian at the nominal inputs.
+        jac_p: Shape (3, n), the position Jacobian at the nominal inputs.
     """
     if inputs.covariance is not None:
         raise ValueError(
             "second-order propagation (JCGM 100 5.1.2) is defined here for uncorrelated "
             "inputs only; use linear or mc for a full input covariance"
         )
-    x = inputs.nominal
     u2 = inputs.std**2
-    hess = position_hessian(chain, data, x)  # type: ignore[arg-type]
-    third = position_third_diagonal(chain, data, x, inputs.std)  # type: ignore[arg-type]
+    hess = position_hessian(chain, data, inputs)
+    third = position_third_diagonal(chain, data, inputs)
     shift = 0.5 * np.einsum("aii,i->a", hess, u2)
     cov = jac_p @ np.diag(u2) @ jac_p.T
     cov = cov + 0.5 * np.einsum("aij,bij,i,j->ab", hess, hess, u2, u2)
