@@ -12,11 +12,13 @@ import numpy as np
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.formats.budget import UncertaintyBudget
 from app.formats.request import DIST_CHOICES, AnalysisSettings
 from app.formats.results import result_to_dict
 from kinematics.analysis import analyze
-from kinematics.model import AXIS_NAMES, INPUT_NAMES, AugmentedRobot
-from kinematics.results import METHODS, UncertaintyResult
+from kinematics.inputs import InputModel
+from kinematics.model import AXIS_NAMES, AugmentedRobot
+from kinematics.results import METHODS, Budget, UncertaintyResult
 from kinematics.robots import ROBOT_NAMES, controller_dh
 
 LIVE_TIMEOUT_S = 5.0
@@ -84,6 +86,7 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
         default="normal",
         help="stage error distribution [normal]",
     )
+    add_budget_arguments(parser)
     m = parser.add_argument_group("method")
     m.add_argument("--method", choices=METHODS, default="mc", help="propagation method [mc]")
     m.add_argument(
@@ -115,6 +118,86 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_budget_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the uncertainty-budget flags (any named input, correlations, budget file)."""
+    b = parser.add_argument_group(
+        "uncertainty budget",
+        "Every source beyond the nine pose inputs, by name: q1..q6, sx sy sz, theta1..6, "
+        "d1..6, a1..6, alpha1..6, beta2 beta3, mount_x/y/z, mount_rx/ry/rz, "
+        "square_xy/xz/yz, scale_x/y/z, quant1..6, dT. They take precedence over "
+        "--joint-sigma-deg and --stage-sigma-um.",
+    )
+    b.add_argument(
+        "--input",
+        action="append",
+        default=[],
+        metavar="NAME=SIGMA[UNIT][:DIST]",
+        help="standard uncertainty of one input, e.g. d1=0.1mm, theta2=0.01deg:uniform, "
+        "dT=1K:arcsine (units m mm um, rad mrad urad deg arcsec, ppm, K, counts; "
+        "DIST normal uniform triangular arcsine); repeatable",
+    )
+    b.add_argument(
+        "--correlate",
+        action="append",
+        default=[],
+        metavar="NAME1,NAME2=R",
+        help="correlation coefficient of two inputs, -1 to 1; repeatable",
+    )
+    b.add_argument(
+        "--budget",
+        default=None,
+        metavar="FILE",
+        help="budget file (TOML, units in the key names; see assets/budget.example.toml)",
+    )
+    b.add_argument(
+        "--cte-per-k",
+        type=float,
+        default=None,
+        metavar="C",
+        help="linear expansion coefficient of the links, 1/K, through which dT acts "
+        "on every DH a and d [23e-6, aluminium]",
+    )
+    b.add_argument(
+        "--group-scale",
+        action="append",
+        default=[],
+        metavar="GROUP=F",
+        help="multiply every uncertainty of a group (encoders, geometry, stage, mounting, "
+        "thermal) by F, 0 to 10; repeatable",
+    )
+
+
+def _group_scale(texts: Sequence[str]) -> tuple[tuple[str, float], ...]:
+    out = {}
+    for text in texts:
+        group, sep, number = text.partition("=")
+        try:
+            factor = float(number)
+        except ValueError:
+            factor = float("nan")
+        if not sep or not np.isfinite(factor):
+            raise UsageError(f"--group-scale {text!r}: expected GROUP=F, e.g. geometry=2")
+        out[group.strip()] = factor
+    return tuple(out.items())
+
+
+def budget_settings(args: argparse.Namespace) -> dict[str, object]:
+    """Return the budget fields of ``AnalysisSettings`` from parsed budget flags."""
+    from app.formats.budget import budget_from_flags, read_budget
+
+    cte = getattr(args, "cte_per_k", None)
+    file_budget = None
+    if getattr(args, "budget", None):
+        file_budget = read_budget(args.budget)
+    flags = budget_from_flags(getattr(args, "input", []), getattr(args, "correlate", []), cte)
+    return {
+        "budget_file": getattr(args, "budget", None),
+        "file_budget": file_budget,
+        "flag_budget": flags,
+        "group_scale": _group_scale(getattr(args, "group_scale", [])),
+    }
+
+
 def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
     """Return the checked analysis settings of parsed ``add_analysis_arguments`` flags."""
     settings = AnalysisSettings(
@@ -130,6 +213,7 @@ def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
         seed=args.seed,
         adaptive=args.adaptive,
         validate=args.validate,
+        **budget_settings(args),  # type: ignore[arg-type]
     )
     settings.check()
     return settings
@@ -267,6 +351,60 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _shares(values: Sequence[float]) -> str:
+    return "".join(f"{100 * v:>8.2f}" for v in values)
+
+
+def budget_lines(
+    budget: Budget, inputs: InputModel, spec: UncertaintyBudget | None = None
+) -> list[str]:
+    """Return the text budget: uncertain inputs by total share, then the groups, in %."""
+    from app.formats.budget import display_unit, from_si
+
+    mc = budget.mc_shares
+    head = f"{'input':<10}{'group':<10}{'u':>14}{'x':>8}{'y':>8}{'z':>8}{'total':>8}"
+    if mc is not None:
+        head += f"   {'MC x':>8}{'MC y':>8}{'MC z':>8}"
+    lines = [
+        "Uncertainty budget (first order, JCGM 100): share of the variance [%], largest first",
+        head,
+    ]
+    total = budget.total_shares
+    exact = []
+    for j in budget.ranked():
+        name = budget.input_names[j]
+        if inputs.std[j] == 0.0:
+            exact.append(name)
+            continue
+        entry = spec.entry(name) if spec is not None else None
+        unit = entry.unit if entry is not None else display_unit(name)
+        u = f"{from_si(float(inputs.std[j]), unit):.4g} {unit}"
+        row = f"{name:<10}{budget.groups[j]:<10}{u:>14}"
+        row += _shares([*budget.shares[:, j], total[j]])
+        if mc is not None:
+            row += "   " + _shares(mc[:, j])
+        lines.append(row)
+    corr = budget.correlation_shares
+    if np.any(corr != 0.0):
+        trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
+        corr_total = float(np.sum(budget.correlation_m2) / trace) if trace > 0 else 0.0
+        lines.append(f"{'correlation terms':<34}" + _shares([*corr, corr_total]))
+    if exact:
+        lines.append(f"  exact (u = 0): {', '.join(exact)}")
+    lines.append("")
+    lines.append(f"{'group':<20}{'x':>8}{'y':>8}{'z':>8}{'total':>8}")
+    group_axis = budget.group_sum(budget.shares)
+    group_total = budget.group_sum(total)
+    for g in np.argsort(-group_total, kind="stable"):
+        lines.append(f"{budget.group_names[g]:<20}" + _shares([*group_axis[:, g], group_total[g]]))
+    if mc is not None:
+        lines.append(
+            "MC: Monte Carlo with each input alone, where first order failed validation "
+            "(interactions not attributed)"
+        )
+    return lines
+
+
 def _num(v: float | None, fmt: str) -> str:
     return "undefined" if v is None else format(v, fmt)
 
@@ -323,12 +461,7 @@ def format_report(
         )
     if result.budget is not None:
         lines.append("")
-        lines.append("Uncertainty budget: share of each axis' variance [%]")
-        lines.append("axis " + "".join(f"{n:>8}" for n in INPUT_NAMES))
-        for a, axis in enumerate(AXIS_NAMES):
-            lines.append(
-                f"{axis:<5}" + "".join(f"{100 * s:>8.2f}" for s in result.budget.shares[a])
-            )
+        lines.extend(budget_lines(result.budget, result.inputs, settings.budget))
     if result.validation is not None:
         v = result.validation
         lines.append("")

@@ -8,16 +8,18 @@ from __future__ import annotations
 
 import dataclasses
 import shlex
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.formats.budget import UncertaintyBudget, flags_of
 from kinematics.inputs import InputModel, make_inputs
 from kinematics.model import AugmentedRobot, check_inputs, make_robot
+from kinematics.parameters import GROUPS
 from kinematics.results import METHODS
 from kinematics.robots import ROBOT_NAMES
 
-DIST_CHOICES: tuple[str, ...] = ("normal", "uniform")
+DIST_CHOICES: tuple[str, ...] = ("normal", "uniform", "triangular", "arcsine")
 DEFAULT_JOINT_SIGMA_DEG = 0.1  # AksIM accuracy +/-0.1 deg read as a Gaussian sigma (paper 2.1)
 DEFAULT_STAGE_SIGMA_UM = 15.0  # X-LSM050A accuracy 15 um (paper 2.2)
 
@@ -39,6 +41,12 @@ class AnalysisSettings:
         seed: Random seed, None for fresh entropy.
         adaptive: Use the adaptive Monte Carlo procedure (JCGM 101 7.9).
         validate: Check first order against Monte Carlo (JCGM 101 section 8).
+        budget_file: The budget file read (``--budget``), None for none.
+        file_budget: What it holds.
+        flag_budget: The ``--input``/``--correlate``/``--cte-per-k`` flags; they take
+            precedence over the file.
+        group_scale: ``(group, factor)`` pairs multiplying every standard uncertainty of
+            a group of ``kinematics.parameters.GROUPS`` (0 to 10; 1 where not given).
     """
 
     robot: str = "ur5"
@@ -53,6 +61,18 @@ class AnalysisSettings:
     seed: int | None = None
     adaptive: bool = False
     validate: bool = False
+    budget_file: str | None = None
+    file_budget: UncertaintyBudget | None = None
+    flag_budget: UncertaintyBudget = field(default_factory=UncertaintyBudget)
+    group_scale: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def budget(self) -> UncertaintyBudget:
+        """Return the budget in force: the file, then the flags, then the group scales."""
+        merged = self.flag_budget
+        if self.file_budget is not None:
+            merged = self.file_budget.merged(self.flag_budget)
+        return merged.scaled(dict(self.group_scale)) if self.group_scale else merged
 
     def replace(self, **changes: object) -> AnalysisSettings:
         """Return a copy with some fields changed."""
@@ -89,6 +109,13 @@ class AnalysisSettings:
             raise ValueError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
         if self.samples < 1:
             raise ValueError(f"--samples is {self.samples}; it must be a positive integer")
+        for group, factor in self.group_scale:
+            if group not in GROUPS:
+                raise ValueError(
+                    f"--group-scale: unknown group {group!r}; valid: {', '.join(GROUPS)}"
+                )
+            if not np.isfinite(factor) or not 0.0 <= factor <= 10.0:
+                raise ValueError(f"--group-scale {group}={factor:g}: the factor must be in [0, 10]")
 
     def to_robot(self) -> AugmentedRobot:
         """Return the augmented robot model."""
@@ -113,7 +140,13 @@ class AnalysisSettings:
             ]
         )
         kinds = (self.joint_dist,) * 6 + (self.stage_dist,) * 3
-        return make_inputs(nominal, std, kinds)
+        base = make_inputs(nominal, std, kinds)
+        budget = self.budget
+        if not budget.entries and not budget.correlations:
+            return base
+        inputs = budget.to_inputs(base)
+        check_inputs(robot, inputs.nominal[:9])  # a budget value may move the pose
+        return inputs
 
     def to_command(self) -> str:
         """Return the ``augur analyze`` command line that reproduces this analysis."""
@@ -149,6 +182,11 @@ class AnalysisSettings:
             parts.append("--adaptive")
         if self.validate:
             parts.append("--validate")
+        if self.budget_file is not None:
+            parts += ["--budget", self.budget_file]
+        parts += flags_of(self.flag_budget)
+        for group, factor in self.group_scale:
+            parts += ["--group-scale", f"{group}={factor:.12g}"]
         return shlex.join(parts)
 
 

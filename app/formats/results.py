@@ -6,14 +6,18 @@ fields. Values stay SI (m, m^2, rad) as the field names say; None where undefine
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
 import numpy as np
 
+from app.formats.budget import input_rows
 from app.formats.request import AnalysisSettings
-from kinematics.model import AXIS_NAMES, INPUT_NAMES
-from kinematics.results import UncertaintyResult
+from kinematics.inputs import InputModel
+from kinematics.model import AXIS_NAMES
+from kinematics.parameters import SI_UNITS
+from kinematics.results import Budget, UncertaintyResult
 from kinematics.robots import DHTable
 
 
@@ -43,11 +47,17 @@ def result_to_dict(
         "robot": result.robot,
         "frame": "DH base frame of the paper's Table 1",
         "inputs": {
-            "names": list(INPUT_NAMES),
+            "names": list(inputs.names),
             "nominal": _floats(inputs.nominal),
             "std": _floats(inputs.std),
             "distributions": list(inputs.kinds),
-            "units": ["rad"] * 6 + ["m"] * 3,
+            "units": [SI_UNITS[n] for n in inputs.names],
+            "cte_per_k": inputs.cte_per_k,
+            "correlation": _correlation(inputs),
+            "budget": [
+                dataclasses.asdict(row)
+                for row in input_rows(inputs, settings.budget if settings is not None else None)
+            ],
         },
         "nominal_position_m": _floats(result.nominal_position_m),
         "mean_m": _floats(result.mean_m),
@@ -78,10 +88,12 @@ def result_to_dict(
         "elapsed_s": result.elapsed_s,
     }
     if result.budget is not None:
+        names = result.budget.input_names
         out["budget"] = {
-            axis: {name: float(result.budget.shares[a, j]) for j, name in enumerate(INPUT_NAMES)}
+            axis: {name: float(result.budget.shares[a, j]) for j, name in enumerate(names)}
             for a, axis in enumerate(AXIS_NAMES)
         }
+        out["uncertainty_budget"] = budget_to_dict(result.budget)
     if result.validation is not None:
         v = result.validation
         out["validation"] = {
@@ -104,6 +116,73 @@ def result_to_dict(
     if settings is not None:
         out["command"] = settings.to_command()
     return out
+
+
+def _axes_total(values: Any, total: float) -> dict[str, float | None]:
+    out: dict[str, float | None] = {a: _floats(values[i]) for i, a in enumerate(AXIS_NAMES)}
+    out["total"] = _floats(total)
+    return out
+
+
+def _correlation(inputs: InputModel) -> list[dict[str, Any]]:
+    """Return the correlated pairs ``[{"names": [a, b], "r": r}]`` of ``inputs``."""
+    if inputs.covariance is None:
+        return []
+    std = np.where(inputs.std > 0.0, inputs.std, 1.0)
+    corr = inputs.covariance / np.outer(std, std)
+    n = inputs.size
+    return [
+        {"names": [inputs.names[i], inputs.names[j]], "r": float(corr[i, j])}
+        for i in range(n)
+        for j in range(i + 1, n)
+        if corr[i, j] != 0.0
+    ]
+
+
+def budget_to_dict(budget: Budget) -> dict[str, Any]:
+    """Return the budget keyed by input (largest total share first) and by group.
+
+    Shares are fractions of each axis' first-order variance and of its trace
+    (``total``); ``u_contribution_m`` is ``|J_aj| u_j``, the standard uncertainty each
+    input alone gives each axis. ``monte_carlo_one_at_a_time`` holds the Monte Carlo
+    shares where first order failed validation, else None.
+    """
+    total = budget.total_shares
+    by_input = {}
+    mc = budget.mc_shares
+    for j in budget.ranked():
+        name = budget.input_names[j]
+        by_input[name] = {
+            "group": budget.groups[j],
+            "shares": _axes_total(budget.shares[:, j], total[j]),
+            "u_contribution_m": _floats(np.sqrt(budget.contributions_m2[:, j])),
+            "monte_carlo_one_at_a_time": None if mc is None else _floats(mc[:, j]),
+        }
+    group_axis = budget.group_sum(budget.shares)
+    group_total = budget.group_sum(total)
+    order = np.argsort(-group_total, kind="stable")
+    by_group = {
+        budget.group_names[g]: {
+            "shares": _axes_total(group_axis[:, g], group_total[g]),
+            "inputs": [
+                n
+                for n, gr in zip(budget.input_names, budget.groups, strict=True)
+                if gr == budget.group_names[g]
+            ],
+        }
+        for g in order
+    }
+    variance = budget.variance_m2
+    trace = float(np.sum(variance)) if variance is not None else 0.0
+    corr_m2 = budget.correlation_m2 if budget.correlation_m2 is not None else np.zeros(3)
+    return {
+        "basis": "first order (JCGM 100 5.1): (J_aj u_j)^2 / u_a(y)^2",
+        "by_input": by_input,
+        "by_group": by_group,
+        "correlation": _axes_total(
+            budget.correlation_shares, float(np.sum(corr_m2)) / trace if trace > 0 else 0.0
+        ),
+    }
 
 
 STATS_CSV_HEADER: tuple[str, ...] = (

@@ -80,7 +80,8 @@ def test_mc_reports_samples_and_seed(capsys: pytest.CaptureFixture[str]) -> None
     out = run_json(capsys, "--samples", "5000")
     assert out["samples"] == 5000 and isinstance(out["seed"], int)
     assert out["shortest_interval_95_m"] is not None
-    assert out["budget"] is None
+    # The first-order budget comes with every method (first order is computed anyway).
+    assert sum(out["budget"]["z"].values()) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_readable_table(capsys: pytest.CaptureFixture[str]) -> None:

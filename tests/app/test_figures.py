@@ -86,8 +86,6 @@ def test_budget_bars_are_shares_in_percent_summing_to_100() -> None:
     go.Figure(fig.to_plotly_json())
     total = np.sum([np.asarray(t.x, float) for t in fig.data], axis=0)
     np.testing.assert_allclose(total, 100.0, rtol=1e-9)
-    with pytest.raises(ValueError, match="no budget"):
-        budget_figure(_results(method="mc")[0])
 
 
 def test_stats_csv_round_trips_the_numbers() -> None:
