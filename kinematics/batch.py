@@ -169,6 +169,53 @@ SUM_LOW, SUM_HIGH, SUM_R1, SUM_R2 = 18, 21, 24, 27
 N_SUMS = 30
 
 
+@numba.njit(cache=True, inline="always")
+def _add_point(sums, origin, p0, p1, p2):  # type: ignore[no-untyped-def]
+    """Add one position's powers of d = p - origin, and its range, to ``sums`` (30,)."""
+    d0 = p0 - origin[0]
+    d1 = p1 - origin[1]
+    d2 = p2 - origin[2]
+    sums[0] += d0
+    sums[1] += d1
+    sums[2] += d2
+    sums[3] += d0 * d0
+    sums[4] += d0 * d1
+    sums[5] += d0 * d2
+    sums[7] += d1 * d1
+    sums[8] += d1 * d2
+    sums[11] += d2 * d2
+    sums[12] += d0 * d0 * d0
+    sums[13] += d1 * d1 * d1
+    sums[14] += d2 * d2 * d2
+    sums[15] += (d0 * d0) * (d0 * d0)
+    sums[16] += (d1 * d1) * (d1 * d1)
+    sums[17] += (d2 * d2) * (d2 * d2)
+    sums[18] = min(sums[18], p0)
+    sums[19] = min(sums[19], p1)
+    sums[20] = min(sums[20], p2)
+    sums[21] = max(sums[21], p0)
+    sums[22] = max(sums[22], p1)
+    sums[23] = max(sums[23], p2)
+
+
+@numba.njit(cache=True, inline="always")
+def _add_rotation(sums, w0, w1, w2):  # type: ignore[no-untyped-def]
+    sums[24] += w0
+    sums[25] += w1
+    sums[26] += w2
+    sums[27] += w0 * w0
+    sums[28] += w1 * w1
+    sums[29] += w2 * w2
+
+
+@numba.njit(cache=True, inline="always")
+def _close_sums(sums):  # type: ignore[no-untyped-def]
+    """Mirror the co-moment sums below the diagonal (only the upper ones are added)."""
+    sums[6] = sums[4]
+    sums[9] = sums[5]
+    sums[10] = sums[8]
+
+
 @numba.njit(cache=True, nogil=True)
 def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # type: ignore[no-untyped-def]
     """Fill positions ``out`` (N, 3) and add this chunk's power sums to ``sums`` (30,).
@@ -176,10 +223,11 @@ def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # 
     One pass over the trials of a chunk (deviations (9, N)): the position of each, and
     the sums JCGM 101 7.6's moments need, taken about a shifted origin (``origin``, the
     nominal end point, so the sums keep their digits): sum d, sum d d^T (row-major 3 x 3),
-    sum d^3, sum d^4 with d = p - origin; the per-axis minimum and maximum; and, with
-    orientation (``ref`` (3, 3)), sums of the rotation vector w and of w^2. ``rotvec``
-    (N, 3) receives w when it has N rows and is left alone when it has none. Serial and
-    GIL-free, for worker threads.
+    sum d^3, sum d^4 with d = p - origin; the per-axis minimum and maximum (``sums``
+    arrives with them at +inf and -inf); and, with orientation (``ref`` (3, 3); (0, 3)
+    for none), sums of the rotation vector w and of w^2. ``rotvec`` (N, 3) receives w
+    when it has N rows and is left alone when it has none. Serial and GIL-free, for
+    worker threads.
     """
     orient = ref.shape[0] == 3
     keep = rotvec.shape[0] == deviations.shape[1]
@@ -190,45 +238,29 @@ def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # 
         out[s, 0] = p0
         out[s, 1] = p1
         out[s, 2] = p2
-        d0 = p0 - origin[0]
-        d1 = p1 - origin[1]
-        d2 = p2 - origin[2]
-        sums[0] += d0
-        sums[1] += d1
-        sums[2] += d2
-        sums[3] += d0 * d0
-        sums[4] += d0 * d1
-        sums[5] += d0 * d2
-        sums[7] += d1 * d1
-        sums[8] += d1 * d2
-        sums[11] += d2 * d2
-        sums[12] += d0 * d0 * d0
-        sums[13] += d1 * d1 * d1
-        sums[14] += d2 * d2 * d2
-        sums[15] += (d0 * d0) * (d0 * d0)
-        sums[16] += (d1 * d1) * (d1 * d1)
-        sums[17] += (d2 * d2) * (d2 * d2)
-        sums[18] = min(sums[18], p0)
-        sums[19] = min(sums[19], p1)
-        sums[20] = min(sums[20], p2)
-        sums[21] = max(sums[21], p0)
-        sums[22] = max(sums[22], p1)
-        sums[23] = max(sums[23], p2)
+        _add_point(sums, origin, p0, p1, p2)
         if orient:
             w0, w1, w2 = _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref)
-            sums[24] += w0
-            sums[25] += w1
-            sums[26] += w2
-            sums[27] += w0 * w0
-            sums[28] += w1 * w1
-            sums[29] += w2 * w2
+            _add_rotation(sums, w0, w1, w2)
             if keep:
                 rotvec[s, 0] = w0
                 rotvec[s, 1] = w1
                 rotvec[s, 2] = w2
-    sums[6] = sums[4]
-    sums[9] = sums[5]
-    sums[10] = sums[8]
+    _close_sums(sums)
+
+
+@numba.njit(cache=True, nogil=True)
+def add_sums(positions, rotvec, origin, sums):  # type: ignore[no-untyped-def]
+    """Add the sums of ``chunk_with_sums`` for positions (N, 3) computed elsewhere.
+
+    ``rotvec`` (N, 3) adds the orientation's sums; with no rows it adds none.
+    """
+    orient = rotvec.shape[0] == positions.shape[0]
+    for s in range(positions.shape[0]):
+        _add_point(sums, origin, positions[s, 0], positions[s, 1], positions[s, 2])
+        if orient:
+            _add_rotation(sums, rotvec[s, 0], rotvec[s, 1], rotvec[s, 2])
+    _close_sums(sums)
 
 
 def _check_batch(x: NDArray[np.float64]) -> None:

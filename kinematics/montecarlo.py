@@ -28,12 +28,15 @@ from kinematics.batch import (
     SUM_LOW,
     SUM_R1,
     SUM_R2,
+    add_sums,
     chain_constants,
     chunk_with_sums,
     positions_chunk,
 )
-from kinematics.inputs import SQRT3, InputModel
+from kinematics.batch_full import full_constants, full_poses_chunk, needs_full_model
+from kinematics.inputs import InputModel, fill_deviations
 from kinematics.model import N_INPUTS, AugmentedRobot
+from kinematics.parameters import indices
 from kinematics.sample_kernels import PowerSums
 from kinematics.statistics import COVERAGE, symmetric_ranks
 
@@ -77,36 +80,6 @@ class Draws:
 def fresh_seed() -> int:
     """Return a seed from the operating system's entropy, small enough to print and retype."""
     return int(np.random.SeedSequence().generate_state(2, np.uint32).view(np.uint64)[0] >> 1)
-
-
-def _fill_deviations(
-    inputs: InputModel, rng: np.random.Generator, buf: NDArray[np.float64]
-) -> None:
-    """Fill ``buf`` (9, n) with one chunk of input deviations (JCGM 101 6.4)."""
-    n = buf.shape[1]
-    idx = inputs.uncertain
-    if inputs.covariance is not None:
-        sub = inputs.covariance[np.ix_(idx, idx)]
-        vals, vecs = np.linalg.eigh(sub)  # a PSD covariance may be singular: no Cholesky
-        factor = vecs * np.sqrt(np.clip(vals, 0.0, None))
-        z = rng.standard_normal((idx.size, n))
-        buf[idx] = factor @ z
-        return
-    for i in idx:
-        row = buf[i]
-        kind = inputs.kinds[i]
-        if kind == "normal":
-            rng.standard_normal(out=row)
-            row *= inputs.std[i]
-        elif kind == "uniform":
-            half = SQRT3 * inputs.std[i]
-            rng.random(out=row)
-            row *= 2.0 * half
-            row -= half
-        else:
-            recorded = inputs.empirical[i]
-            assert recorded is not None  # make_inputs guarantees it
-            row[:] = recorded[rng.integers(0, recorded.size, n)]
 
 
 def _power_sums(
@@ -160,8 +133,6 @@ def draw(
     # Child k of the seed, built directly (what SeedSequence.spawn would return as its
     # k-th): spawning every earlier child again made adaptive batch h cost O(h).
     children = [np.random.SeedSequence(seed, spawn_key=(first_child + k,)) for k in range(n_chunks)]
-    consts = chain_constants(robot)
-    origin = nominal_position(inputs.nominal, consts)
     positions = np.empty((trials, 3))
     rotvec = np.empty((trials if keep_rotvec and rot_ref is not None else 0, 3))
     ref = np.zeros((0, 3)) if rot_ref is None else np.ascontiguousarray(rot_ref, np.float64)
@@ -169,19 +140,35 @@ def draw(
     chunk_sums[:, SUM_LOW : SUM_LOW + 3] = np.inf
     chunk_sums[:, SUM_HIGH : SUM_HIGH + 3] = -np.inf
     local = threading.local()
+    # Beyond the pose (DH, mounting, stage, thermal parameters) only the full kernel knows
+    # the model; the nine-input kernel stays the fast path for the pose alone.
+    full = needs_full_model(robot, inputs.extended)
+    push = _full_push(robot, inputs, None if rot_ref is None else ref) if full else None
+    consts = chain_constants(robot)
+    nominal = np.ascontiguousarray(inputs.nominal[:N_INPUTS], np.float64)
+    origin = _nominal_position(inputs, nominal, consts, push)
 
     def run(k: int) -> None:
         start = k * CHUNK
         stop = min(trials, start + CHUNK)
         buf = getattr(local, "buf", None)
         if buf is None or buf.shape[1] != stop - start:
-            buf = np.zeros((N_INPUTS, stop - start))
+            buf = np.zeros((inputs.size, stop - start))
             local.buf = buf
-        _fill_deviations(inputs, np.random.Generator(np.random.SFC64(children[k])), buf)
+        fill_deviations(inputs, np.random.Generator(np.random.SFC64(children[k])), buf)
         rows = rotvec[start:stop] if rotvec.shape[0] else rotvec
-        chunk_with_sums(
-            inputs.nominal, buf, consts, ref, origin, positions[start:stop], rows, chunk_sums[k]
-        )
+        out = positions[start:stop]
+        if push is None:
+            chunk_with_sums(nominal, buf[:N_INPUTS], consts, ref, origin, out, rows, chunk_sums[k])
+            return
+        # The full model: positions (and orientations) first, then their sums.
+        if rot_ref is not None and not rows.shape[0]:
+            rot = getattr(local, "rot", None)
+            if rot is None or rot.shape[0] != stop - start:
+                rot = local.rot = np.empty((stop - start, 3))
+            rows = rot
+        push(buf, out, rows if rot_ref is not None else None)
+        add_sums(out, rows, origin, chunk_sums[k])
 
     workers = max(1, min(threads or os.cpu_count() or 1, n_chunks))
     if workers == 1:
@@ -207,13 +194,39 @@ def draw(
     )
 
 
-def nominal_position(
-    nominal: NDArray[np.float64], consts: NDArray[np.float64]
+def _nominal_position(
+    inputs: InputModel,
+    nominal: NDArray[np.float64],
+    consts: NDArray[np.float64],
+    push: Callable[..., None] | None,
 ) -> NDArray[np.float64]:
-    """Return shape (3,): the end point at ``nominal`` (9,) by the batched chain itself."""
+    """Return shape (3,): the end point at the nominal inputs, by the kernel that draws."""
     out = np.empty((1, 3))
-    positions_chunk(np.ascontiguousarray(nominal, np.float64), np.zeros((N_INPUTS, 1)), consts, out)
+    if push is None:
+        positions_chunk(nominal, np.zeros((N_INPUTS, 1)), consts, out)
+    else:
+        push(np.zeros((inputs.size, 1)), out, None)
     return out[0]
+
+
+def _full_push(
+    robot: AugmentedRobot, inputs: InputModel, ref: NDArray[np.float64] | None
+) -> Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None], None]:
+    """Return ``push(deviations (n, m), positions (m, 3), rotvec (m, 3) or None)``, full model."""
+    consts = full_constants(robot, inputs.cte_per_k)
+    base = inputs.parameter_vector()
+    rows = indices(inputs.names).astype(np.int64)
+    eye = np.eye(3) if ref is None else ref
+    empty = np.empty((0, 3))
+
+    def push(
+        dev: NDArray[np.float64], out: NDArray[np.float64], rot: NDArray[np.float64] | None
+    ) -> None:
+        full_poses_chunk(
+            base, rows, dev, consts, eye, out, empty if rot is None else rot, rot is not None
+        )
+
+    return push
 
 
 def tolerance(u: float, ndig: int) -> float:

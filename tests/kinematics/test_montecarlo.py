@@ -8,7 +8,7 @@ import pytest
 from kinematics import montecarlo
 from kinematics.chain import build_chain, end_pose
 from kinematics.inputs import make_inputs
-from kinematics.model import make_robot
+from kinematics.model import INPUT_NAMES, make_robot
 
 NOMINAL = np.array([0.2, -1.3, 1.2, -1.5, -1.5, 0.4, 0.005, 0.04, 0.012])
 STD = np.array([1e-3] * 6 + [1e-5] * 3)
@@ -54,6 +54,24 @@ def test_sums_are_those_of_the_positions(setup: tuple) -> None:
     assert d.rotvec_rad is not None
     np.testing.assert_allclose(d.orientation_std_rad(), d.rotvec_rad.std(axis=0, ddof=1), rtol=1e-9)
     assert montecarlo.draw(robot, inputs, 1000, 3, rot0).rotvec_rad is None
+
+
+def test_the_full_model_path_sums_its_positions(setup: tuple) -> None:
+    robot, _, rot0, _ = setup
+    names = (*INPUT_NAMES, "d2", "a3")
+    inputs = make_inputs(
+        np.concatenate([NOMINAL, [0.0, 0.0]]), np.concatenate([STD, [1e-4, 1e-4]]), names=names
+    )
+    assert inputs.extended
+    one = montecarlo.draw(robot, inputs, 2 * montecarlo.CHUNK + 5, 4, rot0, threads=1)
+    two = montecarlo.draw(robot, inputs, 2 * montecarlo.CHUNK + 5, 4, rot0, threads=2)
+    np.testing.assert_array_equal(one.sums.s2, two.sums.s2)
+    np.testing.assert_array_equal(one.orientation_sums, two.orientation_sums)
+    dev = one.positions_m - one.sums.origin
+    np.testing.assert_allclose(one.sums.s2, dev.T @ dev, rtol=1e-9, atol=1e-20)
+    # The origin is the nominal end point of the full model, which has none of the
+    # extra deviations at their nominal values (zero): the nine-input end point.
+    np.testing.assert_allclose(one.sums.origin, setup[3], rtol=0, atol=1e-12)
 
 
 def test_adaptive_batches_add_up(setup: tuple) -> None:
