@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from kinematics import batch, sample_kernels
+from kinematics import batch, batch_full, sample_kernels
 
 
 def dispatchers() -> list[object]:
@@ -24,6 +24,8 @@ def dispatchers() -> list[object]:
         batch.positions_chunk,
         batch.poses_chunk,
         batch.chunk_with_sums,
+        batch.add_sums,
+        batch_full.full_poses_chunk,
         batch._positions_kernel,
         sample_kernels._summary_kernel,
         sample_kernels._tail_pools,
@@ -54,7 +56,8 @@ def warm() -> float:
     """Load (or compile, once per machine) every kernel by a small analysis; return seconds."""
     from kinematics.analysis import analyze
     from kinematics.inputs import make_inputs
-    from kinematics.model import make_robot
+    from kinematics.model import INPUT_NAMES, make_robot
+    from kinematics.montecarlo import draw
 
     start = time.perf_counter()
     robot = make_robot("ur5")
@@ -63,6 +66,10 @@ def warm() -> float:
     inputs = make_inputs(nominal, [1e-3] * 6 + [1e-5] * 3)
     # Every kernel of mc and its validation, with the array layouts they see in use.
     analyze(robot, inputs, "mc", samples=5000, seed=0, validate=True)
+    extended = make_inputs(
+        np.append(nominal, 0.0), [1e-3] * 6 + [1e-5] * 4, names=(*INPUT_NAMES, "d2")
+    )
+    draw(robot, extended, 100, 0, np.eye(3))  # the full model's kernel
     positions = batch.batch_positions(robot, nominal[None, :] + np.zeros((64, 9)))
     batch.batch_deviated(robot, nominal, np.zeros((64, 9)), np.eye(3))
     sample_kernels.tails(positions, 3)

@@ -12,6 +12,7 @@ import numpy as np
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.cli.warming import announce_compiling
 from app.formats.budget import UncertaintyBudget
 from app.formats.request import DIST_CHOICES, AnalysisSettings
 from app.formats.results import result_to_dict
@@ -316,6 +317,8 @@ def run(args: argparse.Namespace) -> int:
     if args.samples < 1:
         raise UsageError(f"--samples is {args.samples}; it must be a positive integer")
     settings = settings_from_args(args)
+    if settings.method == "mc" or settings.validate:
+        announce_compiling("analyze")
     if args.backend == "live":
         joints, stage = live_pose(args, settings)
         settings = settings.replace(joints_deg=joints, stage_mm=stage)

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.cli.warming import start_warming
 
 if TYPE_CHECKING:
     from hardware.base import Backend
@@ -129,12 +130,12 @@ def open_backend_for(args: argparse.Namespace) -> Backend:
 
 def run(args: argparse.Namespace) -> int:
     """Start the server, print its URL(s) and serve until interrupted."""
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port} is not a port number (0-65535)")
+    warming = start_warming("serve")
     import viser
 
     from app.dashboard.app import Dashboard
-
-    if not 0 <= args.port <= 65535:
-        raise UsageError(f"--port {args.port} is not a port number (0-65535)")
     from app.dashboard.geometry import load_stage_geometry
 
     try:
@@ -146,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
     dashboard = None
     try:
+        warming.join()  # no first analysis, and no URL, before the kernels are ready
         dashboard = Dashboard(
             server,
             backend,
@@ -162,6 +164,10 @@ def run(args: argparse.Namespace) -> int:
         for url in served_urls(args.host, port):
             print(f"augur dashboard: {url}", flush=True)
         print(f"reports go to {args.reports_dir.resolve()}; Ctrl+C stops.", flush=True)
+        if dashboard.wait_idle(60.0) and dashboard.shown is not None:
+            result = dashboard.shown.computed.result
+            ms = result.elapsed_s * 1e3
+            print(f"first analysis ({result.method}) computed in {ms:.0f} ms", flush=True)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:

@@ -77,6 +77,17 @@ def test_serve_prints_the_real_url_serves_the_page_and_stops_on_ctrl_c(tmp_path:
         assert url is not None, "augur serve printed no URL"
         with urllib.request.urlopen(url, timeout=10.0) as response:
             assert response.status == 200 and b"<html" in response.read(2000).lower()
+        first = None
+        while first is None and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            first = re.match(r"first analysis \((\S+)\) computed in (\d+) ms$", line.strip())
+        # The kernels are loaded before the URL is printed, so the first analysis runs
+        # compiled code from the start: tens of ms (the target is 300 ms); 1 s is well
+        # below the 2-20 s a load or compile inside it took on this machine.
+        assert first is not None, "augur serve did not report its first analysis"
+        assert int(first.group(2)) < 1000
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20.0) == 0
     finally:
