@@ -27,7 +27,11 @@ from tests.app.browser import (
 from tests.app.conftest import LINEAR
 
 REASON = chromium_missing_reason()
-pytestmark = pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.slow,
+    pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}"),
+]
 
 
 def _wait_until(predicate, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]

@@ -11,6 +11,8 @@ import pytest
 from app.cli import main
 from tests.hardware.emulator_process import start_ur_emulator, unused_ur_host
 
+pytestmark = pytest.mark.emulator
+
 Q0 = np.array([0.3, -1.2, 1.4, -0.6, 1.1, 0.2])
 DTHETA1 = 0.01
 

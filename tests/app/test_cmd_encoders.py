@@ -172,6 +172,7 @@ def test_propagate_fitted_matches_analyze_with_those_sigmas(
     assert "needs --method mc" in capsys.readouterr().err
 
 
+@pytest.mark.emulator
 def test_record_from_the_emulated_ur_over_rtde(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -44,6 +44,7 @@ def test_capabilities_are_declared_by_type() -> None:
     assert not issubclass(LiveBackend, TruePoseSource)
 
 
+@pytest.mark.emulator
 def test_home_without_allow_motion_sends_nothing(capsys: pytest.CaptureFixture[str]) -> None:
     events: list[str] = []
     with ZaberChainEmulator("127.0.0.1", 0, on_event=events.append) as chain:
@@ -54,6 +55,7 @@ def test_home_without_allow_motion_sends_nothing(capsys: pytest.CaptureFixture[s
         assert chain.requests == [] and events == []  # not even a connection
 
 
+@pytest.mark.emulator
 def test_home_with_allow_motion_homes_every_axis(
     chain: ZaberChainEmulator, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -69,11 +71,13 @@ def test_home_with_allow_motion_homes_every_axis(
     assert all(axis.homed for axis in chain.axes.values())
 
 
+@pytest.mark.emulator
 def test_home_needs_stages(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["home", "--allow-motion", "--ur-host", "127.0.0.1"]) == 2
     assert "no Zaber stages configured" in capsys.readouterr().err
 
 
+@pytest.mark.emulator
 @pytest.mark.parametrize("allow_motion", [False, True], ids=["read-only", "allow-motion"])
 def test_dashboard_home_button(
     chain: ZaberChainEmulator, tmp_path: Path, allow_motion: bool

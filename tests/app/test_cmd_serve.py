@@ -55,6 +55,7 @@ def test_a_bad_port_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -
     assert err == ["augur serve: error: --port 70000 is not a port number (0-65535)"]
 
 
+@pytest.mark.slow
 def test_serve_prints_the_real_url_serves_the_page_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "app", "serve", "--port", "0", "--reports-dir", str(tmp_path)],

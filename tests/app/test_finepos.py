@@ -177,6 +177,7 @@ def test_simulated_tracker_noise_follows_the_mpe() -> None:
     np.testing.assert_allclose(np.diff(readings.t_s), 0.1)  # 10 Hz
 
 
+@pytest.mark.slow
 def test_command_line_run_in_simulation(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     html = tmp_path / "conv.html"
     argv = [
@@ -209,6 +210,8 @@ def test_command_line_refuses_bad_flags(capsys: pytest.CaptureFixture[str]) -> N
     assert "--allow-motion" in capsys.readouterr().err
 
 
+@pytest.mark.emulator
+@pytest.mark.slow
 def test_closed_loop_on_the_emulated_ur_and_zaber_chain() -> None:
     """The loop over the live backend, against the hardware emulators on loopback.
 

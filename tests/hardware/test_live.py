@@ -22,6 +22,8 @@ from tests.hardware.emulator_process import (
     wait_for,
 )
 
+pytestmark = pytest.mark.emulator
+
 Q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
 
 

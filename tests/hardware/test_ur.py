@@ -25,6 +25,8 @@ from tests.hardware.emulator_process import (
     wait_for,
 )
 
+pytestmark = pytest.mark.emulator
+
 # The emulator's starting pose, rad.
 Q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
 # Joint values travel as float64 over RTDE, unchanged.

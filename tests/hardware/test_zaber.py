@@ -21,6 +21,8 @@ from hardware.limits import STAGE_TRAVEL_M
 from hardware.zaber import ZaberStages
 from tests.hardware.emulator_process import wait_for
 
+pytestmark = pytest.mark.emulator
+
 MICROSTEP_M = 0.047625e-6
 AXES = (AxisAddress(1, 1), AxisAddress(2, 1), AxisAddress(3, 1))
 

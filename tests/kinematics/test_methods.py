@@ -90,6 +90,7 @@ def test_lotus_matches_exact_circle_moments() -> None:
         assert abs(res.mean_m[2] - p0[2]) < 1e-12
 
 
+@pytest.mark.slow
 def test_lotus_two_inputs_and_uniform() -> None:
     # Stage x and y only: the point moves linearly, so the output is the inputs mapped.
     s = AnalysisSettings(
@@ -115,6 +116,7 @@ def test_lotus_refuses_three_inputs() -> None:
         analyze(s.to_robot(), s.to_inputs(), "lotus")
 
 
+@pytest.mark.slow
 def test_linear_matches_monte_carlo_near_linear_pose() -> None:
     robot = NEAR_LINEAR.to_robot()
     inputs = NEAR_LINEAR.to_inputs(robot)
