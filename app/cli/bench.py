@@ -1,14 +1,19 @@
 """``augur bench``: speed figures measured in one run, with ratios against baselines run alongside.
 
-Targets on a 2-core machine (issue 2 section 4): linear under 0.2 ms, a 1e6-trial Monte
-Carlo with all nine inputs uncertain under 0.3 s, batched forward kinematics at least
-50 times a per-sample pinocchio loop, peak memory under 1 GB. These are reported, never
-asserted: timings on shared machines are noisy.
+Targets on a 2-core machine (issues 2 and 9): linear under 0.2 ms, a 1e6-trial Monte
+Carlo with all nine inputs uncertain under 0.2 s and at most 0.3 times a plain numpy
+Monte Carlo through the command line, its first call in a fresh process at most 1.2 times
+a warm one, batched forward kinematics at least 50 times a per-sample pinocchio loop,
+``augur analyze --method linear`` at most 1.5 times ``python -c "import numpy,
+scipy.linalg"``, ``augur --help`` under 0.5 s, peak memory under 1 GB. These are
+reported, never asserted: timings on shared machines are noisy, so each figure comes
+with its baseline measured alongside and the machine's load.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics as pystats
 import sys
@@ -18,6 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from app.cli import bench_startup as startup
 from app.cli.commands import help_of
 from app.formats.request import AnalysisSettings
 from kinematics.analysis import analyze
@@ -63,6 +69,50 @@ def numpy_chain_positions(robot: AugmentedRobot, x: np.ndarray) -> np.ndarray:
     return pos + np.einsum("nij,nj->ni", rot, local)
 
 
+def print_startup(settings: AnalysisSettings, repeats: int = 5) -> None:
+    """Print whole-process start-up figures against ``python -c 'import numpy, scipy.linalg'``."""
+    linear = startup.analyze_argv(settings.replace(method="linear"))
+    baseline, lin, helps = startup.interleaved_medians(
+        [[sys.executable, "-c", startup.IMPORT_BASELINE], linear, startup.augur("--help")],
+        repeats,
+    )
+    print(f"\nstart-up (whole process, median of {repeats}, run in turns)")
+    print(f"  python -c '{startup.IMPORT_BASELINE}'  {baseline:6.3f} s   (baseline)")
+    print(
+        f"  augur analyze --method linear --json   {lin:6.3f} s   "
+        f"{lin / baseline:5.2f} x baseline   (target <= 1.5 x)"
+    )
+    print(f"  augur --help                           {helps:6.3f} s   (target <= 0.5 s)")
+
+
+def print_monte_carlo_process(
+    settings: AnalysisSettings, reference_s: float, repeats: int = 3
+) -> None:
+    """Print Monte Carlo through the command line and a fresh process's first call.
+
+    Args:
+        settings: The pose and uncertainties.
+        reference_s: Seconds of the plain numpy Monte Carlo, measured in this run.
+        repeats: Runs of each command.
+    """
+    mc_argv = startup.analyze_argv(settings.replace(method="mc", samples=1_000_000))
+    lin_argv = startup.analyze_argv(settings.replace(method="linear"))
+    mc_wall, lin_wall = startup.interleaved_medians([mc_argv, lin_argv], repeats)
+    over = mc_wall - lin_wall
+    print(f"\nMonte Carlo 1e6 trials through the command line (median of {repeats}, in turns)")
+    print(f"  augur analyze --method mc --json       {mc_wall:6.3f} s whole process")
+    print(
+        f"    over the linear run's start-up       {over:6.3f} s   "
+        f"{over / reference_s:5.2f} x plain numpy   (target <= 0.3 x)"
+    )
+    first, warm = startup.first_and_warm(settings)
+    print("  fresh process: first analyze() call (numba and the cached kernels load in it)")
+    print(
+        f"    first {first:6.3f} s, warm {warm:6.3f} s   {first / warm:5.2f} x warm"
+        "   (target <= 1.2 x)"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Measure and print."""
     settings = BENCH_SETTINGS
@@ -73,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(0)
     n_big = 1_000_000
     x = inputs.nominal + rng.normal(0.0, 1e-3, (n_big, 9))
-    print("augur bench (medians; machine load makes single figures noisy)")
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"augur bench (medians; load average {load} on {os.cpu_count()} cores)")
     print(
         f"  pose: joints {settings.joints_deg} deg, stage {settings.stage_mm} mm, all nine "
         "inputs uncertain (0.1 deg, 15 um)"
@@ -106,13 +157,22 @@ def run(args: argparse.Namespace) -> int:
     print(f"  linear              {t_lin * 1e3:9.3f} ms   (target < 0.2 ms)")
     t_so = _median_time(lambda: analyze(robot, inputs, "second-order", chain=chain), 20)
     print(f"  second-order        {t_so * 1e3:9.3f} ms")
+    reference = _median_time(
+        lambda: startup.numpy_reference_mc(robot, inputs, 1_000_000, numpy_chain_positions), 3
+    )
+    print(
+        f"  plain numpy mc 1e6  {reference:9.3f} s    (baseline: all draws at once, the numpy "
+        "chain, np.cov, np.quantile)"
+    )
     for m in (100_000, 1_000_000):
 
         def mc(m: int = m) -> object:
             return analyze(robot, inputs, "mc", samples=m, seed=1, chain=chain)
 
         t_mc = _median_time(mc, 5)
-        target = "   (target < 0.3 s)" if m == 1_000_000 else ""
+        target = (
+            f"   {t_mc / reference:5.2f} x plain numpy   (target < 0.2 s)" if m == 1_000_000 else ""
+        )
         print(f"  mc {m:>9} trials  {t_mc:9.3f} s    {t_mc / m * 1e9:6.0f} ns/trial{target}")
     tracemalloc.start()
     analyze(robot, inputs, "mc", samples=1_000_000, seed=1, chain=chain)
@@ -124,6 +184,8 @@ def run(args: argparse.Namespace) -> int:
         f"  mc 1e6 trials, peak of arrays allocated     {peak / 2**20:8.1f} MiB   (target < 1 GiB)"
     )
     print(f"  whole process, peak resident (incl. libs)   {rss:8.1f} MiB")
+    print_startup(settings)
+    print_monte_carlo_process(settings, reference)
     if args.dashboard:
         from app.dashboard.bench import bench_dashboard
 

@@ -1,0 +1,98 @@
+"""Whole-process figures for ``augur bench``: start-up, Monte Carlo through the command line,
+and the first Monte Carlo call of a fresh process against a warm one.
+
+Each runs fresh Python processes (``sys.executable``), interleaved with its baseline so
+that machine load weighs on both alike; medians are reported.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import statistics as pystats
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from app.formats.request import AnalysisSettings
+from kinematics.inputs import InputModel
+from kinematics.model import AugmentedRobot
+
+IMPORT_BASELINE = "import numpy, scipy.linalg"
+
+# Run in a fresh process: the first 1e6-trial analysis (numba and the cached kernels load
+# inside it), then warm ones; prints the seconds as JSON.
+_FIRST_CALL_SCRIPT = """
+import json, sys, time
+from app.formats.request import AnalysisSettings
+from kinematics.analysis import analyze
+from kinematics.chain import build_chain
+settings = AnalysisSettings(**{k: tuple(v) for k, v in json.loads(sys.argv[1]).items()})
+robot = settings.to_robot()
+inputs = settings.to_inputs(robot)
+chain = build_chain(robot)
+times = []
+for _ in range(4):
+    start = time.perf_counter()
+    analyze(robot, inputs, "mc", samples=1_000_000, seed=1, chain=chain)
+    times.append(time.perf_counter() - start)
+print(json.dumps(times))
+"""
+
+
+def _wall(argv: Sequence[str]) -> float:
+    start = time.perf_counter()
+    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def interleaved_medians(commands: Sequence[Sequence[str]], repeats: int) -> list[float]:
+    """Return the median wall time (s) of each command, run in turns ``repeats`` times."""
+    times: list[list[float]] = [[] for _ in commands]
+    for _ in range(repeats):
+        for i, argv in enumerate(commands):
+            times[i].append(_wall(argv))
+    return [pystats.median(t) for t in times]
+
+
+def augur(*args: str) -> list[str]:
+    """Return the argv that runs ``augur args`` with this interpreter."""
+    return [sys.executable, "-m", "app", *args]
+
+
+def analyze_argv(settings: AnalysisSettings) -> list[str]:
+    """Return the argv of ``augur analyze --json`` for ``settings``."""
+    return augur(*shlex.split(settings.to_command())[1:], "--json")
+
+
+def numpy_reference_mc(
+    robot: AugmentedRobot,
+    inputs: InputModel,
+    trials: int,
+    chain_positions: Callable[[AugmentedRobot, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return mean, covariance and 95 % interval ends of a plain numpy Monte Carlo.
+
+    What one would write with numpy alone: every deviation drawn at once, the vectorised
+    chain, ``np.cov`` and ``np.quantile``. The baseline of the Monte Carlo ratios.
+    """
+    rng = np.random.default_rng(1)
+    x = inputs.nominal + inputs.std * rng.standard_normal((trials, inputs.nominal.size))
+    pos = chain_positions(robot, x)
+    return pos.mean(axis=0), np.cov(pos, rowvar=False), np.quantile(pos, [0.025, 0.975], axis=0)
+
+
+def first_and_warm(settings: AnalysisSettings) -> tuple[float, float]:
+    """Return (first, median of warm) seconds of a 1e6-trial analysis in a fresh process."""
+    fields = {"joints_deg": list(settings.joints_deg), "stage_mm": list(settings.stage_mm)}
+    out = subprocess.run(
+        [sys.executable, "-c", _FIRST_CALL_SCRIPT, json.dumps(fields)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    times = json.loads(out.strip().splitlines()[-1])
+    return times[0], pystats.median(times[1:])
