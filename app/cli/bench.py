@@ -113,6 +113,30 @@ def print_monte_carlo_process(
     )
 
 
+BROWSER_TARGETS = {
+    "page load to the first statistics": "(target <= 5 s)",
+    "typed q1 to new numbers": "(target median <= 0.8 s)",
+    "slider drag: longest main-thread block": "(target <= 0.2 s)",
+}
+
+
+def print_browser() -> None:
+    """Print the dashboard's figures in headless Chromium, or why they were skipped."""
+    from app.dashboard.bench_browser import bench_browser
+
+    print("\ndashboard in headless Chromium (1920x1080, software WebGL)")
+    try:
+        rows, notes = bench_browser()
+    except RuntimeError as exc:
+        print(f"  skipped: {exc}")
+        return
+    for name, seconds in rows:
+        target = next((t for k, t in BROWSER_TARGETS.items() if name.startswith(k)), "")
+        print(f"  {name:<46} {seconds:7.3f} s   {target}")
+    for note in notes:
+        print(f"  {note}")
+
+
 def run(args: argparse.Namespace) -> int:
     """Measure and print."""
     settings = BENCH_SETTINGS
@@ -192,6 +216,7 @@ def run(args: argparse.Namespace) -> int:
         print("\ndashboard (server side, slider change to every handle updated)")
         for name, seconds in bench_dashboard():
             print(f"  {name:<40} {seconds * 1e3:9.2f} ms   (target median < 50 ms)")
+        print_browser()
     sys.stdout.flush()
     return 0
 

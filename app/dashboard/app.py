@@ -33,7 +33,7 @@ from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.report import ReportBundle, save_report
-from app.dashboard.scene import RobotScene
+from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.request import AnalysisSettings
@@ -395,6 +395,7 @@ class Dashboard:
     # --- clients and reports -------------------------------------------------------------
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        offer_light_rendering(client)
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT

@@ -189,3 +189,57 @@ class RobotScene:
         """Show or hide the Monte Carlo cloud (drawn only where the method gives one)."""
         self._show_cloud = visible
         self.cloud.visible = visible and self.cloud.points.shape[0] > 1
+
+
+LIGHT_RENDERING_LABEL = "Light 3-D rendering"
+# WebGL renderer names of software rasterisers (Chrome's SwiftShader, Mesa's llvmpipe
+# and softpipe, Windows' basic render driver): no GPU, so every redraw costs CPU.
+SOFTWARE_RENDERERS = "SwiftShader|llvmpipe|softpipe|Software|Basic Render"
+# Run in the browser: read the WebGL renderer and, where it is a software one, tick the
+# light-rendering box (a click, as a user would), which reports back like any control.
+_DETECT_SOFTWARE_JS = """
+(() => {
+  const gl = document.createElement("canvas").getContext("webgl2")
+    || document.createElement("canvas").getContext("webgl");
+  const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+  const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+  if (!new RegExp("RENDERERS", "i").test(name)) return;
+  const tick = (tries) => {
+    const label = Array.from(document.querySelectorAll("label"))
+      .find((l) => l.textContent.trim() === "LABEL");
+    const box = label && document.getElementById(label.htmlFor);
+    if (box) { if (!box.checked) box.click(); return; }
+    if (tries > 0) setTimeout(() => tick(tries - 1), 250);
+  };
+  tick(80);
+})();
+""".replace("RENDERERS", SOFTWARE_RENDERERS).replace("LABEL", LIGHT_RENDERING_LABEL)
+
+
+def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle:
+    """Give ``client`` a light-rendering box, ticked by itself under software WebGL.
+
+    Light rendering drops the environment map and the shadow cascades for this browser
+    only (each browser renders its own view): what makes a software-rendered frame cost
+    seconds. The box stays a normal control the user can untick.
+    """
+    from viser import _messages  # the JavaScript message viser itself uses for plotly
+
+    box = client.gui.add_checkbox(
+        LIGHT_RENDERING_LABEL,
+        initial_value=False,
+        hint="No environment map or shadows: for browsers without a GPU (software WebGL), "
+        "ticked by itself when this browser reports one.",
+        order=1e6,
+    )
+
+    @box.on_update
+    def _(_: object) -> None:
+        light = bool(box.value)
+        client.scene.configure_environment_map(None if light else "warehouse")
+        client.scene.configure_default_lights(enabled=True, cast_shadow=not light)
+
+    client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
+        _messages.RunJavascriptMessage(source=_DETECT_SOFTWARE_JS)
+    )
+    return box

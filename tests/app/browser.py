@@ -1,41 +1,24 @@
 """Headless Chromium for the dashboard tests (Debian ``chromium`` + the ``playwright`` package).
 
 No ``playwright install``: the system Chromium is launched with the flags that make
-software WebGL work here (see shared/notes/viser.md). Also runnable by hand to take a
+software WebGL work here (``app.dashboard.bench_browser`` holds them, and the timing
+that ``augur bench --dashboard`` reports). Also runnable by hand to take a
 screenshot: ``python -m tests.app.browser URL OUT.png``.
 """
 
 from __future__ import annotations
 
-import shutil
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+from app.dashboard.bench_browser import CHROMIUM, CHROMIUM_ARGS, chromium_missing_reason
+
+__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "canvas_png", "chromium_missing_reason"]
+
 CANVAS = "canvas[data-engine]"
-
-
-def chromium_missing_reason() -> str | None:
-    """Return why the browser tests cannot run here, or None when they can."""
-    if not Path(CHROMIUM).exists() and shutil.which("chromium") is None:
-        return f"no Chromium at {CHROMIUM} (apt-get install -y chromium)"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "the playwright Python package is not installed"
-    return None
 
 
 def canvas_png(page: Any) -> bytes:

@@ -17,6 +17,7 @@ import pytest
 import viser
 
 from app.dashboard.app import Dashboard
+from app.dashboard.scene import LIGHT_RENDERING_LABEL
 from hardware.sim import SimulatedBackend
 from tests.app.browser import (
     CHROMIUM,
@@ -27,6 +28,12 @@ from tests.app.browser import (
 from tests.app.conftest import LINEAR
 
 REASON = chromium_missing_reason()
+LIGHT_BOX_CHECKED = f"""(() => {{
+  const label = Array.from(document.querySelectorAll("label"))
+    .find((l) => l.textContent.trim() === "{LIGHT_RENDERING_LABEL}");
+  const box = label && document.getElementById(label.htmlFor);
+  return box ? box.checked : null;
+}})()"""
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.slow,
@@ -57,6 +64,9 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             shot = wait_for_stable_canvas(page, timeout_s=90.0)
+            # Headless Chromium renders WebGL in software: the page ticks its own
+            # light-rendering box (no environment map, no shadows) by itself.
+            page.wait_for_function(LIGHT_BOX_CHECKED, timeout=30000)
             # The robot is drawn: hiding its meshes changes a good share of the canvas
             # (about 9 % of this view here; the grid and background stay).
             dash.scene.urdf.show_visual = False
