@@ -39,6 +39,7 @@ from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.request import AnalysisSettings
 from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
 from kinematics.chain import Chain, build_chain
+from kinematics.inputs import InputModel
 from kinematics.model import INPUT_NAMES, AugmentedRobot
 from kinematics.results import UncertaintyResult
 from kinematics.robots import controller_dh
@@ -369,24 +370,41 @@ class Dashboard:
 
     def _draw(self, computed: Computed) -> None:
         factor = self.exaggeration()
+        figs = self.figures(computed)
+        inputs = computed.settings.to_inputs(robot_model(computed.settings.robot))
+        meshes = computed.settings.robot == URDF_ROBOT
+        # One batch for every browser: the scene and the panel change in one render
+        # (a software-WebGL browser pays each render); viser drops unchanged values.
+        with self.server.atomic():
+            self._draw_batch(computed, figs, inputs, meshes, factor)
+
+    def _draw_batch(
+        self,
+        computed: Computed,
+        figs: dict[str, go.Figure],
+        inputs: InputModel,
+        meshes: bool,
+        factor: float,
+    ) -> None:
         c = self.controls
         self.scene.show_frames(bool(c.show_frames.value))
         self.scene.show_cloud(bool(c.show_cloud.value))
-        inputs = computed.settings.to_inputs(robot_model(computed.settings.robot))
-        meshes = computed.settings.robot == URDF_ROBOT
         self.scene.set_pose(inputs.nominal[:6], computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
-        figs = self.figures(computed)
         self.pdf_plot.figure = figs["pdfs"]
         self.budget_plot.figure = figs["budget"]
         self.stats.content = stats_markdown(computed.result)
-        self.summary.content = summary_markdown(computed.result, factor) + (
+        skeleton = (
             ""
             if meshes
             else f"\n\n*3-D view: no meshes for the {computed.settings.robot}; "
             "drawn as its DH skeleton.*"
         )
-        self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
+        self.summary.content = (
+            summary_markdown(computed.result, factor)
+            + skeleton
+            + f"\n\nDH model: **{computed.result.robot}**."
+        )
         command = computed.settings.to_command()
         if self._model is not None:
             command += " --backend live --ur-host H --controller-dh"
