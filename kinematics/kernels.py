@@ -37,6 +37,23 @@ def dispatchers() -> list[object]:
     ]
 
 
+def load_monte_carlo() -> None:
+    """Load the nine-input Monte Carlo kernels for the array types they always get.
+
+    ``kinematics.montecarlo`` calls this when imported: numba's machinery and the cached
+    machine code load then (about 0.3 s), so that the first ``draw`` runs as fast as the
+    next. A kernel not in the cache is compiled here, once per machine.
+    """
+    from numba import types
+
+    vec, mat = types.float64[::1], types.float64[:, ::1]
+    batch.positions_chunk.compile((vec, mat, vec, mat))
+    batch.chunk_with_sums.compile((vec, mat, vec, mat, vec, mat, mat, vec))
+    sample_kernels._summary_kernel.compile(
+        (mat, vec, vec, vec, mat, vec, vec, types.float64, mat, mat, types.int64[::1])
+    )
+
+
 def cached() -> bool:
     """Return whether every kernel has machine code in numba's cache for this source.
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from kinematics import kernels
 from kinematics.batch import (
     N_SUMS,
     SUM_HIGH,
@@ -41,6 +42,8 @@ from kinematics.sample_kernels import PowerSums
 from kinematics.statistics import COVERAGE, symmetric_ranks
 
 CHUNK = 1 << 16
+# The compiled fast path loads with this module (numba's cache), not inside a first call.
+kernels.load_monte_carlo()
 # JCGM 101 7.2.2: M at least 100 / (1 - p) for a coverage probability p.
 MIN_TRIALS = math.ceil(100 / (1 - COVERAGE))
 # JCGM 101 7.9.2: batches of J = max(100 / (1 - p), 10^4) trials.

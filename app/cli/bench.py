@@ -105,10 +105,11 @@ def print_monte_carlo_process(
         f"    over the linear run's start-up       {over:6.3f} s   "
         f"{over / reference_s:5.2f} x plain numpy   (target <= 0.3 x)"
     )
-    first, warm = startup.first_and_warm(settings)
-    print("  fresh process: first analyze() call (numba and the cached kernels load in it)")
+    load, first, warm = startup.first_and_warm(settings)
+    print("  fresh process, same pose, analyze() in process:")
+    print(f"    import kinematics.montecarlo (numba, cached kernels)  {load:6.3f} s")
     print(
-        f"    first {first:6.3f} s, warm {warm:6.3f} s   {first / warm:5.2f} x warm"
+        f"    first call {first:6.3f} s, warm {warm:6.3f} s   {first / warm:5.2f} x warm"
         "   (target <= 1.2 x)"
     )
 

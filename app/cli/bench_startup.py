@@ -23,13 +23,17 @@ from kinematics.model import AugmentedRobot
 
 IMPORT_BASELINE = "import numpy, scipy.linalg"
 
-# Run in a fresh process: the first 1e6-trial analysis (numba and the cached kernels load
-# inside it), then warm ones; prints the seconds as JSON.
+# Run in a fresh process: import the Monte Carlo module (numba and the cached kernels load
+# with it, as at any program's start), then the first 1e6-trial analysis and warm ones;
+# prints the seconds as JSON.
 _FIRST_CALL_SCRIPT = """
 import json, sys, time
 from app.formats.request import AnalysisSettings
 from kinematics.analysis import analyze
 from kinematics.chain import build_chain
+start = time.perf_counter()
+import kinematics.montecarlo
+load = time.perf_counter() - start
 settings = AnalysisSettings(**{k: tuple(v) for k, v in json.loads(sys.argv[1]).items()})
 robot = settings.to_robot()
 inputs = settings.to_inputs(robot)
@@ -39,7 +43,7 @@ for _ in range(4):
     start = time.perf_counter()
     analyze(robot, inputs, "mc", samples=1_000_000, seed=1, chain=chain)
     times.append(time.perf_counter() - start)
-print(json.dumps(times))
+print(json.dumps({"load": load, "times": times}))
 """
 
 
@@ -85,8 +89,12 @@ def numpy_reference_mc(
     return pos.mean(axis=0), np.cov(pos, rowvar=False), np.quantile(pos, [0.025, 0.975], axis=0)
 
 
-def first_and_warm(settings: AnalysisSettings) -> tuple[float, float]:
-    """Return (first, median of warm) seconds of a 1e6-trial analysis in a fresh process."""
+def first_and_warm(settings: AnalysisSettings) -> tuple[float, float, float]:
+    """Return (kernel load, first, median of warm) seconds of 1e6-trial Monte Carlo.
+
+    In a fresh process: the import of ``kinematics.montecarlo`` (numba and the cached
+    kernels), then the first analysis and three more.
+    """
     fields = {"joints_deg": list(settings.joints_deg), "stage_mm": list(settings.stage_mm)}
     out = subprocess.run(
         [sys.executable, "-c", _FIRST_CALL_SCRIPT, json.dumps(fields)],
@@ -94,5 +102,6 @@ def first_and_warm(settings: AnalysisSettings) -> tuple[float, float]:
         capture_output=True,
         text=True,
     ).stdout
-    times = json.loads(out.strip().splitlines()[-1])
-    return times[0], pystats.median(times[1:])
+    found = json.loads(out.strip().splitlines()[-1])
+    times = found["times"]
+    return found["load"], times[0], pystats.median(times[1:])
