@@ -49,6 +49,7 @@ def load_monte_carlo() -> None:
     vec, mat = types.float64[::1], types.float64[:, ::1]
     batch.positions_chunk.compile((vec, mat, vec, mat))
     batch.chunk_with_sums.compile((vec, mat, vec, mat, vec, mat, mat, vec))
+    batch.add_sums.compile((mat, mat, vec, vec))
     sample_kernels._summary_kernel.compile(
         (mat, vec, vec, vec, mat, vec, vec, types.float64, mat, mat, types.int64[::1])
     )

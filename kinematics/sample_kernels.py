@@ -371,12 +371,12 @@ def summary_pass(
     """
     vals = np.ascontiguousarray(values, dtype=np.float64)
     n = vals.shape[0]
-    low = np.asarray(ranges[0], np.float64)
+    low = np.ascontiguousarray(ranges[0], np.float64)
     width = (np.asarray(ranges[1], np.float64) - low) / bins
     wht = np.ascontiguousarray(whiten, np.float64)
     ctr = np.ascontiguousarray(center, np.float64)
-    cut_low = np.asarray(cuts[0], np.float64)
-    cut_high = np.asarray(cuts[1], np.float64)
+    cut_low = np.ascontiguousarray(cuts[0], np.float64)
+    cut_high = np.ascontiguousarray(cuts[1], np.float64)
     parts = max(1, min(threads, n // 4096))
     bounds = np.linspace(0, n, parts + 1).astype(np.int64)
     counts = np.zeros((parts, 3, bins))
