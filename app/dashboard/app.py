@@ -329,7 +329,10 @@ class Dashboard:
             if self.shown is not None and outcome.version <= self.shown.version:
                 return
             self.shown = Shown(outcome.version, outcome.result)
-            self._draw(outcome.result)
+            # A newer request is already queued (a slider being dragged): show the numbers
+            # and the scene, leave the figures, the browser's most expensive redraw, to
+            # the last result.
+            self._draw(outcome.result, figures=outcome.version >= self.worker.latest_version)
             if self._reframe_at is not None and outcome.version >= self._reframe_at:
                 self._reframe_at = None
                 self.scene.frame_clients(outcome.result.pose)
@@ -368,9 +371,9 @@ class Dashboard:
             "budget": budget_figure(computed.first_order),
         }
 
-    def _draw(self, computed: Computed) -> None:
+    def _draw(self, computed: Computed, figures: bool = True) -> None:
         factor = self.exaggeration()
-        figs = self.figures(computed)
+        figs = self.figures(computed) if figures else None
         inputs = computed.settings.to_inputs(robot_model(computed.settings.robot))
         meshes = computed.settings.robot == URDF_ROBOT
         # One batch for every browser: the scene and the panel change in one render
@@ -381,7 +384,7 @@ class Dashboard:
     def _draw_batch(
         self,
         computed: Computed,
-        figs: dict[str, go.Figure],
+        figs: dict[str, go.Figure] | None,
         inputs: InputModel,
         meshes: bool,
         factor: float,
@@ -391,8 +394,9 @@ class Dashboard:
         self.scene.show_cloud(bool(c.show_cloud.value))
         self.scene.set_pose(inputs.nominal[:6], computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
-        self.pdf_plot.figure = figs["pdfs"]
-        self.budget_plot.figure = figs["budget"]
+        if figs is not None:
+            self.pdf_plot.figure = figs["pdfs"]
+            self.budget_plot.figure = figs["budget"]
         self.stats.content = stats_markdown(computed.result)
         skeleton = (
             ""
