@@ -209,9 +209,9 @@ _DETECT_SOFTWARE_JS = """
       .find((l) => l.textContent.trim() === "LABEL");
     const box = label && document.getElementById(label.htmlFor);
     if (box) { if (!box.checked) box.click(); return; }
-    if (tries > 0) setTimeout(() => tick(tries - 1), 250);
+    if (tries > 0) setTimeout(() => tick(tries - 1), 500);
   };
-  tick(80);
+  tick(1200);  // the panel may take a minute to appear on a loaded machine
 })();
 """.replace("RENDERERS", SOFTWARE_RENDERERS).replace("LABEL", LIGHT_RENDERING_LABEL)
 
