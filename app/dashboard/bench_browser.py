@@ -161,6 +161,26 @@ def bench_browser(repeats: int = 5) -> tuple[list[tuple[str, float]], list[str]]
             backend.close()
 
 
+def _wait_for_light_rendering(page: Any, timeout_s: float = 60.0) -> bool:
+    """Return whether the page ticked its light-rendering box (software WebGL) in time."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    from app.dashboard.scene import LIGHT_RENDERING_LABEL
+
+    script = f"""(() => {{
+      const label = Array.from(document.querySelectorAll("label"))
+        .find((l) => l.textContent.trim() === "{LIGHT_RENDERING_LABEL}");
+      const box = label && document.getElementById(label.htmlFor);
+      return Boolean(box && box.checked);
+    }})()"""
+    try:
+        page.wait_for_function(script, timeout=timeout_s * 1000)
+    except PlaywrightTimeout:  # a browser with hardware WebGL keeps it off
+        return False
+    time.sleep(1.0)  # the last full-quality frames drain
+    return True
+
+
 def _measure(
     browser: Any, server: Any, dashboard: Any, repeats: int
 ) -> tuple[list[tuple[str, float]], list[str]]:
@@ -175,6 +195,7 @@ def _measure(
         " const i = gl && gl.getExtension('WEBGL_debug_renderer_info');"
         " return i ? gl.getParameter(i.UNMASKED_RENDERER_WEBGL) : 'unknown'; })()"
     )
+    light = _wait_for_light_rendering(page)
     base = float(dashboard.shown.computed.settings.joints_deg[0])
     typed = [
         typed_change_seconds(page, dashboard, base + (1.0 if i % 2 == 0 else 0.0))
@@ -191,6 +212,9 @@ def _measure(
     trace = browser.stop_tracing()
     rows.append(("slider drag: longest main-thread block", max(blocks, default=0.0)))
     names = ", ".join(f"{name} {seconds * 1e3:.0f} ms" for name, seconds in blocking_events(trace))
-    notes = [f"WebGL renderer: {renderer}", f"main thread during the drag: {names}"]
+    notes = [
+        f"WebGL renderer: {renderer}; light 3-D rendering {'on' if light else 'off'}",
+        f"main thread during the drag: {names}",
+    ]
     page.close()
     return rows, notes
