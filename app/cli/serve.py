@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import socket
-import time
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -13,6 +15,10 @@ from app.cli.commands import help_of
 from app.cli.errors import UsageError
 
 if TYPE_CHECKING:
+    import viser
+
+    from app.dashboard.access import Access
+    from app.dashboard.app import Dashboard
     from hardware.base import Backend
 
 DEFAULT_PORT = 8080
@@ -31,8 +37,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--host",
         default="127.0.0.1",
-        help="address to bind (default 127.0.0.1; 0.0.0.0 serves the lab "
-        "network; there is no authentication)",
+        help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 serves the "
+        "lab network and then needs a token)",
+    )
+    parser.add_argument(
+        "--token",
+        default=None,
+        help="token a browser needs (in the printed URL, then a cookie); default "
+        "$AUGUR_TOKEN, else a new random one on a non-loopback --host, none on loopback; "
+        "'' switches it off (refused with --allow-motion on a non-loopback host)",
+    )
+    parser.add_argument(
+        "--view-token",
+        default=None,
+        help="a second token for read-only viewers: they see everything and may press "
+        "STOP, nothing else",
     )
     parser.add_argument(
         "--port",
@@ -50,7 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--allow-motion",
         action="store_true",
-        help="live backend: allow the dashboard to move the machine",
+        help="live backend: allow the dashboard to move (and home) the machine",
     )
     parser.add_argument(
         "--reports-dir",
@@ -127,10 +146,56 @@ def open_backend_for(args: argparse.Namespace) -> Backend:
         raise UsageError(f"cannot open the {args.backend} backend: {exc}") from exc
 
 
-def run(args: argparse.Namespace) -> int:
-    """Start the server, print its URL(s) and serve until interrupted."""
-    import viser
+def access_for(args: argparse.Namespace) -> Access:
+    """Return who may open the dashboard, from --host, --token, $AUGUR_TOKEN, --view-token.
 
+    Raises:
+        UsageError: --allow-motion on a non-loopback host with the token switched off, or
+            a view token equal to the full one.
+    """
+    from app.dashboard.access import Access, is_loopback, new_token
+
+    token = args.token if args.token is not None else os.environ.get("AUGUR_TOKEN")
+    loopback = is_loopback(args.host)
+    if token == "" and not loopback and args.allow_motion:
+        raise UsageError(
+            f"refusing --allow-motion on {args.host} without a token: anyone who can reach "
+            "the port could move the machine (drop --token '' to get a generated token)"
+        )
+    if token is None and (not loopback or args.view_token):
+        token = new_token()
+    view = args.view_token or None
+    if view is not None and view == token:
+        raise UsageError("--view-token must differ from the full-access token")
+    return Access(token=token or None, view_token=view)
+
+
+def access_lines(access: Access, host: str, port: int) -> list[str]:
+    """Return the startup lines: the URL(s) and who can reach the dashboard and how."""
+    from app.dashboard.access import is_loopback
+
+    suffix = "" if access.token is None else f"/?token={access.token}"
+    lines = [f"augur dashboard: {url}{suffix}" for url in served_urls(host, port)]
+    if access.view_token is not None:
+        lines += [
+            f"read-only view:  {url}/?token={access.view_token}" for url in served_urls(host, port)
+        ]
+    if access.token is not None:
+        reach = "this machine" if is_loopback(host) else "anyone who can reach this port"
+        lines.append(f"access: {reach}, with the token in the URL (kept in a cookie after)")
+    elif is_loopback(host):
+        lines.append("access: this machine only (loopback), no token")
+    else:
+        lines.append(
+            f"WARNING: access: anyone who can reach {host}:{port}, no token "
+            "(view and change settings; motion is off)"
+        )
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the server, print its URL(s) and serve until SIGINT or SIGTERM."""
+    from app.dashboard.access import open_server
     from app.dashboard.app import Dashboard
 
     if not 0 <= args.port <= 65535:
@@ -141,9 +206,12 @@ def run(args: argparse.Namespace) -> int:
         load_stage_geometry(args.assets)  # fail in one line before anything starts
     except (FileNotFoundError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
+    access = access_for(args)
     backend = open_backend_for(args)
     opener, live_configured = backend_opener(args)
-    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    stopping = threading.Event()
+    _on_termination(stopping)
+    server, guard = open_server(args.host, args.port, access)
     dashboard = None
     try:
         dashboard = Dashboard(
@@ -156,19 +224,53 @@ def run(args: argparse.Namespace) -> int:
             assets_dir=args.assets,
             open_backend=opener if live_configured else None,
         )
+        guard.allow_stop(dashboard.machine.stop_button)
+        guard.allow_stop(dashboard.next_steps.stop_button)
         port = server.get_port()
         if port != args.port and args.port != 0:
             print(f"port {args.port} was busy; serving on {port}")
-        for url in served_urls(args.host, port):
-            print(f"augur dashboard: {url}", flush=True)
+        for line in access_lines(access, args.host, port):
+            print(line, flush=True)
         print(f"reports go to {args.reports_dir.resolve()}; Ctrl+C stops.", flush=True)
-        while True:
-            time.sleep(1.0)
+        while not stopping.wait(1.0):
+            pass
     except KeyboardInterrupt:
-        print("augur serve: stopped", flush=True)  # Ctrl+C is the normal way to stop
-        return 0
+        pass  # a second Ctrl+C during start-up: the same clean path
     finally:
-        if dashboard is not None:
-            dashboard.close()
-        server.stop()
-        backend.close()
+        shut_down(dashboard, server, dashboard.backend if dashboard is not None else backend)
+    print("augur serve: stopped", flush=True)
+    return 0
+
+
+def _on_termination(stopping: threading.Event) -> None:
+    """Make SIGTERM and SIGINT (Ctrl+C) both end the serve loop through the same path."""
+
+    def handler(signum: int, _frame: object) -> None:
+        stopping.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, handler)
+
+
+def shut_down(dashboard: Dashboard | None, server: viser.ViserServer, backend: Backend) -> None:
+    """Stop what this server may have set moving, then disconnect and stop serving.
+
+    With motion allowed, every axis gets a stop first (the closed loop's thread is told to
+    end too); without, nothing is sent: the server never moved anything and must not stop
+    a program someone runs from the pendant.
+    """
+    from hardware.base import BackendError
+
+    if backend.motion_allowed:
+        try:
+            if dashboard is not None:
+                dashboard.next_steps.stop_loop()  # ends a closed loop, then stops the machine
+            else:
+                backend.stop()
+            print("augur serve: STOP sent to the machine", flush=True)
+        except BackendError as exc:
+            print(f"augur serve: STOP NOT CONFIRMED: {exc}", flush=True)
+    if dashboard is not None:
+        dashboard.close()
+    server.stop()
+    backend.close()

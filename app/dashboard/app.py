@@ -29,6 +29,7 @@ from app.dashboard.compute import (
 )
 from app.dashboard.controls import DEFAULT_SETTINGS, PRESETS, Controls, build_controls, on_any
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config
+from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_download
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
@@ -97,6 +98,8 @@ class Dashboard:
         self._switch_lock = threading.RLock()  # reverting the dropdown re-enters
         self._model: tuple[AugmentedRobot, Chain] | None = None  # the controller's DH table
         self.reports_dir = Path(reports_dir)
+        self.files = ReportsFolder(self.reports_dir)  # every file goes here, server-named
+        self.report_limits = ReportLimits()
         self.png_figures = png_figures
         self._display_lock = threading.RLock()
         self._submit_lock = threading.Lock()
@@ -131,6 +134,7 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+            files=self.files,
         )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
@@ -160,7 +164,7 @@ class Dashboard:
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())
         c.preset.on_update(lambda _e: self.apply_settings(PRESETS[str(c.preset.value)]))
         c.reset.on_click(lambda _e: self.apply_settings(DEFAULT_SETTINGS))
-        c.report.on_click(lambda event: self.save_report_for(event.client))
+        c.report.on_click(lambda event: self.report_limits.run(event.client, self.save_report_for))
         c.frame.on_click(lambda _e: self.frame_cameras())
         server.on_client_connect(self._on_connect)
         self.request_update()
@@ -430,9 +434,11 @@ class Dashboard:
         if client is not None:
             notice.remove()
             skipped = f" Skipped: {'; '.join(bundle.notes)}" if bundle.notes else ""
+            zipped = bundle_zip(bundle.folder, self.files.shared_plotly_js())
+            send_download(client, f"{bundle.folder.name}.zip", zipped)
             client.add_notification(
                 "Report saved",
-                f"{bundle.folder.resolve()} ({len(bundle.files)} files).{skipped}",
+                f"{bundle.folder.name} ({len(bundle.files)} files), sent as a download.{skipped}",
                 auto_close_seconds=30.0,
                 color="green",
             )
@@ -441,7 +447,7 @@ class Dashboard:
 
     def _set_report_note(self, bundle: ReportBundle) -> None:
         self.command.content = (
-            f"Report saved to `{bundle.folder.resolve()}`.\n\n"
+            f"Report saved as `{bundle.folder.name}` in the reports folder.\n\n"
             + self.command.content.split("\n\n")[-1]
         )
 

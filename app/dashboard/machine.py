@@ -20,6 +20,7 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
+from app.dashboard.safety import on_stop, run_stop
 from hardware.base import Backend, BackendError, Homeable, MachineState, MotionNotAllowedError
 
 _LOG = logging.getLogger(__name__)
@@ -45,6 +46,12 @@ def status_markdown(state: MachineState, now: float, backend_name: str) -> str:
             mark = f"✓ {device.message}"
         lines.append(f"- {device.name}: {mark}")
     return "\n".join(lines)
+
+
+def one_line(exc: BaseException, limit: int = 300) -> str:
+    """Return an exception's message on one line, at most ``limit`` characters."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 BACKEND_LABELS = {"sim": "simulated", "live": "live hardware"}
@@ -131,8 +138,10 @@ class MachinePanel:
                 hint="drive every Zaber stage to its home sensor (end of travel)",
             )
             self.home_button.on_click(lambda _e: self.home())
-        self.stop_button.on_click(lambda _e: self.stop())
+        on_stop(self.stop_button, self.stop)  # never queued behind other callbacks
         self.message = ""
+        self._stop_unconfirmed = False
+        self._stop_retrying = False
         self._show_live_controls()
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="augur-machine", daemon=True)
@@ -174,21 +183,34 @@ class MachinePanel:
         return self.live and not (self.edit_target is not None and self.edit_target.value)
 
     def stop(self) -> None:
-        """Stop every axis (always allowed) and say whether it was confirmed."""
+        """Stop every axis (always allowed) and say whether it was confirmed.
+
+        An unconfirmed stop is sent again as soon as every device answers again; the
+        warning stays until a stop is confirmed.
+        """
         try:
             self.backend.stop()
         except BackendError as exc:
-            self.message = f"**STOP NOT CONFIRMED**: {exc}"
+            self._stop_unconfirmed = True
+            self.message = f"**STOP NOT CONFIRMED**: {one_line(exc)}"
         else:
-            self.message = "STOP sent"
+            retried = self._stop_unconfirmed
+            self._stop_unconfirmed = False
+            self.message = "STOP sent" + (" again: the devices answer again" if retried else "")
+
+    def _retry_stop(self) -> None:
+        try:
+            self.stop()
+        finally:
+            self._stop_retrying = False
 
     def move(self) -> None:
-        """Send the target pose to the backend; a refusal is shown in the status."""
-        joints, stage = self._target()
+        """Send the target pose to the backend; a refusal is shown in one line."""
         try:
+            joints, stage = self._target()
             self.backend.move_to(joints, stage)
         except (ValueError, RuntimeError) as exc:
-            self.message = f"move refused: {exc}"
+            self.message = f"**move refused**: {one_line(exc)}"
         else:
             self.message = "moving to the slider pose"
 
@@ -196,15 +218,15 @@ class MachinePanel:
         """Home the stages: only with motion allowed and on a backend that has stages."""
         backend = self.backend
         if not self.allow_motion:
-            self.message = "home refused: the server was started without --allow-motion"
+            self.message = "**home refused**: the server was started without --allow-motion"
             return
         if not isinstance(backend, Homeable):
-            self.message = f"home refused: {backend.name} has no stages to home"
+            self.message = f"**home refused**: {backend.name} has no stages to home"
             return
         try:
             backend.home_stages()
         except (MotionNotAllowedError, BackendError) as exc:
-            self.message = f"home refused: {exc}"
+            self.message = f"**home refused**: {one_line(exc)}"
         else:
             self.message = "homing the stages"
 
@@ -219,6 +241,10 @@ class MachinePanel:
                 f"\n\n⚠ **not read: {', '.join(lost)}**: the sliders and results show "
                 "the last known pose of that device."
             )
+        answering = bool(state.devices) and all(d.connected for d in state.devices)
+        if self._stop_unconfirmed and answering and not self._stop_retrying:
+            self._stop_retrying = True
+            run_stop(self._retry_stop)
         if self.message:
             text += f"\n\n{self.message}"
         if self.status.content != text:

@@ -33,6 +33,8 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard.files import ReportsFolder, send_download
+from app.dashboard.safety import on_stop
 from app.formats.figures_nextsteps import (
     convergence_figure,
     encoder_histogram_figure,
@@ -154,8 +156,10 @@ class NextStepsPanel:
         apply_settings: Callable[[AnalysisSettings], object] | None = None,
         tracker2base: RigidTransform = DEFAULT_TRACKER2BASE,
         seed: int | None = None,
+        files: ReportsFolder | None = None,
     ) -> None:
         self.server = server
+        self.files = files if files is not None else ReportsFolder(Path("augur-reports"))
         self.backend = backend
         self.current = current
         self.apply_settings = apply_settings
@@ -191,7 +195,9 @@ class NextStepsPanel:
                 self.use_sigmas = gui.add_button(
                     "Use the fitted sigmas", disabled=True, visible=apply_settings is not None
                 )
-                self.save_path = gui.add_text("Save as", "encoders.csv")
+                self.save_path = gui.add_text(
+                    "Save as", "encoders", hint="a file name; saved in the reports folder"
+                )
                 self.save_button = gui.add_button("Save recording", disabled=True)
             with gui.add_folder("Laser tracker"):
                 self.upload_transform = gui.add_upload_button(
@@ -252,13 +258,13 @@ class NextStepsPanel:
         self.record_stop.on_click(lambda _e: self._record_stop.set())
         self.upload_recording.on_upload(lambda _e: self._upload_recording())
         self.use_sigmas.on_click(lambda _e: self.take_fitted_sigmas())
-        self.save_button.on_click(lambda _e: self.save_recording(Path(self.save_path.value)))
+        self.save_button.on_click(self._on_save)
         self.upload_transform.on_upload(lambda _e: self._upload_transform())
         self.upload_measurements.on_upload(lambda _e: self._upload_measurements())
         self.simulate_button.on_click(lambda _e: self._start("tracker", self.simulate))
         self.magnification.on_update(lambda _e: self.draw_tracker())
         self.run_button.on_click(lambda _e: self._start("loop", self.run_closed_loop))
-        self.stop_button.on_click(lambda _e: self.stop_loop())
+        on_stop(self.stop_button, self.stop_loop)  # never queued behind other callbacks
 
     # --- jobs -----------------------------------------------------------------------------
 
@@ -339,16 +345,31 @@ class NextStepsPanel:
         sigma_deg = tuple(float(s) for s in np.degrees(self.stats.std_rad))
         self.apply_settings(settings.replace(joint_sigma_deg=sigma_deg))
 
-    def save_recording(self, path: Path) -> None:
-        """Write the last recording on the server's disk (never over an existing file)."""
+    def _on_save(self, event: viser.GuiEvent) -> None:
+        self.save_recording_for(event.client)
+
+    def save_recording_for(self, client: viser.ClientHandle | None) -> Path | None:
+        """Save the last recording in the reports folder under a server-made name (the
+        box gives at most the stem) and send it to ``client`` as a download."""
+        path = self.files.new_path(self.save_path.value, ".csv", default="encoders")
+        if not self.save_recording(path):
+            return None
+        send_download(client, path.name, path.read_bytes())
+        return path
+
+    def save_recording(self, path: Path) -> bool:
+        """Write the last recording to ``path`` (never over an existing file)."""
         if self.recording is None:
-            return
+            return False
         try:
             write_recording(path, self.recording.t_s, self.recording.q_rad)
         except ValueError as exc:
             self.encoder_status.content = f"**Not saved:** {exc}"
-            return
-        self.encoder_status.content = f"Saved {self.recording.t_s.size} readings to `{path}`."
+            return False
+        self.encoder_status.content = (
+            f"Saved {self.recording.t_s.size} readings as `{path.name}` in the reports folder."
+        )
+        return True
 
     # --- tracker --------------------------------------------------------------------------
 
@@ -438,6 +459,9 @@ class NextStepsPanel:
 
     def run_closed_loop(self) -> None:
         """Run the closed loop to the target (blocks; run in a thread)."""
+        if not self.backend.motion_allowed:
+            self.loop_status.content = "**Closed loop refused:** motion was not allowed"
+            return
         self._loop_stop.clear()
         self._steps = []
         self.run_button.disabled = True

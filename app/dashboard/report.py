@@ -4,9 +4,10 @@ One new folder per bundle, named by UTC time stamp (a suffix is added rather tha
 overwriting), holding:
 
 - ``view.png``: the 3-D view as rendered by the requesting browser (when it could render);
-- ``pdfs.html``, ``budget.html``: the interactive figures (plotly.js written once beside
-  them), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
-  Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
+- ``pdfs.html``, ``budget.html``: the interactive figures (loading the one
+  ``plotly.min.js`` of the reports folder, beside the bundle folders), and ``pdfs.png``,
+  ``budget.png`` when static export works (kaleido needs a Chrome or Chromium; without
+  one the PNGs are skipped and the reason is recorded);
 - ``stats.csv``, ``stats.json``: the statistics table and the full result summary (SI);
 - ``inputs.json``: every input (robot, pose, sigmas, distributions, method, samples,
   seed) in user units, and ``command.txt``: the ``augur analyze`` line that reproduces
@@ -27,6 +28,7 @@ import plotly.graph_objects as go
 from numpy.typing import NDArray
 
 from app.dashboard.compute import Computed
+from app.dashboard.files import PLOTLY_JS, ReportsFolder
 from app.dashboard.tables import stats_csv, stats_rows
 from kinematics.results import UncertaintyResult
 
@@ -140,13 +142,10 @@ def save_report(
         files.append("view.png")
     else:
         notes.append(f"3-D view not saved: {view_note or 'no browser render'}")
-    for i, (stem, fig) in enumerate(figures.items()):
-        # The first figure writes plotly.min.js beside itself; the others reuse it.
-        fig.write_html(
-            folder / f"{stem}.html",
-            include_plotlyjs="directory" if i == 0 else "plotly.min.js",
-            full_html=True,
-        )
+    # One plotly.min.js for the whole reports folder, beside the bundle folders.
+    ReportsFolder(reports_dir).shared_plotly_js()
+    for stem, fig in figures.items():
+        fig.write_html(folder / f"{stem}.html", include_plotlyjs=f"../{PLOTLY_JS}", full_html=True)
         files.append(f"{stem}.html")
     if png_figures:
         for stem, fig in figures.items():

@@ -158,7 +158,6 @@ def test_report_bundle_holds_inputs_stats_and_figures_and_never_overwrites(
     assert {
         "pdfs.html",
         "budget.html",
-        "plotly.min.js",
         "stats.csv",
         "stats.json",
         "inputs.json",
@@ -166,6 +165,9 @@ def test_report_bundle_holds_inputs_stats_and_figures_and_never_overwrites(
         "NOTES.txt",
     } <= names
     assert "view.png" not in names  # no browser asked: recorded in NOTES.txt instead
+    # One plotly.js for the whole reports folder, which the figures load from beside them.
+    assert "plotly.min.js" not in names and (first.folder.parent / "plotly.min.js").is_file()
+    assert 'src="../plotly.min.js"' in (first.folder / "pdfs.html").read_text()
     rows = list(csv.DictReader(io.StringIO((first.folder / "stats.csv").read_text())))
     assert [r["axis"] for r in rows] == ["x", "y", "z"]
     shown = dashboard.shown
