@@ -130,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
         print("\ndashboard (server side, slider change to every handle updated)")
         for name, seconds in bench_dashboard():
             print(f"  {name:<40} {seconds * 1e3:9.2f} ms   (target median < 50 ms)")
+        from app.dashboard.stopbench import print_stop_bench
+
+        print_stop_bench()
     sys.stdout.flush()
     return 0
 
@@ -145,6 +148,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument(
         "--dashboard",
         action="store_true",
-        help="also time the dashboard's update path (slider change to handles)",
+        help="also time the dashboard's update path (slider change to handles) and STOP "
+        "at the emulated device, quiet and under a flood of report clicks and uploads",
     )
     parser.set_defaults(func=run)

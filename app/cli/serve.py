@@ -15,10 +15,7 @@ from app.cli.commands import help_of
 from app.cli.errors import UsageError
 
 if TYPE_CHECKING:
-    import viser
-
     from app.dashboard.access import Access
-    from app.dashboard.app import Dashboard
     from hardware.base import Backend
 
 DEFAULT_PORT = 8080
@@ -195,9 +192,6 @@ def access_lines(access: Access, host: str, port: int) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Start the server, print its URL(s) and serve until SIGINT or SIGTERM."""
-    from app.dashboard.access import open_server
-    from app.dashboard.app import Dashboard
-
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
     from app.dashboard.geometry import load_stage_geometry
@@ -211,11 +205,14 @@ def run(args: argparse.Namespace) -> int:
     opener, live_configured = backend_opener(args)
     stopping = threading.Event()
     _on_termination(stopping)
-    server, guard = open_server(args.host, args.port, access)
-    dashboard = None
+    from app.dashboard.lab import open_dashboard, shut_down
+
+    server = dashboard = None
     try:
-        dashboard = Dashboard(
-            server,
+        server, dashboard = open_dashboard(
+            args.host,
+            args.port,
+            access,
             backend,
             args.reports_dir,
             png_figures=not args.no_png_figures,
@@ -224,8 +221,6 @@ def run(args: argparse.Namespace) -> int:
             assets_dir=args.assets,
             open_backend=opener if live_configured else None,
         )
-        guard.allow_stop(dashboard.machine.stop_button)
-        guard.allow_stop(dashboard.next_steps.stop_button)
         port = server.get_port()
         if port != args.port and args.port != 0:
             print(f"port {args.port} was busy; serving on {port}")
@@ -250,27 +245,3 @@ def _on_termination(stopping: threading.Event) -> None:
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, handler)
-
-
-def shut_down(dashboard: Dashboard | None, server: viser.ViserServer, backend: Backend) -> None:
-    """Stop what this server may have set moving, then disconnect and stop serving.
-
-    With motion allowed, every axis gets a stop first (the closed loop's thread is told to
-    end too); without, nothing is sent: the server never moved anything and must not stop
-    a program someone runs from the pendant.
-    """
-    from hardware.base import BackendError
-
-    if backend.motion_allowed:
-        try:
-            if dashboard is not None:
-                dashboard.next_steps.stop_loop()  # ends a closed loop, then stops the machine
-            else:
-                backend.stop()
-            print("augur serve: STOP sent to the machine", flush=True)
-        except BackendError as exc:
-            print(f"augur serve: STOP NOT CONFIRMED: {exc}", flush=True)
-    if dashboard is not None:
-        dashboard.close()
-    server.stop()
-    backend.close()

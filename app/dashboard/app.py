@@ -51,6 +51,8 @@ CAMERA_FOV_RAD = 0.7
 """A 40 deg field of view: little perspective distortion, the arm fills the view."""
 RENDER_SIZE = (960, 1280)
 """(height, width) in px of the 3-D view saved in a report bundle."""
+RENDER_TIMEOUT_S = 20.0
+"""How long a report waits for the browser's render of the 3-D view."""
 REPORT_PDF_SIZE = (900, 680)
 REPORT_BUDGET_SIZE = (800, 300)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
@@ -424,9 +426,13 @@ class Dashboard:
         else:
             try:
                 height, width = RENDER_SIZE
-                view = client.get_render(height, width, transport_format="png", timeout=20.0)
+                view = client.get_render(
+                    height, width, transport_format="png", timeout=RENDER_TIMEOUT_S
+                )
             except TimeoutError as exc:
                 note = f"the browser did not render in time ({exc})"
+            except RuntimeError as exc:  # the browser left before sending its frame
+                note = f"no render from the browser ({exc})"
         figures = self.figures(shown.computed, for_report=True)
         bundle = save_report(
             self.reports_dir, shown.computed, figures, view, note, png_figures=self.png_figures

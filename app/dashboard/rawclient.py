@@ -1,0 +1,84 @@
+"""A raw websocket client speaking viser's wire protocol, for tests and ``augur bench``.
+
+Client to server, viser (1.1.1) sends one msgpack map per websocket message: the message's
+fields plus ``"type"``, its class name. Nothing here goes through viser's own client, so
+the server sees exactly what a hostile browser could send. Loopback only.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import msgspec
+import viser
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+
+
+class RawClient:
+    """One websocket connection to a viser server, reading (and dropping) what it sends.
+
+    Args:
+        port: The server's port on 127.0.0.1.
+        token: Put as ``?token=`` into the websocket URL.
+        headers: Extra handshake headers (``Cookie``, ``Origin``...).
+    """
+
+    def __init__(
+        self, port: int, token: str | None = None, headers: dict[str, str] | None = None
+    ) -> None:
+        url = f"ws://127.0.0.1:{port}/" + ("" if token is None else f"?token={token}")
+        self.ws: ClientConnection = connect(
+            url,
+            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+            additional_headers=headers,
+            max_size=None,
+            open_timeout=5.0,
+        )
+        self.received = 0
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        # viser counts a browser as connected (and runs its callbacks for it) from its
+        # first camera message on, as the real client sends at once.
+        self.send(
+            "ViewerCameraMessage",
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(1.0, -1.0, 1.0),
+            fov=0.7,
+            near=0.01,
+            far=100.0,
+            image_height=768,
+            image_width=1366,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        )
+
+    def _read(self) -> None:
+        try:
+            while True:
+                self.ws.recv()
+                self.received += 1
+        except (ConnectionClosed, OSError):
+            return
+
+    def send(self, type_name: str, **fields: Any) -> None:
+        self.ws.send(msgspec.msgpack.encode({"type": type_name, **fields}))
+
+    def update(self, handle: Any, **updates: Any) -> None:
+        """Send a ``GuiUpdateMessage`` naming ``handle`` (a viser handle or a uuid)."""
+        uuid = handle if isinstance(handle, str) else handle._impl.uuid
+        self.send("GuiUpdateMessage", uuid=uuid, updates=updates)
+
+    def click(self, button: Any) -> None:
+        self.update(button, value=True)
+
+    def close(self) -> None:
+        self.ws.close()
+        self._reader.join(timeout=2.0)
+
+    def __enter__(self) -> RawClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
