@@ -32,6 +32,7 @@ from kinematics.batch import batch_positions
 from kinematics.chain import build_chain, end_pose
 from kinematics.inputs import InputModel, sample_deviations
 from kinematics.model import AugmentedRobot
+from kinematics.parameters import MODEL_NAMES, SI_UNITS, end_position, parameter_vector
 from kinematics.registration import RigidTransform
 from kinematics.tracker_compare import (
     AT960_MPE_CONSTANT_M,
@@ -307,3 +308,77 @@ def simulate_pairs(
         batch_positions(robot, actual), tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale
     )
     return poses, readings
+
+
+# --- a machine with a true geometry, for calibration ---------------------------------------
+
+# Typical size of the geometric errors of a UR5 against its nominal table (metrology
+# notes: the factory calibration moves the tool by 1-2 mm): 1 mm per length, 0.05 deg per
+# angle, as standard deviations of the draw.
+TRUE_LENGTH_SIGMA_M = 1e-3
+TRUE_ANGLE_SIGMA_RAD = math.radians(0.05)
+
+
+def draw_true_geometry(
+    names: tuple[str, ...] | list[str],
+    rng: np.random.Generator,
+    *,
+    length_sigma_m: float = TRUE_LENGTH_SIGMA_M,
+    angle_sigma_rad: float = TRUE_ANGLE_SIGMA_RAD,
+) -> dict[str, float]:
+    """Return name -> a random true deviation (SI) for model parameters (Gaussian).
+
+    Args:
+        names: Model parameter names of ``kinematics.parameters`` (lengths in m, angles
+            in rad; a scale error is drawn at 1e-4, 100 ppm).
+        rng: The random generator.
+        length_sigma_m: Standard deviation of each length error (m), >= 0.
+        angle_sigma_rad: Standard deviation of each angle error (rad), >= 0.
+    """
+    for value, what in ((length_sigma_m, "length"), (angle_sigma_rad, "angle")):
+        if not (math.isfinite(value) and 0.0 <= value <= 0.1):
+            raise ValueError(f"{what} sigma must be in [0, 0.1] (SI), got {value}")
+    sigma = {"m": length_sigma_m, "rad": angle_sigma_rad, "1": 1e-4}
+    truth: dict[str, float] = {}
+    for name in names:
+        if name not in MODEL_NAMES or name == "dT":
+            raise ValueError(f"{name!r} is not a geometric model parameter")
+        truth[name] = float(rng.normal(0.0, sigma[SI_UNITS[name]]))
+    return truth
+
+
+def simulate_calibration_points(
+    robot: AugmentedRobot,
+    truth: dict[str, float],
+    poses: ArrayLike,
+    rng: np.random.Generator,
+    tracker2base: RigidTransform = DEFAULT_TRACKER2BASE,
+    *,
+    mpe_constant_m: float = AT960_MPE_CONSTANT_M,
+    mpe_per_m: float = AT960_MPE_PER_M,
+    noise_scale: float = 1.0,
+) -> TrackerReadings:
+    """Return the tracker's readings of a machine with true deviations at given poses.
+
+    The end point is placed by ``kinematics.parameters`` with ``truth`` (name -> SI) added
+    to the nominal geometry, the poses read exactly (the joint and stage readings are
+    what the pairs record), and the tracker adds its noise ``u = MPE(d) / sqrt(3)`` per
+    coordinate in its own frame.
+
+    Args:
+        robot: The nominal model.
+        truth: The machine's true deviations (SI), e.g. from ``draw_true_geometry``.
+        poses: Shape (N, 9), joints (rad) and stage (m).
+        rng: The random generator.
+        tracker2base: Where the tracker stands.
+        mpe_constant_m: MPE constant term (m).
+        mpe_per_m: MPE distance term (m/m).
+        noise_scale: Multiplies the tracker noise.
+    """
+    x = np.asarray(poses, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 9 or not np.all(np.isfinite(x)):
+        raise ValueError(f"poses must be a finite (N, 9) array, got shape {x.shape}")
+    vectors = parameter_vector(x[:, :6], x[:, 6:], truth)
+    return _noisy_tracker_points(
+        end_position(robot, vectors), tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale
+    )
