@@ -791,3 +791,66 @@ def d_optimal_poses(
         if not improved:
             break
     return np.array(chosen, dtype=np.intp)
+
+
+def held_out_coverage(
+    robot: AugmentedRobot,
+    data: CalibrationData,
+    names: Sequence[str],
+    values: ArrayLike,
+    covariance: ArrayLike,
+    cte_per_k: float = params.DEFAULT_CTE_PER_K,
+) -> Coverage:
+    """Return the coverage of a given model (deviations and covariance) on new poses.
+
+    The tracker of the new poses is registered leave-one-out: each pose is predicted
+    with the transform fitted to the others, so its own reading does not pull the
+    registration towards it. The predicted covariance of pose i is that of the
+    registration, plus ``J_i C J_i^T`` of the model's parameters, plus ``u_i^2 I``.
+
+    Args:
+        robot: The nominal model.
+        data: The new poses, at least 4.
+        names: The k deviations of the model (e.g. a calibration's budget).
+        values: Shape (k,), their values (SI).
+        covariance: Shape (k, k), their covariance (SI).
+        cte_per_k: Expansion coefficient (1/K).
+    """
+    names = params.check_names(names)
+    vals = np.asarray(values, dtype=np.float64)
+    cov_p = np.asarray(covariance, dtype=np.float64)
+    if vals.shape != (len(names),) or cov_p.shape != (len(names), len(names)):
+        raise ValueError(f"need {len(names)} values and a square covariance, got {cov_p.shape}")
+    if data.count < 4:
+        raise ValueError(f"held-out validation needs at least 4 poses, got {data.count}")
+    model = params.apply_deviations(robot, dict(zip(names, vals.tolist(), strict=True)))
+    x = model_vectors(data.poses, names, vals)
+    jac = params.position_jacobian(robot, x, names, cte_per_k)
+    errors = np.empty((data.count, 3))
+    cov = np.empty((data.count, 3, 3))
+    for i in range(data.count):
+        e, c = _registered_error(model, data, i, cte_per_k)
+        errors[i] = e
+        cov[i] = c + jac[i] @ cov_p @ jac[i].T
+    return coverage_from(errors, cov)
+
+
+def _registered_error(
+    model: AugmentedRobot, data: CalibrationData, i: int, cte_per_k: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return pose i's error (3,) and covariance (3, 3) with the others registering the tracker.
+
+    The weighted rigid registration (Kabsch) is the least-squares optimum of the six
+    tracker unknowns, so its covariance is that of ``fit_calibration`` with no parameter,
+    scaled as ``sigma_source="larger"`` does; computed here without the iterations.
+    """
+    others = data.subset(np.arange(data.count) != i)
+    start, _ = nominal_registration(model, others, cte_per_k)
+    zero = np.zeros(6)
+    train = _Problem(model, others, (), start, cte_per_k)
+    weighted = train.residuals(zero)
+    scale = max(1.0, float(weighted @ weighted) / (3 * others.count - 6))
+    cov_t = scale * _covariance(train.jacobian(zero))[0]
+    test = _Problem(model, data.subset([i]), (), start, cte_per_k)
+    g = test.error_jacobian(zero)[0]
+    return test.errors(zero)[0], g @ cov_t @ g.T + data.u_m[i] ** 2 * np.eye(3)

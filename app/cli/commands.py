@@ -29,6 +29,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "app.cli.tracker",
         "laser-tracker registration and validation of the predicted PDF",
     ),
+    "calibrate": (
+        "app.cli.calibrate",
+        "calibrate the arm from laser-tracker pairs: plan, collect, fit, validate",
+    ),
     "finepos": (
         "app.cli.finepos",
         "closed-loop fine positioning: arm near the target, stage corrects on tracker feedback",

@@ -3,6 +3,7 @@
 - Encoder recordings: ``t_s,q1_rad,...,q6_rad``.
 - Tracker measurements: ``x_mm,y_mm,z_mm`` in the tracker frame, optional ``id``, ``t_s``.
 - Registration pairs: ``x_mm,y_mm,z_mm,q1_deg,...,q6_deg,sx_mm,sy_mm,sz_mm``, optional ``id``.
+- Pose lists (where to measure): ``id,q1_deg,...,q6_deg,sx_mm,sy_mm,sz_mm``.
 - Tracker-to-base transforms: JSON with ``rotation`` (3 x 3) and ``translation_m``.
 
 Readers are strict: a header naming each column once, every row complete, every number
@@ -35,6 +36,7 @@ PAIR_COLUMNS: tuple[str, ...] = (
     POINT_COLUMNS + tuple(f"q{i}_deg" for i in range(1, 7)) + ("sx_mm", "sy_mm", "sz_mm")
 )
 PAIR_OPTIONAL: tuple[str, ...] = ("id",)
+POSE_COLUMNS: tuple[str, ...] = ("id",) + PAIR_COLUMNS[3:]
 TRANSFORM_FORMAT = "augur-tracker-transform/1"
 
 
@@ -234,18 +236,42 @@ def read_measurements(path: str | Path, text: str | None = None) -> Measurements
     return Measurements(points_tracker_m=points, ids=_ids(p, index, rows), t_s=t_s)
 
 
-def read_pairs(path: str | Path) -> Pairs:
-    """Read registration pairs ``x_mm,y_mm,z_mm,q1_deg..q6_deg,sx_mm,sy_mm,sz_mm`` [``id``]."""
+def read_pairs(path: str | Path, text: str | None = None) -> Pairs:
+    """Read registration pairs ``x_mm,y_mm,z_mm,q1_deg..q6_deg,sx_mm,sy_mm,sz_mm`` [``id``].
+
+    Args:
+        path: The file, or only its name for messages when ``text`` is given.
+        text: The file's content (e.g. uploaded in the dashboard), or None to read ``path``.
+    """
     p = Path(path)
-    index, rows = _read_table(p, PAIR_COLUMNS, PAIR_OPTIONAL)
+    index, rows = _read_table(p, PAIR_COLUMNS, PAIR_OPTIONAL, text)
     values = _numbers(p, index, rows, PAIR_COLUMNS)
-    inputs = np.concatenate([np.radians(values[:, 3:9]), values[:, 9:12] * 1e-3], axis=1)
+    inputs = _pose_inputs(values[:, 3:])
     return Pairs(
         points_tracker_m=values[:, :3] * 1e-3,
         inputs=inputs,
         ids=_ids(p, index, rows),
         lines=tuple(line for line, _ in rows),
     )
+
+
+def _pose_inputs(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return (N, 9) rad/m from (N, 9) columns q1_deg..q6_deg, sx_mm..sz_mm."""
+    return np.concatenate([np.radians(values[:, :6]), values[:, 6:] * 1e-3], axis=1)
+
+
+def read_poses(path: str | Path, text: str | None = None) -> tuple[NDArray[np.float64], Pairs]:
+    """Read a pose list ``id,q1_deg..q6_deg,sx_mm..sz_mm``; return poses (N, 9) and rows.
+
+    The second value is a ``Pairs`` without points (shape (N, 0)) carrying the ids and
+    line numbers, for messages.
+    """
+    p = Path(path)
+    index, rows = _read_table(p, POSE_COLUMNS, (), text)
+    poses = _pose_inputs(_numbers(p, index, rows, POSE_COLUMNS[1:]))
+    ids = _ids(p, index, rows)
+    rows_info = Pairs(np.empty((len(rows), 0)), poses, ids, tuple(line for line, _ in rows))
+    return poses, rows_info
 
 
 def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
@@ -380,6 +406,22 @@ def write_pairs(
             row += [_fmt(v) for v in np.degrees(x[i, :6])]
             row += [_fmt(v * 1e3) for v in x[i, 6:]]
             writer.writerow(row)
+
+
+def write_poses(
+    path: str | Path, poses: ArrayLike, ids: Sequence[str], *, force: bool = False
+) -> None:
+    """Write a pose list: poses (N, 9) rad/m as ``id,q1_deg..q6_deg,sx_mm..sz_mm``."""
+    x = np.asarray(poses, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 9 or len(ids) != x.shape[0]:
+        raise ValueError(f"need poses (N, 9) and N ids, got {x.shape} and {len(ids)}")
+    with _open_new(Path(path), force) as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(POSE_COLUMNS)
+        for name, row in zip(ids, x, strict=True):
+            writer.writerow(
+                [name, *(_fmt(v) for v in np.degrees(row[:6])), *(_fmt(v * 1e3) for v in row[6:])]
+            )
 
 
 def transform_document(
