@@ -738,56 +738,88 @@ def cross_validate(
 # --- where to measure ---------------------------------------------------------------------
 
 
-def _logdet(info: NDArray[np.float64]) -> float:
-    sign, value = np.linalg.slogdet(info)
-    return float(value) if sign > 0 else -math.inf
+def design_blocks(
+    robot: AugmentedRobot,
+    poses: ArrayLike,
+    names: Sequence[str],
+    tracker2base: RigidTransform,
+    u_m: ArrayLike,
+    cte_per_k: float = params.DEFAULT_CTE_PER_K,
+) -> NDArray[np.float64]:
+    """Return shape (N, 3, k + 6): the weighted identification Jacobian of planned poses.
+
+    What ``fit_calibration`` would analyse if the nominal model were exact and the tracker
+    stood at ``tracker2base``: columns ``names`` then ``TRACKER_NAMES``, rows divided by
+    the readings' standard uncertainties ``u_m`` (N,) in m.
+    """
+    x = np.asarray(poses, dtype=np.float64)
+    p = params.end_position(robot, model_vectors(x, (), ()), cte_per_k)
+    u = np.broadcast_to(np.asarray(u_m, dtype=np.float64), (x.shape[0],))
+    data = CalibrationData(
+        x, tracker2base.inverse().apply(p), u, tuple(str(i) for i in range(x.shape[0]))
+    )
+    problem = _Problem(robot, data, params.check_names(names), tracker2base, cte_per_k)
+    zero = np.zeros(len(problem.names) + 6)
+    return problem.error_jacobian(zero, design=True) / u[:, None, None]
+
+
+def _gains(blocks: NDArray[np.float64], info: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return shape (C,): ``log det(M + A_c^T A_c) - log det(M)`` for every candidate.
+
+    By the matrix determinant lemma, ``log det(I_r + A_c M^-1 A_c^T)``: an r x r
+    determinant per candidate instead of a p x p one.
+    """
+    inner = (blocks @ np.linalg.inv(info)) @ np.swapaxes(blocks, 1, 2)
+    inner += np.eye(blocks.shape[1])
+    sign, value = np.linalg.slogdet(inner)
+    return np.where(sign > 0, value, -np.inf)
 
 
 def d_optimal_poses(
-    blocks: ArrayLike, count: int, rng: np.random.Generator, passes: int = 3
+    blocks: ArrayLike, count: int, rng: np.random.Generator, passes: int = 5
 ) -> NDArray[np.intp]:
     """Return ``count`` candidate indices maximising ``log det(sum_i A_i^T A_i)``.
 
-    Greedy forward selection, then Fedorov-style exchange passes (swap a chosen pose for
-    a candidate while the determinant grows; Atkinson and Donev 1992, ch. 12).
+    Greedy forward selection, then Fedorov-style exchange passes: each chosen pose in turn
+    is swapped for the candidate that raises the determinant most, while one does
+    (Atkinson and Donev, *Optimum experimental designs*, 1992, ch. 12).
 
     Args:
         blocks: Shape (C, r, p), each candidate's (weighted, column-scaled) Jacobian rows.
         count: Poses to choose, in [1, C]; ``count * r >= p`` for a finite determinant.
-        rng: Breaks ties in the order candidates are tried during the exchange.
-        passes: Exchange passes over the chosen poses.
+        rng: Sets the order in which the chosen poses are revisited.
+        passes: Exchange passes at most.
 
-    A small ridge (1e-9 of the mean diagonal) keeps the greedy start finite while fewer
-    rows than unknowns are chosen; it does not change which full design is best.
+    A small ridge (1e-9 of the mean information per candidate) keeps the greedy start
+    finite while fewer rows than unknowns are chosen; it does not change which full
+    design is best.
     """
     a = np.asarray(blocks, dtype=np.float64)
     if a.ndim != 3 or not 1 <= count <= a.shape[0]:
         raise ValueError(f"need blocks (C, r, p) and 1 <= count <= C, got {a.shape}, {count}")
+    n_cand, _, p = a.shape
     info_each = np.einsum("cri,crj->cij", a, a)
-    ridge = 1e-9 * float(np.trace(info_each.sum(0))) / a.shape[2] / a.shape[0] * np.eye(a.shape[2])
+    ridge = 1e-9 * float(np.trace(info_each.sum(0))) / (p * n_cand) * np.eye(p)
     chosen: list[int] = []
     info = ridge.copy()
     for _ in range(count):
-        scores = [
-            _logdet(info + info_each[c]) if c not in chosen else -math.inf
-            for c in range(a.shape[0])
-        ]
-        best = int(np.argmax(scores))
+        gains = _gains(a, info)
+        gains[chosen] = -np.inf
+        best = int(np.argmax(gains))
         chosen.append(best)
         info += info_each[best]
     for _ in range(passes):
         improved = False
         for slot in rng.permutation(count):
-            base = info - info_each[chosen[slot]]
-            current = _logdet(info)
-            for c in rng.permutation(a.shape[0]):
-                if c in chosen:
-                    continue
-                if _logdet(base + info_each[c]) > current + 1e-9:
-                    chosen[slot] = int(c)
-                    info = base + info_each[c]
-                    current = _logdet(info)
-                    improved = True
+            without = info - info_each[chosen[slot]]
+            gains = _gains(a, without)
+            gains[[c for i, c in enumerate(chosen) if i != slot]] = -np.inf
+            best = int(np.argmax(gains))
+            # 1e-9 in log det: a swap must gain more than rounding to count.
+            if best != chosen[slot] and gains[best] > gains[chosen[slot]] + 1e-9:
+                chosen[slot] = best
+                info = without + info_each[best]
+                improved = True
         if not improved:
             break
     return np.array(chosen, dtype=np.intp)

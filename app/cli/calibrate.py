@@ -4,6 +4,8 @@
   maximise identifiability (D-optimal), as a pose list the lab can run.
 - ``collect POSES.csv --backend sim|live [--allow-motion] --out PAIRS.csv``: run the pose
   list and record the pairs (simulated tracker, or a tracker export matched by id).
+- ``join REACHED.csv EXPORT.csv --out PAIRS.csv``: the poses a live run reached, paired
+  by id with the tracker software's export.
 - ``fit PAIRS.csv --params offsets,geometry,mounting --out CALIB.toml [--json]``: the
   identification and the budget file it leaves.
 - ``validate PAIRS.csv --budget CALIB.toml [--folds K | --held-out]``: coverage of the
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +30,9 @@ import numpy as np
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.calibration import coverage_document, fit_document
-from app.workflows.calibrate import TrackerSpec, Validation
+from app.workflows.calibrate import PosePlan, TrackerSpec, Validation
+from hardware.base import Backend, BackendError
+from hardware.tracker import Tracker
 from kinematics.calibration import (
     DEFAULT_MAX_CONDITION,
     SIGMA_SOURCES,
@@ -266,6 +271,248 @@ def run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- plan, collect, join ------------------------------------------------------------------
+
+
+def plan_report(plan: PosePlan, count: int) -> str:
+    """Return the human-readable summary of ``augur calibrate plan``."""
+    chosen, base = plan.identifiability, plan.baseline
+    vias = sum(1 for name in plan.ids if name.startswith("V"))
+    lines = [
+        f"{count} D-optimal poses from {plan.pool} feasible candidates ({plan.drawn} drawn; "
+        "the rest outside the limits, in collision or below the floor)"
+        + (f", plus {vias} via pose(s) for collision-free moves" if vias else ""),
+        f"{'':<22} {'condition number':>17} {'O1':>9}",
+        f"{'chosen':<22} {chosen.condition_number:>17.4g} {chosen.observability_index:>9.4g}",
+        f"{f'{count} random feasible':<22} {base.condition_number:>17.4g} "
+        f"{base.observability_index:>9.4g}",
+        f"identifiable: {', '.join(n for n in chosen.free if not n.startswith('tracker_'))}",
+    ]
+    lines += [f"fixed: {f.name}: {f.reason}" for f in chosen.fixed]
+    if plan.blocked_legs:
+        lines.append(
+            f"warning: {len(plan.blocked_legs)} leg(s) have no collision-free straight move; "
+            "collect will refuse them"
+        )
+    return "\n".join(lines)
+
+
+def run_plan(args: argparse.Namespace) -> int:
+    """Choose feasible poses that maximise identifiability and write the pose list."""
+    from app.formats.tracker import read_transform, write_poses
+    from app.workflows.calibrate import plan_poses
+    from hardware.tracker import DEFAULT_TRACKER2BASE
+
+    _check_outputs(args.force, args.out)
+    if not 3 <= args.count <= 1000:
+        raise UsageError(f"--count must be in [3, 1000], got {args.count}")
+    if not (math.isfinite(args.floor_mm) and -2000.0 <= args.floor_mm <= 500.0):
+        raise UsageError(f"--floor-mm must be in [-2000, 500] mm, got {args.floor_mm}")
+    if not max(args.count, 100) <= args.pool <= 20_000:
+        raise UsageError(f"--pool must be in [max(count, 100), 20000], got {args.pool}")
+    transform = read_transform(args.transform) if args.transform else DEFAULT_TRACKER2BASE
+    plan = plan_poses(
+        _robot(args.robot),
+        args.count,
+        np.random.default_rng(args.seed),
+        names=_params(args.params),
+        floor_z_m=args.floor_mm * 1e-3,
+        pool=args.pool,
+        tracker2base=transform,
+        tracker=_tracker_spec(args),
+        max_condition=_max_condition(args.max_condition),
+    )
+    write_poses(args.out, plan.poses, plan.ids, force=args.force)
+    print(plan_report(plan, args.count))
+    print(f"wrote {len(plan.ids)} poses to {args.out}")
+    return 0
+
+
+def _print_pose(index: int, total: int, name: str) -> None:
+    print(f"pose {index + 1}/{total} ({name}) reached and read", file=sys.stderr)
+
+
+def _sim_tracker(args: argparse.Namespace, robot: AugmentedRobot, backend: Backend) -> Tracker:
+    """Return the simulated tracker watching a machine with the truth file's geometry."""
+    from app.formats.calibration import read_truth, write_truth
+    from hardware.tracker import (
+        DEFAULT_TRACKER2BASE,
+        SimulatedTracker,
+        backend_pose_source,
+        draw_true_geometry,
+    )
+    from kinematics.parameters import apply_deviations
+
+    if Path(args.truth).exists():
+        truth, transform = read_truth(args.truth)
+    else:
+        rng = np.random.default_rng(args.seed)
+        truth = draw_true_geometry(_params("offsets,geometry,mounting"), rng)
+        transform = DEFAULT_TRACKER2BASE
+        write_truth(args.truth, truth, transform)
+        print(f"drew a true geometry into {args.truth}", file=sys.stderr)
+    return SimulatedTracker(
+        apply_deviations(robot, truth),
+        backend_pose_source(backend),
+        transform,
+        realtime=False,
+        seed=None if args.seed is None else args.seed + 1,
+    )
+
+
+def run_collect(args: argparse.Namespace) -> int:
+    """Run a pose list on the machine and record the pairs (or the poses reached)."""
+    from app.cli.encoders import open_backend_from_args
+    from app.formats.tracker import read_poses, write_pairs, write_poses
+    from app.workflows.calibrate import check_route, collect, collision_checker
+
+    _check_outputs(args.force, args.out)
+    if args.backend == "live" and not args.allow_motion:
+        raise UsageError("augur calibrate collect moves the machine: pass --allow-motion")
+    if args.backend == "sim" and not args.truth:
+        raise UsageError("--backend sim needs --truth TRUTH.json (read, or drawn and written)")
+    if not 1 <= args.readings <= 1000:
+        raise UsageError(f"--readings must be in [1, 1000], got {args.readings}")
+    robot = _robot(args.robot)
+    poses, rows = read_poses(args.poses)
+    ids = rows.ids or tuple(f"P{i + 1}" for i in range(len(poses)))
+    checker = collision_checker(robot, args.floor_mm * 1e-3)
+    backend = open_backend_from_args(args, allow_motion=True)
+    try:
+        set_pose = getattr(backend, "set_pose", None)
+        if args.backend == "sim" and callable(set_pose):
+            # The simulation moves nothing real: start it at the first pose of the list
+            # and move at the UR5's and the stages' top speeds.
+            set_pose(poses[0, :6], poses[0, 6:])
+            backend.joint_speed_rad_s, backend.stage_speed_m_s = 3.0, 0.1  # type: ignore[attr-defined]
+        state = backend.state()
+        if state.joints_rad is None or state.stage_m is None:
+            raise UsageError(f"{backend.name}: no joint or stage reading; is it connected?")
+        check_route(robot, checker, np.r_[state.joints_rad, state.stage_m], poses, ids)
+        tracker = _sim_tracker(args, robot, backend) if args.backend == "sim" else None
+        try:
+            run = collect(
+                backend, poses, ids, tracker=tracker, readings=args.readings, on_pose=_print_pose
+            )
+        except BackendError as exc:
+            raise UsageError(str(exc)) from exc
+    finally:
+        backend.close()
+    if run.points_tracker_m is not None:
+        write_pairs(
+            args.out, run.points_tracker_m, run.reached, ids=list(run.ids), force=args.force
+        )
+        print(f"wrote {len(run.ids)} pairs to {args.out}")
+    else:
+        write_poses(args.out, run.reached, run.ids, force=args.force)
+        print(
+            f"wrote the {len(run.ids)} poses reached to {args.out}; join them with the "
+            "tracker's export: augur calibrate join"
+        )
+    return 0
+
+
+def run_join(args: argparse.Namespace) -> int:
+    """Join the poses reached with the tracker's export (by id) into a pairs file."""
+    from app.formats.tracker import read_measurements, read_poses, write_pairs
+    from app.workflows.calibrate import join_export
+
+    _check_outputs(args.force, args.out)
+    reached, rows = read_poses(args.reached)
+    export = read_measurements(args.export)
+    if export.ids is None or rows.ids is None:
+        raise UsageError("join needs an id column in both files (the pose names)")
+    points, poses, ids = join_export(rows.ids, reached, export.ids, export.points_tracker_m)
+    write_pairs(args.out, points, poses, ids=list(ids), force=args.force)
+    print(f"wrote {len(ids)} pairs to {args.out}")
+    return 0
+
+
+def _register_plan(actions: argparse._SubParsersAction) -> None:
+    plan = actions.add_parser(
+        "plan",
+        help="choose feasible poses that maximise identifiability",
+        description="D-optimal choice (log det of the identification information) among "
+        "random poses inside the joint limits and stage travel, free of self-collision "
+        "and above the floor; ordered so that each straight joint move is collision-free "
+        "(via poses inserted where needed). Writes a pose list the lab can run.",
+    )
+    plan.add_argument("--count", type=int, default=40, metavar="N", help="poses to choose [40]")
+    plan.add_argument("--out", required=True, metavar="POSES.csv", help="pose list to write")
+    plan.add_argument(
+        "--floor-mm",
+        type=float,
+        default=0.0,
+        metavar="Z",
+        help="floor height in the base frame [0]",
+    )
+    plan.add_argument(
+        "--pool",
+        type=int,
+        default=2000,
+        metavar="N",
+        help="feasible candidates to choose from [2000]",
+    )
+    plan.add_argument("--transform", metavar="TRANSFORM.json", help="where the tracker stands")
+    plan.add_argument("--seed", type=int, default=None, help="random seed")
+    _add_identification(plan)
+    _add_common(plan)
+    plan.set_defaults(func=run_plan)
+
+
+def _register_collect(actions: argparse._SubParsersAction) -> None:
+    from hardware.config import add_hardware_arguments
+
+    col = actions.add_parser(
+        "collect",
+        help="run a pose list and record the pairs",
+        description="Checks every pose and every straight joint move for collision first, "
+        "then moves to each pose, waits until the machine stands still and records the "
+        "joint and stage readings. --backend sim: a simulated tracker watching a machine "
+        "with the --truth geometry writes pairs. --backend live (needs --allow-motion): "
+        "writes the poses reached; join them with the tracker's export (augur calibrate join).",
+    )
+    col.add_argument("poses", metavar="POSES.csv", help="pose list (augur calibrate plan)")
+    col.add_argument(
+        "--out", required=True, metavar="FILE.csv", help="pairs (sim) or poses reached (live)"
+    )
+    col.add_argument("--backend", choices=("sim", "live"), default="sim", help="[sim]")
+    col.add_argument(
+        "--allow-motion", action="store_true", help="live: allow this command to move the machine"
+    )
+    col.add_argument(
+        "--truth", metavar="TRUTH.json", help="sim: the machine's true geometry (drawn if absent)"
+    )
+    col.add_argument(
+        "--readings",
+        type=int,
+        default=10,
+        metavar="N",
+        help="sim: tracker readings averaged per pose [10]",
+    )
+    col.add_argument("--floor-mm", type=float, default=0.0, metavar="Z", help="floor height [0]")
+    col.add_argument("--seed", type=int, default=None, help="seed of the simulation")
+    _add_common(col, tracker=False)
+    add_hardware_arguments(col)
+    col.set_defaults(func=run_collect)
+
+
+def _register_join(actions: argparse._SubParsersAction) -> None:
+    join = actions.add_parser(
+        "join",
+        help="pair the poses reached with the tracker's export, by id",
+        description="Pairs file from the poses a live collect reached and the tracker "
+        "software's export of the same points (x_mm,y_mm,z_mm,id in the tracker frame).",
+    )
+    join.add_argument(
+        "reached", metavar="REACHED.csv", help="augur calibrate collect --backend live"
+    )
+    join.add_argument("export", metavar="EXPORT.csv", help="tracker export, one point per pose id")
+    join.add_argument("--out", required=True, metavar="PAIRS.csv", help="pairs to write")
+    join.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    join.set_defaults(func=run_join)
+
+
 # --- parser -------------------------------------------------------------------------------
 
 
@@ -349,7 +596,7 @@ def _register_validate(actions: argparse._SubParsersAction) -> None:
     val = actions.add_parser(
         "validate",
         help="coverage of the predicted 95 %% ellipsoids, nominal against calibrated",
-        description="Share of measured points inside the predicted 95 %% ellipsoid of each "
+        description="Share of measured points inside the predicted 95 % ellipsoid of each "
         "pose with its Clopper-Pearson interval, for the nominal and the calibrated model. "
         "k-fold on the calibration pairs (default), or --held-out for pairs the fit did not see.",
     )
@@ -413,6 +660,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "See docs/calibration.md.",
     )
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    _register_plan(actions)
+    _register_collect(actions)
+    _register_join(actions)
     _register_fit(actions)
     _register_validate(actions)
     _register_simulate(actions)

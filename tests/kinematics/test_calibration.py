@@ -220,3 +220,17 @@ def test_bad_input_is_refused_with_the_value() -> None:
         cal.fit_calibration(ROBOT, data, FULL)
     with pytest.raises(ValueError, match="u_m must be positive"):
         cal.CalibrationData(data.poses, data.points_tracker_m, -data.u_m, data.ids)
+
+
+def test_a_calibration_predicts_fresh_poses_of_the_same_machine() -> None:
+    rng = np.random.default_rng(15)
+    free = _free_names(rng)
+    truth = draw_true_geometry(free, rng)
+    fit = cal.fit_calibration(ROBOT, _data(rng, 60, truth), FULL)
+    fresh = _data(rng, 80, truth)
+    k = len(fit.names)
+    calibrated = cal.held_out_coverage(ROBOT, fresh, fit.names, fit.values, fit.covariance[:k, :k])
+    nominal = cal.held_out_coverage(ROBOT, fresh, (), np.zeros(0), np.zeros((0, 0)))
+    low, high = calibrated.fraction_interval_95
+    assert low <= 0.95 <= high
+    assert nominal.fraction_inside_95 < 0.2
