@@ -134,8 +134,9 @@ def fit_report(fit: CalibrationFit, source: str) -> str:
 
 def run_fit(args: argparse.Namespace) -> int:
     """Identify the chosen parameters from a pairs file and write the budget."""
+    from app.formats.calibration import write_fit_budget
     from app.formats.tracker import write_transform
-    from app.workflows.calibrate import load_pairs, write_fit_budget
+    from app.workflows.calibrate import load_pairs
     from kinematics.calibration import fit_calibration
 
     _check_outputs(args.force, args.out, args.transform_out)

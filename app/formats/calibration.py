@@ -1,7 +1,7 @@
 """Calibration results as files: the budget a fit writes, its JSON, the simulator's truth.
 
-- ``fit_entries``: the identified deviations and their standard uncertainties as budget
-  entries (``app.formats.budget``), with the correlation matrix beside them.
+- ``fit_budget`` / ``write_fit_budget``: the identified deviations, their standard
+  uncertainties and correlation matrix as a budget file (``app.formats.budget``).
 - ``fit_document``: the JSON of ``augur calibrate fit --json`` (SI throughout).
 - Truth files (``augur-true-geometry/1``, JSON): the deviations a simulated machine really
   has and where its tracker stands, so a fit can be checked against them.
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from app.formats.budget import BudgetEntry
+from app.formats.budget import UncertaintyBudget, budget_from_estimate, budget_to_toml
 from app.formats.tracker import FileFormatError, _open_new
 from kinematics.calibration import TRACKER_NAMES, CalibrationFit, Coverage
 from kinematics.parameters import MODEL_NAMES, SI_UNITS
@@ -24,12 +24,33 @@ from kinematics.registration import RigidTransform
 TRUTH_FORMAT = "augur-true-geometry/1"
 
 
-def fit_entries(fit: CalibrationFit, source: str) -> list[BudgetEntry]:
-    """Return one budget entry per identified parameter: value, sigma, normal."""
-    return [
-        BudgetEntry(name, float(value), float(std), "normal", source)
-        for name, value, std in zip(fit.names, fit.values, fit.std, strict=True)
-    ]
+def fit_budget(fit: CalibrationFit, source: str) -> UncertaintyBudget:
+    """Return the identified deviations as a budget: values, sigmas, correlations (normal)."""
+    k = len(fit.names)
+    return budget_from_estimate(fit.names, fit.values, fit.covariance[:k, :k], source=source)
+
+
+def write_fit_budget(
+    fit: CalibrationFit, path: str | Path, source: str, *, force: bool = False
+) -> None:
+    """Write the budget of a fit (a ``[correlation_matrix]``), with a header saying how."""
+    ident = fit.identifiability
+    header = "\n".join(
+        [
+            f"augur calibrate fit {source}: {fit.data.count} poses, {len(fit.names)} parameters "
+            "identified with the tracker-to-base transform",
+            f"RMS residual {fit.rms_before_m * 1e6:.1f} um before, "
+            f"{fit.rms_after_m * 1e6:.1f} um after; variance factor "
+            f"{fit.variance_factor:.3f} (covariance scale: {fit.sigma_source})",
+            f"condition number {ident.condition_number:.4g}; fixed at nominal: "
+            + (", ".join(f.name for f in ident.fixed) or "none"),
+            "value_*: deviations from the nominal DH table; sigma_*: their standard "
+            "uncertainties; correlation_matrix: from the fit",
+        ]
+    )
+    text = budget_to_toml(fit_budget(fit, f"calibrate fit {source}"), matrix=True, header=header)
+    with _open_new(Path(path), force) as f:
+        f.write(text)
 
 
 def _pose_rows(fit: CalibrationFit) -> list[dict[str, Any]]:

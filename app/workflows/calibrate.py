@@ -4,8 +4,8 @@
   checked against the limits and each reading given the tracker's uncertainty at its
   distance (``kinematics.tracker_compare``, the MPE read as ``augur tracker compare``
   does).
-- ``fit`` / ``write_fit_budget``: the identification (``kinematics.calibration``) and the
-  budget file it leaves (identified deviations, standard uncertainties, correlations).
+- ``plan_poses``: feasible, collision-free poses chosen for identifiability, routed so
+  that every straight joint move is clear; ``check_route`` and ``collect`` run them.
 - ``validate``: k-fold or held-out coverage of the nominal and the calibrated model.
 - ``simulate``: pairs from a machine with a random true geometry kept in a file.
 """
@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from app.formats.budget import Budget, write_budget
-from app.formats.calibration import fit_entries, write_truth
+from app.formats.budget import UncertaintyBudget
+from app.formats.calibration import write_truth
 from app.formats.tracker import Pairs, read_pairs, write_pairs
 from hardware.base import Backend, BackendError
 from hardware.tracker import (
@@ -92,29 +92,6 @@ def load_pairs(
     return calibration_data(robot, pairs, str(path), tracker or TrackerSpec())
 
 
-def write_fit_budget(
-    fit: cal.CalibrationFit, path: str | Path, source: str, *, force: bool = False
-) -> None:
-    """Write the identified deviations, their uncertainties and correlations as a budget."""
-    header = [
-        f"augur calibrate fit {source}: {fit.data.count} poses, {len(fit.names)} parameters "
-        f"identified with the tracker transform",
-        f"RMS residual {fit.rms_before_m * 1e6:.1f} um before, {fit.rms_after_m * 1e6:.1f} um "
-        f"after; variance factor {fit.variance_factor:.3f} ({fit.sigma_source})",
-        f"condition number {fit.identifiability.condition_number:.4g}; fixed at nominal: "
-        + (", ".join(f.name for f in fit.identifiability.fixed) or "none"),
-        "values are deviations from the nominal DH table (value_*), sigma_* their standard "
-        "uncertainties; correlation_matrix from the fit",
-    ]
-    write_budget(
-        path,
-        fit_entries(fit, f"calibrate fit {source}"),
-        fit.correlation,
-        header,
-        force=force,
-    )
-
-
 @dataclass(frozen=True)
 class Validation:
     """Nominal and calibrated coverage on the same poses, and how they were formed.
@@ -135,28 +112,33 @@ class Validation:
 
 
 def budget_model(
-    budget: Budget,
+    budget: UncertaintyBudget,
 ) -> tuple[tuple[str, ...], NDArray[np.float64], NDArray[np.float64]]:
     """Return (names, values, covariance) of a budget's geometric model entries (SI).
 
     Raises:
         ValueError: A budget with no model parameter (only readings such as q1 or sx).
     """
-    keep = [i for i, n in enumerate(budget.names) if n in MODEL_NAMES]
-    if not keep:
+    entries = [e for e in budget.entries if e.name in MODEL_NAMES]
+    if not entries:
         raise ValueError(
             "the budget has no model parameter (theta, d, a, alpha, beta, mount, square, "
             "scale) to validate"
         )
-    names = tuple(budget.names[i] for i in keep)
-    values = np.array([budget.entries[i].value for i in keep])
-    return names, values, budget.covariance()[np.ix_(keep, keep)]
+    names = tuple(e.name for e in entries)
+    sigma = np.array([e.sigma for e in entries])
+    corr = np.eye(len(names))
+    for a, b, r in budget.correlations:
+        if a in names and b in names:
+            i, j = names.index(a), names.index(b)
+            corr[i, j] = corr[j, i] = r
+    return names, np.array([e.value for e in entries]), corr * np.outer(sigma, sigma)
 
 
 def validate(
     robot: AugmentedRobot,
     data: cal.CalibrationData,
-    budget: Budget,
+    budget: UncertaintyBudget,
     *,
     folds: int = 5,
     held_out: bool = False,

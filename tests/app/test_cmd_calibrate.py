@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from app.cli import main
-from app.formats.budget import BudgetEntry, budget_text, read_budget
+from app.formats.budget import BudgetEntry, UncertaintyBudget, budget_to_toml, read_budget
 from app.formats.calibration import read_truth
 from app.formats.tracker import FileFormatError, read_poses, write_pairs, write_poses
 from app.workflows.calibrate import random_poses
@@ -52,13 +51,18 @@ def test_fit_recovers_the_truth_and_writes_a_budget(
         assert abs(value - truth.get(name, 0.0)) < 4.5 * doc["std"][name], name
     budget = read_budget(out)
     assert budget.names == tuple(doc["parameters"])
+    # The file holds 12 significant digits.
     np.testing.assert_allclose(
-        [e.value for e in budget.entries], list(doc["parameters"].values()), rtol=1e-12
+        [e.value for e in budget.entries], list(doc["parameters"].values()), rtol=1e-11
     )
     np.testing.assert_allclose(
-        [e.sigma for e in budget.entries], list(doc["std"].values()), rtol=1e-12
+        [e.sigma for e in budget.entries], list(doc["std"].values()), rtol=1e-11
     )
-    np.testing.assert_allclose(budget.correlation, doc["correlation"]["matrix"], atol=1e-12)
+    names = list(budget.names)
+    corr = np.eye(len(names))
+    for a, b, r in budget.correlations:
+        corr[names.index(a), names.index(b)] = corr[names.index(b), names.index(a)] = r
+    np.testing.assert_allclose(corr, doc["correlation"]["matrix"], atol=1e-11)
 
 
 def test_fit_report_names_what_it_fixed_and_each_pose(
@@ -133,41 +137,16 @@ def test_validate_refuses_bad_folds_and_budgets(
     simulated: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     budget = tmp_path / "b.toml"
-    budget.write_text(budget_text([BudgetEntry("q1", 0.0, 1e-3)]))
+    budget.write_text(budget_to_toml(UncertaintyBudget((BudgetEntry("q1", 1e-3),))))
     pairs = str(simulated / "pairs.csv")
     assert main(["calibrate", "validate", pairs, "--budget", str(budget)]) == 2
     assert "no model parameter" in capsys.readouterr().err
     budget.write_text("[inputs.a2]\nvalue_mm = 0.1\nsigma_deg = 1\n")
     assert main(["calibrate", "validate", pairs, "--budget", str(budget)]) == 2
-    assert "unit 'deg' of sigma_deg does not fit a2" in capsys.readouterr().err
-    budget.write_text(budget_text([BudgetEntry("a2", 0.0, 1e-5)]))
+    assert "'deg' is not a unit of a2" in capsys.readouterr().err
+    budget.write_text(budget_to_toml(UncertaintyBudget((BudgetEntry("a2", 1e-5),))))
     assert main(["calibrate", "validate", pairs, "--budget", str(budget), "--folds", "1"]) == 2
     assert "--folds must be in [2, 60]" in capsys.readouterr().err
-
-
-def test_budget_text_round_trips_units_and_correlation() -> None:
-    entries = [
-        BudgetEntry("theta2", math.radians(0.01), math.radians(0.002), source='a "quoted" note'),
-        BudgetEntry("a2", -1.5e-4, 3e-6, "uniform"),
-        BudgetEntry("scale_x", 2e-5, 1e-6),
-    ]
-    corr = np.array([[1.0, 0.3, 0.0], [0.3, 1.0, -0.2], [0.0, -0.2, 1.0]])
-    text = budget_text(entries, corr, ["header"])
-    assert "value_deg = 0.01" in text and "sigma_um = 3.0" in text and "value_ppm" in text
-    back = read_budget("mem.toml", text)
-    assert [(e.name, e.distribution, e.source) for e in back.entries] == [
-        (e.name, e.distribution, e.source) for e in entries
-    ]
-    # Unit conversions (rad -> deg -> rad) cost at most an ulp or two.
-    np.testing.assert_allclose(
-        [e.value for e in back.entries], [e.value for e in entries], rtol=1e-15
-    )
-    np.testing.assert_allclose(
-        [e.sigma for e in back.entries], [e.sigma for e in entries], rtol=1e-15
-    )
-    np.testing.assert_allclose(back.correlation, corr, atol=0)
-    with pytest.raises(ValueError, match="symmetric"):
-        budget_text(entries, corr + np.triu(np.full((3, 3), 0.1), 1))
 
 
 def test_pose_lists_round_trip(tmp_path: Path) -> None:
