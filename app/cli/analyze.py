@@ -6,15 +6,23 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
 
 import numpy as np
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
-from app.formats.request import DIST_CHOICES, AnalysisSettings
+from app.formats.request import (
+    DIST_CHOICES,
+    M_TO_MM,
+    M_TO_UM,
+    METHOD_LABELS,
+    RAD_TO_DEG,
+    AnalysisRequest,
+    AnalysisSettings,
+    build_request,
+)
 from app.formats.results import result_to_dict
-from kinematics.analysis import analyze
+from app.workflows.analysis import run_analysis
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, AugmentedRobot
 from kinematics.results import METHODS, UncertaintyResult
 from kinematics.robots import ROBOT_NAMES, controller_dh
@@ -116,8 +124,8 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
-    """Return the checked analysis settings of parsed ``add_analysis_arguments`` flags."""
-    settings = AnalysisSettings(
+    """Return the analysis settings of parsed ``add_analysis_arguments`` flags (unchecked)."""
+    return AnalysisSettings(
         robot=args.robot,
         joints_deg=parse_numbers(args.joints_deg, 6, "--joints-deg"),
         stage_mm=parse_numbers(args.stage_mm, 3, "--stage-mm"),
@@ -131,8 +139,17 @@ def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
         adaptive=args.adaptive,
         validate=args.validate,
     )
-    settings.check()
-    return settings
+
+
+def request_from_args(
+    args: argparse.Namespace, settings: AnalysisSettings | None = None
+) -> AnalysisRequest:
+    """Return the checked request of the analysis flags, on the nominal robot model.
+
+    ``settings`` replaces the settings read from ``args`` (e.g. with a live pose). A bad
+    value raises ``FieldError``, whose message names the flag.
+    """
+    return build_request(settings if settings is not None else settings_from_args(args))
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -204,9 +221,9 @@ def live_pose(
     joints = settings.joints_deg
     stage = settings.stage_mm
     if state.joints_rad is not None:
-        joints = tuple(float(v) for v in np.degrees(state.joints_rad))
+        joints = tuple(float(v) for v in state.joints_rad * RAD_TO_DEG)
     if state.stage_m is not None:
-        stage = tuple(float(v) for v in state.stage_m * 1e3)
+        stage = tuple(float(v) for v in state.stage_m * M_TO_MM)
     return joints, stage
 
 
@@ -227,43 +244,39 @@ def controller_robot(args: argparse.Namespace, nominal: AugmentedRobot) -> Augme
     return AugmentedRobot(dh=dh, stage=nominal.stage)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the analysis and print it."""
-    if args.samples < 1:
-        raise UsageError(f"--samples is {args.samples}; it must be a positive integer")
+def _request(args: argparse.Namespace) -> AnalysisRequest:
+    """Return the request of the flags: the pose read live if asked, the DH table in use."""
     settings = settings_from_args(args)
+    request = build_request(settings)  # bad flags fail here, before any connection
     if args.backend == "live":
         joints, stage = live_pose(args, settings)
         settings = settings.replace(joints_deg=joints, stage_mm=stage)
-    robot = settings.to_robot()
-    if args.controller_dh:
-        robot = controller_robot(args, robot)
-    inputs = settings.to_inputs(robot)
+    if not args.controller_dh:
+        return build_request(settings) if args.backend == "live" else request
+    from hardware.config import config_from_args
+
+    robot = controller_robot(args, request.robot)
+    return build_request(
+        settings, robot, dh_source="controller", ur_host=config_from_args(args).ur_host
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the analysis and print it."""
+    request = _request(args)
     progress = None
-    if settings.adaptive and not args.json and sys.stderr.isatty():
+    if request.settings.adaptive and not args.json and sys.stderr.isatty():
 
         def progress(n: int) -> None:
             print(f"\r  adaptive Monte Carlo: {n} trials", end="", file=sys.stderr, flush=True)
 
-    result = analyze(
-        robot,
-        inputs,
-        settings.method,
-        samples=settings.samples,
-        seed=settings.seed,
-        adaptive=settings.adaptive,
-        ndig=args.ndig,
-        validate=settings.validate,
-        progress=progress,
-    )
+    result = run_analysis(request, ndig=args.ndig, progress=progress)
     if progress is not None:
         print(file=sys.stderr)
-    if result.seed is not None and settings.seed is None:
-        settings = settings.replace(seed=result.seed)
     if args.json:
-        print(json.dumps(result_to_dict(result, settings, robot.dh), indent=2))
+        print(json.dumps(result_to_dict(result, request), indent=2))
     else:
-        print(format_report(result, settings, robot.dh.name))
+        print(format_report(result, request))
     return 0
 
 
@@ -271,48 +284,46 @@ def _num(v: float | None, fmt: str) -> str:
     return "undefined" if v is None else format(v, fmt)
 
 
-def format_report(
-    result: UncertaintyResult, settings: AnalysisSettings, robot_label: str = "nominal"
-) -> str:
-    """Return the human-readable report: the paper's Table 2 layout, in mm and um."""
-    lines = []
-    what = {
-        "linear": "first order (JCGM 100)",
-        "second-order": "second order (JCGM 100 5.1.2)",
-        "mc": "Monte Carlo (JCGM 101)",
-        "lotus": "discrete LOTUS (paper eq. 7-9)",
-    }
-    head = f"augur analyze: {result.robot}, {what[result.method]}"
+def _header(result: UncertaintyResult) -> list[str]:
+    head = f"augur analyze: {result.robot}, {METHOD_LABELS[result.method]}"
     if result.samples is not None:
         head += f", {result.samples} {'trials' if result.method == 'mc' else 'grid points'}"
     if result.seed is not None:
         head += f", seed {result.seed}"
-    lines.append(head + f"  ({result.elapsed_s:.3g} s)")
-    lines.append(
-        f"Stage end point in the DH base frame of the paper's Table 1; DH model: {robot_label}."
-    )
-    lines.append("")
-    lines.append(
+    return [
+        head + f"  ({result.elapsed_s:.3g} s)",
+        f"Stage end point in the DH base frame of the paper's Table 1; DH model: {result.robot}.",
+        "",
+    ]
+
+
+def _statistics_table(result: UncertaintyResult) -> list[str]:
+    lines = [
         f"{'axis':<5}{'nominal [mm]':>14}{'mean [mm]':>14}{'std [um]':>12}"
         f"{'skewness':>11}{'ex. kurt.':>11}   95 % interval about nominal [um]"
-    )
+    ]
     for a, axis in enumerate(AXIS_NAMES):
-        lo, hi = (result.coverage_interval_95_m[a] - result.nominal_position_m[a]) * 1e6
+        lo, hi = (result.coverage_interval_95_m[a] - result.nominal_position_m[a]) * M_TO_UM
         lines.append(
-            f"{axis:<5}{result.nominal_position_m[a] * 1e3:>14.4f}{result.mean_m[a] * 1e3:>14.4f}"
-            f"{result.std_m[a] * 1e6:>12.4g}{_num(result.skewness[a], '.4f'):>11}"
+            f"{axis:<5}{result.nominal_position_m[a] * M_TO_MM:>14.4f}"
+            f"{result.mean_m[a] * M_TO_MM:>14.4f}"
+            f"{result.std_m[a] * M_TO_UM:>12.4g}{_num(result.skewness[a], '.4f'):>11}"
             f"{_num(result.excess_kurtosis[a], '.4f'):>11}   [{lo:+.4g}, {hi:+.4g}]"
         )
     for a, note in enumerate(result.moment_notes):
         if note is not None:
             lines.append(f"  {AXIS_NAMES[a]}: moments undefined, {note}")
+    return lines
+
+
+def _ellipsoid(result: UncertaintyResult) -> list[str]:
     ell = result.ellipsoid_95
-    lines.append("")
-    lines.append(
+    lines = [
+        "",
         f"95 % coverage ellipsoid (JCGM 102), k = {ell.k:.4f}: semi-axes "
-        + ", ".join(f"{s * 1e6:.4g}" for s in ell.semi_axes_m)
-        + " um along"
-    )
+        + ", ".join(f"{s * M_TO_UM:.4g}" for s in ell.semi_axes_m)
+        + " um along",
+    ]
     for i in range(3):
         lines.append(f"  ({ell.axes[0, i]:+.4f}, {ell.axes[1, i]:+.4f}, {ell.axes[2, i]:+.4f})")
     if result.orientation_std_deg is not None:
@@ -321,41 +332,50 @@ def format_report(
             + ", ".join(f"{s:.4g}" for s in result.orientation_std_deg)
             + " deg"
         )
-    if result.budget is not None:
-        lines.append("")
-        lines.append("Uncertainty budget: share of each axis' variance [%]")
-        lines.append("axis " + "".join(f"{n:>8}" for n in INPUT_NAMES))
-        for a, axis in enumerate(AXIS_NAMES):
-            lines.append(
-                f"{axis:<5}" + "".join(f"{100 * s:>8.2f}" for s in result.budget.shares[a])
-            )
-    if result.validation is not None:
-        v = result.validation
-        lines.append("")
+    return lines
+
+
+def _budget(result: UncertaintyResult) -> list[str]:
+    if result.budget is None:
+        return []
+    lines = [
+        "",
+        "Uncertainty budget: share of each axis' variance [%]",
+        "axis " + "".join(f"{n:>8}" for n in INPUT_NAMES),
+    ]
+    for a, axis in enumerate(AXIS_NAMES):
+        lines.append(f"{axis:<5}" + "".join(f"{100 * s:>8.2f}" for s in result.budget.shares[a]))
+    return lines
+
+
+def _validation(result: UncertaintyResult) -> list[str]:
+    v = result.validation
+    if v is None:
+        return []
+    lines = [
+        "",
+        f"Validation of first order against {v.mc_samples} Monte Carlo trials "
+        f"(JCGM 101 section 8): {'PASSED' if v.passed else 'FAILED'}",
+    ]
+    for a, axis in enumerate(AXIS_NAMES):
         lines.append(
-            f"Validation of first order against {v.mc_samples} Monte Carlo trials "
-            f"(JCGM 101 section 8): {'PASSED' if v.passed else 'FAILED'}"
+            f"  {axis}: d_low {v.d_low_m[a] * M_TO_UM:.3g} um, d_high "
+            f"{v.d_high_m[a] * M_TO_UM:.3g} um, delta {v.delta_m[a] * M_TO_UM:.3g} um "
+            f"{'ok' if v.axis_passed[a] else 'exceeds delta'}"
         )
-        for a, axis in enumerate(AXIS_NAMES):
-            lines.append(
-                f"  {axis}: d_low {v.d_low_m[a] * 1e6:.3g} um, d_high "
-                f"{v.d_high_m[a] * 1e6:.3g} um, delta {v.delta_m[a] * 1e6:.3g} um "
-                f"{'ok' if v.axis_passed[a] else 'exceeds delta'}"
-            )
-        lines.append(
-            f"  Monte Carlo points inside the first-order 95 % ellipsoid: "
-            f"{100 * v.fraction_inside_ellipsoid:.2f} %"
-        )
+    lines.append(
+        f"  Monte Carlo points inside the first-order 95 % ellipsoid: "
+        f"{100 * v.fraction_inside_ellipsoid:.2f} %"
+    )
+    return lines
+
+
+def format_report(result: UncertaintyResult, request: AnalysisRequest) -> str:
+    """Return the human-readable report: the paper's Table 2 layout, in mm and um."""
+    lines = _header(result) + _statistics_table(result) + _ellipsoid(result)
+    lines += _budget(result) + _validation(result)
     if result.warnings:
         lines.append("")
         lines.extend(f"warning: {w}" for w in result.warnings)
-    lines.append("")
-    lines.append(f"Reproduce: {settings.to_command()}")
+    lines += ["", f"Reproduce: {request.to_command()}"]
     return "\n".join(lines)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``augur analyze`` alone (for tests)."""
-    from app.cli import main as cli_main
-
-    return cli_main(["analyze", *(argv or [])])

@@ -19,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from app.cli.commands import help_of
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisSettings, build_request
 from kinematics.analysis import analyze
 from kinematics.batch import batch_deviated, batch_positions
 from kinematics.chain import build_chain, end_pose
@@ -65,9 +65,8 @@ def numpy_chain_positions(robot: AugmentedRobot, x: np.ndarray) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     """Measure and print."""
-    settings = BENCH_SETTINGS
-    robot = settings.to_robot()
-    inputs = settings.to_inputs(robot)
+    request = build_request(BENCH_SETTINGS)
+    settings, robot, inputs = request.settings, request.robot, request.inputs
     chain = build_chain(robot)
     data = chain.new_data()
     rng = np.random.default_rng(0)

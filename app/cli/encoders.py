@@ -201,35 +201,26 @@ def run_analyze(args: argparse.Namespace) -> int:
 
 def run_propagate(args: argparse.Namespace) -> int:
     """Propagate the recorded joint distribution with the pose and stage flags given."""
-    from app.cli.analyze import settings_from_args
-    from kinematics.analysis import analyze
+    from app.cli.analyze import request_from_args
+    from app.workflows.analysis import run_analysis
 
     recording = read_recording(args.file)
     stats = encoder_statistics(recording.t_s, recording.q_rad)
-    settings = settings_from_args(args)
-    robot = settings.to_robot()
-    base_inputs = settings.to_inputs(robot)
+    request = request_from_args(args)
     inputs = encoder_input_model(
         stats,
-        base_inputs.nominal,
-        base_inputs.std[6:],
+        request.inputs.nominal,
+        request.inputs.std[6:],
         use=args.use,
         q_rad=recording.q_rad,
-        stage_kind=settings.stage_dist,
+        stage_kind=request.settings.stage_dist,
     )
-    method = settings.method
+    method = request.settings.method
     if args.use == "empirical" and method not in ("mc",):
         raise UsageError(
             f"--use empirical needs --method mc (resampling); {method!r} uses only the sigmas"
         )
-    result = analyze(
-        robot,
-        inputs,
-        method,
-        samples=settings.samples,
-        seed=settings.seed,
-        adaptive=settings.adaptive,
-    )
+    result = run_analysis(request, inputs=inputs)
     doc = {
         "file": str(args.file),
         "use": args.use,

@@ -226,8 +226,8 @@ def compare_report(comparison: TrackerComparison, doc: dict[str, Any], source: s
 
 def run_compare(args: argparse.Namespace) -> int:
     """Compare tracker readings at one pose with the prediction and print the verdict."""
-    from app.cli.analyze import settings_from_args
-    from kinematics.analysis import analyze
+    from app.cli.analyze import request_from_args
+    from app.workflows.analysis import run_analysis
 
     html = Path(args.html) if args.html else None
     if html is not None and html.exists() and not args.force:
@@ -236,17 +236,7 @@ def run_compare(args: argparse.Namespace) -> int:
     measurements = read_measurements(args.measurements)
     mpe_const = _micrometres(args.tracker_mpe_um, "--tracker-mpe-um")
     mpe_per_m = _micrometres(args.tracker_mpe_um_per_m, "--tracker-mpe-um-per-m")
-    settings = settings_from_args(args)
-    robot = settings.to_robot()
-    result = analyze(
-        robot,
-        settings.to_inputs(robot),
-        settings.method,
-        samples=settings.samples,
-        seed=settings.seed,
-        adaptive=settings.adaptive,
-        ndig=args.ndig,
-    )
+    result = run_analysis(request_from_args(args), ndig=args.ndig)
     cov_tracker, distance, u = tracker_covariance(
         measurements, mpe_const, mpe_per_m, args.mpe_reading
     )
@@ -296,18 +286,17 @@ def _check_outputs(args: argparse.Namespace, *paths: str | None) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """Write simulated AT960 readings of repeated approaches to one pose."""
-    from app.cli.analyze import settings_from_args
+    from app.cli.analyze import request_from_args
     from hardware.tracker import simulate_measurements
 
     _check_outputs(args, args.out, args.write_transform)
-    settings = settings_from_args(args)
-    robot = settings.to_robot()
+    request = request_from_args(args)
     transform = _simulation_transform(args)
     readings = simulate_measurements(
-        robot,
-        settings.to_inputs(robot),
+        request.robot,
+        request.inputs,
         args.count,
-        np.random.default_rng(settings.seed),
+        np.random.default_rng(request.settings.seed),
         transform,
         noise_scale=args.noise_scale,
     )
@@ -320,18 +309,17 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 def run_simulate_pairs(args: argparse.Namespace) -> int:
     """Write simulated registration pairs about a pose."""
-    from app.cli.analyze import settings_from_args
+    from app.cli.analyze import request_from_args
     from hardware.tracker import simulate_pairs
 
     _check_outputs(args, args.out, args.write_transform)
-    settings = settings_from_args(args)
-    robot = settings.to_robot()
+    request = request_from_args(args)
     transform = _simulation_transform(args)
     poses, readings = simulate_pairs(
-        robot,
-        settings.to_inputs(robot),
+        request.robot,
+        request.inputs,
         args.count,
-        np.random.default_rng(settings.seed),
+        np.random.default_rng(request.settings.seed),
         transform,
         joint_spread_rad=math.radians(args.spread_deg),
         noise_scale=args.noise_scale,

@@ -1,11 +1,14 @@
 """The dashboard: wires controls, the coalescing worker, the scene, figures and reports.
 
 State flow. Every control change calls ``request_update``: the handles are read into an
-``AnalysisSettings``, checked (a bad value shows a message and the last good state stays
-on screen), and submitted to the single ``CoalescingWorker``. The worker computes the
-newest state only and calls ``_show`` with increasing versions, so a stale result is
-never drawn after a newer one. Display-only controls (exaggeration, cloud, PDF panel
-input) redraw the last good result without recomputing.
+``AnalysisSettings`` and, with the robot model in use (nominal, or the DH table the UR
+controller publishes), into one ``AnalysisRequest``, checked and converted to SI once (a
+bad value names its box, and the last good state stays on screen). That request goes to
+the simulated backend, to the single ``CoalescingWorker`` and, once shown, to the report
+bundle and the Next steps panel. The worker computes the newest request only and calls
+``_show`` with increasing versions, so a stale result is never drawn after a newer one.
+Display-only controls (exaggeration, cloud, PDF panel input) redraw the last good result
+without recomputing.
 """
 
 from __future__ import annotations
@@ -21,23 +24,39 @@ import plotly.graph_objects as go
 import viser
 
 from app.dashboard.compute import (
+    DASHBOARD_MIN_SAMPLES,
     Computed,
-    check_settings,
+    chain_model,
     compute,
-    lotus_unavailable_reason,
     robot_model,
 )
-from app.dashboard.controls import DEFAULT_SETTINGS, PRESETS, Controls, build_controls, on_any
+from app.dashboard.controls import (
+    DEFAULT_SETTINGS,
+    PRESETS,
+    Controls,
+    box_label,
+    build_controls,
+    on_any,
+)
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
-from app.dashboard.report import ReportBundle, save_report
 from app.dashboard.scene import RobotScene
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
-from app.formats.request import AnalysisSettings
+from app.formats.report import ReportBundle, save_report
+from app.formats.request import (
+    AnalysisRequest,
+    AnalysisSettings,
+    DhSource,
+    FieldError,
+    build_request,
+    lotus_unavailable_reason,
+)
 from hardware.base import Backend, BackendError
+from hardware.live import LiveBackend
+from hardware.ur_calibration import UrCalibration
 from kinematics.chain import Chain, build_chain
 from kinematics.model import INPUT_NAMES, AugmentedRobot
 from kinematics.results import UncertaintyResult
@@ -95,7 +114,11 @@ class Dashboard:
         self.backend = backend
         self._open_backend = open_backend
         self._switch_lock = threading.RLock()  # reverting the dropdown re-enters
-        self._model: tuple[AugmentedRobot, Chain] | None = None  # the controller's DH table
+        # The controller's DH table while it is selected, its host, and the models built
+        # on it (by robot name).
+        self._calibration: UrCalibration | None = None
+        self._ur_host: str | None = None
+        self._controller_models: dict[str, tuple[AugmentedRobot, Chain]] = {}
         self.reports_dir = Path(reports_dir)
         self.png_figures = png_figures
         self._display_lock = threading.RLock()
@@ -123,6 +146,7 @@ class Dashboard:
             on_dh=self.select_dh if (live or open_backend is not None) else None,
         )
         self.controls: Controls = build_controls(server.gui, robot.limits, initial)
+        self.request: AnalysisRequest = self.build(initial)  # the newest accepted request
         self.controls.set_pose_editable(not self.machine.mirroring)
         # Encoders, laser tracker and closed loop (paper, section 4) as one more tab.
         self.next_steps = NextStepsPanel(
@@ -150,17 +174,17 @@ class Dashboard:
             )
         self.command = gui.add_markdown("")
 
-        self.worker: CoalescingWorker[AnalysisSettings, Computed] = CoalescingWorker(
-            lambda settings: compute(settings, self._model), self._show
+        self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
+            compute, self._show
         )
         c = self.controls
         on_any(c.analysis_handles, self.request_update)
         on_any(c.display_handles, self.redraw)
         c.same_sigma.on_update(lambda _e: self._mirror_sigma())
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())
-        c.preset.on_update(lambda _e: self.apply_settings(PRESETS[str(c.preset.value)]))
-        c.reset.on_click(lambda _e: self.apply_settings(DEFAULT_SETTINGS))
-        c.report.on_click(lambda event: self.save_report_for(event.client))
+        c.preset.on_update(lambda _e: self._apply(PRESETS[str(c.preset.value)]))
+        c.reset.on_click(lambda _e: self._apply(DEFAULT_SETTINGS))
+        c.report.on_click(lambda event: self._report(event.client))
         c.frame.on_click(lambda _e: self.frame_cameras())
         server.on_client_connect(self._on_connect)
         self.request_update()
@@ -179,21 +203,53 @@ class Dashboard:
             with self._submit_lock:
                 self._suspended -= 1
 
+    def build(self, settings: AnalysisSettings) -> AnalysisRequest:
+        """Return the request of ``settings`` on the robot model in use (checked, SI).
+
+        Raises:
+            FieldError: naming the field of a bad value.
+        """
+        robot, chain, source = self._model_in_use(settings.robot)
+        return build_request(
+            settings,
+            robot,
+            dh_source=source,
+            ur_host=self._ur_host,
+            chain=chain,
+            min_samples=DASHBOARD_MIN_SAMPLES,
+        )
+
+    def _model_in_use(self, name: str) -> tuple[AugmentedRobot, Chain, DhSource]:
+        """Return (robot, chain, DH source) of robot ``name``: nominal or the controller's."""
+        cal = self._calibration
+        if cal is None:
+            return robot_model(name), chain_model(name), "nominal"
+        model = self._controller_models.get(name)
+        if model is None:
+            nominal = robot_model(name)
+            robot = AugmentedRobot(
+                dh=controller_dh(nominal.dh, cal.delta_theta, cal.a, cal.d, cal.alpha),
+                stage=nominal.stage,
+            )
+            model = self._controller_models[name] = (robot, build_chain(robot))
+        return model[0], model[1], "controller"
+
     def request_update(self) -> int | None:
-        """Read the controls, check them and submit; return the version, None if rejected."""
+        """Read the controls into a request and submit it; return the version, None if rejected."""
         with self._submit_lock:
             if self._suspended:
                 return None
             settings = self.controls.read()
             self._update_method_note(settings)
             try:
-                check_settings(settings)
-            except ValueError as exc:
-                self._set_message(f"{exc}. Showing the last good state.")
+                request = self.build(settings)
+            except FieldError as exc:
+                self._set_message(f"{box_label(exc)}. Showing the last good state.")
                 return None
             self._set_message(None)
-            self._tell_backend(settings)
-            return self.worker.submit(settings)
+            self.request = request
+            self._tell_backend(request)
+            return self.worker.submit(request)
 
     def apply_settings(self, settings: AnalysisSettings) -> int | None:
         """Put ``settings`` into the controls (a preset or reset), analyse it once, reframe."""
@@ -203,6 +259,12 @@ class Dashboard:
         if version is not None:
             self._reframe_at = version
         return version
+
+    def _apply(self, settings: AnalysisSettings) -> None:
+        self.apply_settings(settings)
+
+    def _report(self, client: viser.ClientHandle | None) -> None:
+        self.save_report_for(client)
 
     def frame_cameras(self) -> None:
         """Point every browser's camera at the arm and the end point of the shown state."""
@@ -215,13 +277,13 @@ class Dashboard:
             self.controls.mirror_same_sigma()
         self.request_update()
 
-    def _current(self) -> tuple[AnalysisSettings, UncertaintyResult | None]:
-        """Return the state on screen (settings, result), or the controls' before the first."""
+    def _current(self) -> tuple[AnalysisRequest, UncertaintyResult | None]:
+        """Return the state on screen (request, result), or the newest request before it."""
         with self._display_lock:
             shown = self.shown
         if shown is None:
-            return self.controls.read(), None
-        return shown.computed.settings, shown.computed.result
+            return self.request, None
+        return shown.computed.request, shown.computed.result
 
     def switch_backend(self, kind: str) -> None:
         """Switch to the simulated (``"sim"``) or the live backend; a failure is shown."""
@@ -242,7 +304,7 @@ class Dashboard:
             self.next_steps.backend = new
             self.machine.set_backend(new, live)
             if not live:
-                self._model = None
+                self._use_calibration(None, None)
             self.controls.set_pose_editable(not self.machine.mirroring)
             if getattr(old, "motion_allowed", False) and not live:
                 old.stop()  # nothing this dashboard started keeps moving unwatched
@@ -261,17 +323,20 @@ class Dashboard:
                 self.machine.message = f"**controller DH table not read**: {exc}"
                 self.machine.dh.value = DH_LABELS["nominal"]
                 return
-            nominal = robot_model(self.controls.read().robot)
-            robot = AugmentedRobot(
-                dh=controller_dh(nominal.dh, cal.delta_theta, cal.a, cal.d, cal.alpha),
-                stage=nominal.stage,
-            )
-            self._model = (robot, build_chain(robot))
+            host = self.backend.config.ur_host if isinstance(self.backend, LiveBackend) else None
+            self._use_calibration(cal, host)
+            robot, _, _ = self._model_in_use(self.request.settings.robot)
             self.machine.message = f"DH model: {robot.dh.name}"
         else:
-            self._model = None
+            self._use_calibration(None, None)
             self.machine.message = "DH model: nominal"
         self.request_update()
+
+    def _use_calibration(self, cal: UrCalibration | None, host: str | None) -> None:
+        """Analyse on the controller's DH table ``cal`` (read from ``host``), or nominal."""
+        with self._submit_lock:
+            self._calibration, self._ur_host = cal, host
+            self._controller_models = {}
 
     def _mirror_pose(self, joints_rad: np.ndarray | None, stage_m: np.ndarray | None) -> None:
         """Show a live machine reading (rad, m) in the pose sliders and analyse it.
@@ -289,18 +354,16 @@ class Dashboard:
         self.request_update()
 
     def _target_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return the slider pose in SI (rad (6,), m (3,)) as a motion target."""
-        settings = self.controls.read()
-        inputs = settings.to_inputs(robot_model(settings.robot))
-        return inputs.nominal[:6].copy(), inputs.nominal[6:].copy()
+        """Return the pose of the newest request in SI (rad (6,), m (3,)) as a motion target."""
+        request = self.request
+        return request.joints_rad.copy(), request.stage_m.copy()
 
-    def _tell_backend(self, settings: AnalysisSettings) -> None:
+    def _tell_backend(self, request: AnalysisRequest) -> None:
         """Keep a simulated backend at the slider pose (it then reports that pose back)."""
         set_pose = getattr(self.backend, "set_pose", None)
         if set_pose is None or self.machine.live:
             return
-        inputs = settings.to_inputs(robot_model(settings.robot))
-        set_pose(inputs.nominal[:6], inputs.nominal[6:])
+        set_pose(request.joints_rad, request.stage_m)
 
     def _update_method_note(self, settings: AnalysisSettings) -> None:
         reason = lotus_unavailable_reason(settings)
@@ -318,7 +381,7 @@ class Dashboard:
 
     # --- display ----------------------------------------------------------------------
 
-    def _show(self, outcome: Outcome[AnalysisSettings, Computed]) -> None:
+    def _show(self, outcome: Outcome[AnalysisRequest, Computed]) -> None:
         """Worker callback: draw a new result, or report why it failed (worker thread)."""
         if outcome.error is not None:
             self._set_message(f"analysis failed: {outcome.error}. Showing the last good state.")
@@ -355,16 +418,14 @@ class Dashboard:
         """
         index = INPUT_NAMES.index(str(self.controls.pdf_input.value))
         if for_report:
-            pdfs = pdf_figure(
-                computed.result, computed.first_order, index, columns=2, height=REPORT_PDF_SIZE[1]
-            )
+            pdfs = pdf_figure(computed.result, index, columns=2, height=REPORT_PDF_SIZE[1])
             pdfs.update_layout(width=REPORT_PDF_SIZE[0])
-            budget = budget_figure(computed.first_order, height=REPORT_BUDGET_SIZE[1])
+            budget = budget_figure(computed.budget, height=REPORT_BUDGET_SIZE[1])
             budget.update_layout(width=REPORT_BUDGET_SIZE[0])
             return {"pdfs": pdfs, "budget": budget}
         return {
-            "pdfs": pdf_figure(computed.result, computed.first_order, index, columns=1),
-            "budget": budget_figure(computed.first_order),
+            "pdfs": pdf_figure(computed.result, index, columns=1),
+            "budget": budget_figure(computed.budget),
         }
 
     def _draw(self, computed: Computed) -> None:
@@ -372,9 +433,8 @@ class Dashboard:
         c = self.controls
         self.scene.show_frames(bool(c.show_frames.value))
         self.scene.show_cloud(bool(c.show_cloud.value))
-        inputs = computed.settings.to_inputs(robot_model(computed.settings.robot))
         meshes = computed.settings.robot == URDF_ROBOT
-        self.scene.set_pose(inputs.nominal[:6], computed.pose, meshes=meshes)
+        self.scene.set_pose(computed.request.joints_rad, computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
         figs = self.figures(computed)
         self.pdf_plot.figure = figs["pdfs"]
@@ -387,10 +447,7 @@ class Dashboard:
             "drawn as its DH skeleton.*"
         )
         self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
-        command = computed.settings.to_command()
-        if self._model is not None:
-            command += " --backend live --ur-host H --controller-dh"
-        self.command.content = f"Reproduce: `{command}`"
+        self.command.content = f"Reproduce: `{computed.request.to_command()}`"
 
     # --- clients and reports -------------------------------------------------------------
 
@@ -424,8 +481,15 @@ class Dashboard:
             except TimeoutError as exc:
                 note = f"the browser did not render in time ({exc})"
         figures = self.figures(shown.computed, for_report=True)
+        computed = shown.computed
         bundle = save_report(
-            self.reports_dir, shown.computed, figures, view, note, png_figures=self.png_figures
+            self.reports_dir,
+            computed.request,
+            computed.result,
+            figures,
+            view,
+            note,
+            png_figures=self.png_figures,
         )
         if client is not None:
             notice.remove()

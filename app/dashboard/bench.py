@@ -28,6 +28,7 @@ def time_slider_updates(dashboard: object, repeats: int) -> list[float]:
         repeats: Number of slider moves (alternating between two nearby angles).
     """
     from app.dashboard.app import Dashboard
+    from app.dashboard.controls import set_value
 
     assert isinstance(dashboard, Dashboard)
     slider = dashboard.controls.joints[0]
@@ -35,7 +36,7 @@ def time_slider_updates(dashboard: object, repeats: int) -> list[float]:
     times = []
     for i in range(repeats):
         start = time.perf_counter()
-        slider.value = base + (0.5 if i % 2 == 0 else 0.0)
+        set_value(slider, base + (0.5 if i % 2 == 0 else 0.0))
         if not dashboard.wait_idle(60.0):
             raise TimeoutError("the dashboard did not finish an update within 60 s")
         times.append(time.perf_counter() - start)

@@ -1,8 +1,9 @@
-"""What the dashboard computes for one state: the analysis, its first-order overlay, poses.
+"""What the dashboard computes for one request: the analysis, its first-order overlay, poses.
 
-The dashboard state is an ``app.formats.request.AnalysisSettings`` (user units); everything here
-goes through it and ``kinematics``, so the dashboard does no unit conversion or maths of
-its own and ``settings.to_command()`` reproduces what it shows.
+The dashboard reads its controls into one ``app.formats.request.AnalysisRequest`` (checked
+and converted to SI once, the robot model in use included); everything here takes that
+request, so the dashboard does no unit conversion, check or maths of its own and
+``request.to_command()`` reproduces what it shows.
 """
 
 from __future__ import annotations
@@ -10,22 +11,22 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 
-import numpy as np
-
 from app.dashboard.geometry import ScenePose, scene_pose
-from app.formats.request import AnalysisSettings
-from kinematics.analysis import analyze
+from app.formats.request import AnalysisRequest, AnalysisSettings
+from app.formats.results import first_order_budget
+from app.workflows.analysis import run_analysis
 from kinematics.chain import Chain, build_chain
 from kinematics.model import AugmentedRobot, make_robot
-from kinematics.results import UncertaintyResult
+from kinematics.montecarlo import MIN_TRIALS
+from kinematics.results import Budget, UncertaintyResult
 
 DASHBOARD_SAMPLES = 30_000
 """Default Monte Carlo trials in the dashboard: std to ~0.4 % (1/sqrt(2M)) and a smooth
 101-bin histogram, while a slider update stays well under 50 ms on this machine."""
+DASHBOARD_MIN_SAMPLES = MIN_TRIALS
+"""The dashboard refuses fewer trials than a 95 % interval needs (JCGM 101 7.2.1)."""
 CLOUD_POINTS = 1500
 """Monte Carlo points sent to the browser for the cloud (a subsample)."""
-LOTUS_MAX_UNCERTAIN = 2
-"""Discrete LOTUS costs n^(inputs); the kinematics accepts at most two uncertain inputs."""
 
 
 @functools.lru_cache(maxsize=8)
@@ -40,93 +41,32 @@ def chain_model(name: str) -> Chain:
     return build_chain(robot_model(name))
 
 
-def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
-    """Return why lotus cannot run for ``settings`` (too many uncertain inputs), or None."""
-    sigmas = settings.joint_sigma_deg + settings.stage_sigma_um
-    count = sum(1 for s in sigmas if s > 0)
-    if count == 0:
-        return "lotus needs at least one uncertain input"
-    if count > LOTUS_MAX_UNCERTAIN:
-        return (
-            f"lotus takes at most {LOTUS_MAX_UNCERTAIN} uncertain inputs and {count} have "
-            "σ > 0: set the others to 0 or use Monte Carlo"
-        )
-    return None
-
-
 @dataclass(frozen=True)
 class Computed:
     """One dashboard update.
 
     Attributes:
-        settings: The state it was computed for.
+        request: The request it was computed for.
         pose: Scene poses (URDF base_link) for the nominal inputs.
-        result: The analysis by ``settings.method``.
-        first_order: The linear (GUM) result for the overlays and the budget; the same
-            object as ``result`` when the method is linear.
+        result: The analysis by ``request.settings.method``; it carries the first-order
+            propagation the overlays use (``result.first_order``).
+        budget: The first-order budget, for every method (the analysis reports one for
+            the first- and second-order methods only).
     """
 
-    settings: AnalysisSettings
+    request: AnalysisRequest
     pose: ScenePose
     result: UncertaintyResult
-    first_order: UncertaintyResult
+    budget: Budget
+
+    @property
+    def settings(self) -> AnalysisSettings:
+        """Return the settings of the request, as typed."""
+        return self.request.settings
 
 
-def _check_boxes(settings: AnalysisSettings) -> None:
-    """Raise ValueError naming the dashboard box (``σ q2 (°)``...) of a bad number."""
-    boxes = [(f"σ q{i + 1} (°)", v) for i, v in enumerate(settings.joint_sigma_deg)]
-    boxes += [(f"σ s{a} (µm)", v) for a, v in zip("xyz", settings.stage_sigma_um, strict=True)]
-    boxes += [(f"q{i + 1} (°)", v) for i, v in enumerate(settings.joints_deg)]
-    boxes += [(f"s{a} (mm)", v) for a, v in zip("xyz", settings.stage_mm, strict=True)]
-    for label, value in boxes:
-        if not np.isfinite(value):
-            raise ValueError(f"{label} is {value}; it must be a finite number")
-        if label.startswith("σ") and value < 0:
-            raise ValueError(f"{label} is {value}; a standard uncertainty must be >= 0")
-
-
-def check_settings(settings: AnalysisSettings) -> None:
-    """Raise ValueError, naming the bad value, if ``settings`` cannot be analysed."""
-    _check_boxes(settings)
-    settings.check()
-    settings.to_inputs(robot_model(settings.robot))
-    if settings.method == "lotus":
-        reason = lotus_unavailable_reason(settings)
-        if reason is not None:
-            raise ValueError(reason)
-    if settings.method == "mc" and settings.samples < 2000:
-        # JCGM 101 7.2.1: M >= 100 / (1 - p) for a 95 % coverage interval.
-        raise ValueError(
-            f"Monte Carlo needs at least 2000 samples for 95 % intervals, got {settings.samples}"
-        )
-
-
-def compute(
-    settings: AnalysisSettings, model: tuple[AugmentedRobot, Chain] | None = None
-) -> Computed:
-    """Run the analysis of ``settings`` and the first-order overlay; return everything shown.
-
-    ``model`` replaces the nominal robot of ``settings.robot`` (robot and its chain), e.g.
-    with the DH table a UR controller publishes.
-    """
-    check_settings(settings)
-    robot, chain = (
-        (robot_model(settings.robot), chain_model(settings.robot)) if model is None else model
-    )
-    inputs = settings.to_inputs(robot)
-    result = analyze(
-        robot,
-        inputs,
-        settings.method,
-        samples=settings.samples,
-        seed=settings.seed,
-        adaptive=settings.adaptive,
-        validate=settings.validate,
-        cloud_points=CLOUD_POINTS,
-        chain=chain,
-    )
-    first_order = (
-        result if settings.method == "linear" else analyze(robot, inputs, "linear", chain=chain)
-    )
-    pose = scene_pose(robot, np.asarray(inputs.nominal), chain)
-    return Computed(settings=settings, pose=pose, result=result, first_order=first_order)
+def compute(request: AnalysisRequest) -> Computed:
+    """Run the analysis of ``request``; return everything the dashboard shows of it."""
+    result = run_analysis(request, cloud_points=CLOUD_POINTS)
+    pose = scene_pose(request.robot, request.inputs.nominal, request.chain)
+    return Computed(request=request, pose=pose, result=result, budget=first_order_budget(result))

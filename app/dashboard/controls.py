@@ -2,31 +2,36 @@
 
 All handles live under ``server.gui`` and are therefore shared by every browser. The
 controls know nothing about the analysis: ``read()`` turns the handle values into an
-``AnalysisSettings`` (user units, as typed) and ``show()`` puts one back; validation is
-the caller's (``app.dashboard.compute.check_settings``).
+``AnalysisSettings`` (user units, as typed) and ``show()`` puts one back; checking and
+converting it is ``app.formats.request.build_request``'s, whose errors ``box_label``
+turns into the label of the box at fault.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import viser
 
 from app.dashboard.compute import DASHBOARD_SAMPLES
-from app.formats.request import DIST_CHOICES, PAPER_TABLE2, AnalysisSettings
+from app.formats.request import (
+    DIST_CHOICES,
+    M_TO_MM,
+    METHOD_LABELS,
+    PAPER_TABLE2,
+    AnalysisSettings,
+    FieldError,
+)
 from kinematics.model import INPUT_NAMES, N_JOINTS
 from kinematics.robots import ROBOT_NAMES
 
-METHOD_LABELS: dict[str, str] = {
-    "first order (linear, GUM)": "linear",
-    "second order (GUM 5.1.2)": "second-order",
-    "Monte Carlo (GUM S1)": "mc",
-    "lotus (paper eq. 7-9)": "lotus",
-}
-LABEL_OF_METHOD = {method: label for label, method in METHOD_LABELS.items()}
+T = TypeVar("T")
+
+METHOD_OF_LABEL = {label: method for method, label in METHOD_LABELS.items()}
+"""The method dropdown: label shown -> method name."""
 
 DEFAULT_SETTINGS = AnalysisSettings(
     joints_deg=(0.0, -60.0, 90.0, -120.0, -90.0, 0.0),
@@ -54,6 +59,35 @@ PRESETS: dict[str, AnalysisSettings] = {
 
 PDF_INPUT_CHOICES: tuple[str, ...] = INPUT_NAMES
 
+STAGE_AXES = "xyz"
+BOX_LABELS: dict[str, Callable[[int], str]] = {
+    "joints_deg": lambda i: f"q{i + 1} (°)",
+    "stage_mm": lambda i: f"s{STAGE_AXES[i]} (mm)",
+    "joint_sigma_deg": lambda i: f"σ q{i + 1} (°)",
+    "stage_sigma_um": lambda i: f"σ s{STAGE_AXES[i]} (µm)",
+    "robot": lambda _i: "robot model",
+    "joint_dist": lambda _i: "joint distribution",
+    "stage_dist": lambda _i: "stage distribution",
+    "method": lambda _i: "method",
+    "samples": lambda _i: "MC samples",
+    "seed": lambda _i: "seed (−1: fresh)",
+}
+"""The label of the box of each settings field (element ``i`` of a vector field)."""
+
+
+def set_value(handle: viser.GuiInputHandle[T], value: T) -> None:
+    """Set ``handle``'s value (runs its update callbacks, syncs every browser).
+
+    viser defines the ``value`` setter apart from its getter, so type checkers see the
+    property as read-only; this is the one place that says otherwise.
+    """
+    handle.value = value  # type: ignore[misc]
+
+
+def box_label(error: FieldError) -> str:
+    """Return ``error``'s message naming the dashboard box at fault instead of the flag."""
+    return error.naming(BOX_LABELS[error.field](error.index or 0))
+
 
 @dataclass
 class Controls:
@@ -80,32 +114,32 @@ class Controls:
         tabs: The tab group, for panels that add a tab of their own.
     """
 
-    robot: Any
-    joints: list[Any]
-    stage: list[Any]
-    joint_sigma: list[Any]
-    stage_sigma: list[Any]
-    same_sigma: Any
-    joint_dist: Any
-    stage_dist: Any
-    method: Any
-    method_note: Any
-    samples: Any
-    seed: Any
-    adaptive: Any
-    validate: Any
-    preset: Any
-    reset: Any
-    pdf_input: Any
-    exaggeration: Any
-    show_cloud: Any
-    show_frames: Any
-    report: Any
-    frame: Any
-    tabs: Any
+    robot: viser.GuiDropdownHandle[str]
+    joints: list[viser.GuiSliderHandle[float]]
+    stage: list[viser.GuiSliderHandle[float]]
+    joint_sigma: list[viser.GuiNumberHandle[float]]
+    stage_sigma: list[viser.GuiNumberHandle[float]]
+    same_sigma: viser.GuiCheckboxHandle
+    joint_dist: viser.GuiDropdownHandle[str]
+    stage_dist: viser.GuiDropdownHandle[str]
+    method: viser.GuiDropdownHandle[str]
+    method_note: viser.GuiMarkdownHandle
+    samples: viser.GuiNumberHandle[int]
+    seed: viser.GuiNumberHandle[int]
+    adaptive: viser.GuiCheckboxHandle
+    validate: viser.GuiCheckboxHandle
+    preset: viser.GuiDropdownHandle[str]
+    reset: viser.GuiButtonHandle
+    pdf_input: viser.GuiDropdownHandle[str]
+    exaggeration: viser.GuiNumberHandle[float]
+    show_cloud: viser.GuiCheckboxHandle
+    show_frames: viser.GuiCheckboxHandle
+    report: viser.GuiButtonHandle
+    frame: viser.GuiButtonHandle
+    tabs: viser.GuiTabGroupHandle
 
     @property
-    def analysis_handles(self) -> list[Any]:
+    def analysis_handles(self) -> list[viser.GuiInputHandle[Any]]:
         """Return every handle whose change asks for a new analysis."""
         return [
             self.robot,
@@ -123,7 +157,7 @@ class Controls:
         ]
 
     @property
-    def display_handles(self) -> list[Any]:
+    def display_handles(self) -> list[viser.GuiInputHandle[Any]]:
         """Return the handles that only change how the last result is drawn."""
         return [self.pdf_input, self.exaggeration, self.show_cloud, self.show_frames]
 
@@ -141,7 +175,7 @@ class Controls:
             stage_sigma_um=tuple(float(h.value) for h in self.stage_sigma),
             joint_dist=str(self.joint_dist.value),
             stage_dist=str(self.stage_dist.value),
-            method=METHOD_LABELS[str(self.method.value)],
+            method=METHOD_OF_LABEL[str(self.method.value)],
             samples=int(self.samples.value),
             seed=None if seed < 0 else seed,
             adaptive=bool(self.adaptive.value),
@@ -151,27 +185,27 @@ class Controls:
     def show_pose(self, settings: AnalysisSettings) -> None:
         """Put the pose of ``settings`` into the sliders (callbacks suppressed by the caller)."""
         for handle, value in zip(self.joints, settings.joints_deg, strict=True):
-            handle.value = float(value)
+            set_value(handle, float(value))
         for handle, value in zip(self.stage, settings.stage_mm, strict=True):
-            handle.value = float(value)
+            set_value(handle, float(value))
 
     def show(self, settings: AnalysisSettings) -> None:
         """Put ``settings`` into the handles (the caller suppresses the update callbacks)."""
-        self.robot.value = settings.robot
+        set_value(self.robot, settings.robot)
         self.show_pose(settings)
         same = len(set(settings.joint_sigma_deg)) == 1
-        self.same_sigma.value = same
+        set_value(self.same_sigma, same)
         for handle, value in zip(self.joint_sigma, settings.joint_sigma_deg, strict=True):
-            handle.value = float(value)
+            set_value(handle, float(value))
         for handle, value in zip(self.stage_sigma, settings.stage_sigma_um, strict=True):
-            handle.value = float(value)
-        self.joint_dist.value = settings.joint_dist
-        self.stage_dist.value = settings.stage_dist
-        self.method.value = LABEL_OF_METHOD[settings.method]
-        self.samples.value = int(settings.samples)
-        self.seed.value = -1 if settings.seed is None else int(settings.seed)
-        self.adaptive.value = settings.adaptive
-        self.validate.value = settings.validate
+            set_value(handle, float(value))
+        set_value(self.joint_dist, settings.joint_dist)
+        set_value(self.stage_dist, settings.stage_dist)
+        set_value(self.method, METHOD_LABELS[settings.method])
+        set_value(self.samples, int(settings.samples))
+        set_value(self.seed, -1 if settings.seed is None else int(settings.seed))
+        set_value(self.adaptive, settings.adaptive)
+        set_value(self.validate, settings.validate)
         self.mirror_same_sigma()
 
     def mirror_same_sigma(self) -> None:
@@ -179,18 +213,15 @@ class Controls:
         same = bool(self.same_sigma.value)
         for handle in self.joint_sigma[1:]:
             if same and handle.value != self.joint_sigma[0].value:
-                handle.value = self.joint_sigma[0].value
+                set_value(handle, self.joint_sigma[0].value)
             handle.disabled = same
 
     def set_lotus_available(self, available: bool) -> None:
         """Offer lotus in the method list only when it can run (kept while it is selected)."""
-        lotus = LABEL_OF_METHOD["lotus"]
+        lotus = METHOD_LABELS["lotus"]
         keep = available or self.method.value == lotus
-        options = (
-            tuple(METHOD_LABELS)
-            if keep
-            else tuple(label for label in METHOD_LABELS if label != lotus)
-        )
+        labels = tuple(METHOD_LABELS.values())
+        options = labels if keep else tuple(label for label in labels if label != lotus)
         if tuple(self.method.options) != options:
             self.method.options = options
 
@@ -217,7 +248,7 @@ def build_controls(
         gui.add_markdown("Joint angles (°) and stage displacements (mm).")
         joints = [
             gui.add_slider(
-                f"q{i + 1} (°)",
+                BOX_LABELS["joints_deg"](i),
                 min=round(float(np.degrees(limits[i, 0])), 6),
                 max=round(float(np.degrees(limits[i, 1])), 6),
                 step=0.1,
@@ -227,24 +258,24 @@ def build_controls(
         ]
         stage = [
             gui.add_slider(
-                f"s{axis} (mm)",
-                min=float(limits[6 + k, 0] * 1e3),
-                max=float(limits[6 + k, 1] * 1e3),
+                BOX_LABELS["stage_mm"](k),
+                min=float(limits[N_JOINTS + k, 0] * M_TO_MM),
+                max=float(limits[N_JOINTS + k, 1] * M_TO_MM),
                 step=0.01,
                 initial_value=initial.stage_mm[k],
             )
-            for k, axis in enumerate("xyz")
+            for k in range(len(STAGE_AXES))
         ]
     with tabs.add_tab("σ", viser.Icon.WAVE_SINE):
         joint_dist = gui.add_dropdown(
-            "joint distribution", DIST_CHOICES, initial_value=initial.joint_dist
+            BOX_LABELS["joint_dist"](0), DIST_CHOICES, initial_value=initial.joint_dist
         )
         same_sigma = gui.add_checkbox(
             "same σ for all joints", len(set(initial.joint_sigma_deg)) == 1
         )
         joint_sigma = [
             gui.add_number(
-                f"σ q{i + 1} (°)",
+                BOX_LABELS["joint_sigma_deg"](i),
                 initial.joint_sigma_deg[i],
                 step=0.001,
                 hint="standard uncertainty of the joint angle, degrees",
@@ -252,36 +283,38 @@ def build_controls(
             for i in range(N_JOINTS)
         ]
         stage_dist = gui.add_dropdown(
-            "stage distribution", DIST_CHOICES, initial_value=initial.stage_dist
+            BOX_LABELS["stage_dist"](0), DIST_CHOICES, initial_value=initial.stage_dist
         )
         stage_sigma = [
             gui.add_number(
-                f"σ s{axis} (µm)",
+                BOX_LABELS["stage_sigma_um"](k),
                 initial.stage_sigma_um[k],
                 step=0.1,
                 hint="standard uncertainty of the stage axis, micrometres",
             )
-            for k, axis in enumerate("xyz")
+            for k in range(len(STAGE_AXES))
         ]
     with tabs.add_tab("Method", viser.Icon.CALCULATOR):
         robot = gui.add_dropdown(
-            "robot model",
+            BOX_LABELS["robot"](0),
             ROBOT_NAMES,
             initial_value=initial.robot,
             hint="nominal DH table (UR's published values)",
         )
         method = gui.add_dropdown(
-            "method", tuple(METHOD_LABELS), initial_value=LABEL_OF_METHOD[initial.method]
+            BOX_LABELS["method"](0),
+            tuple(METHOD_LABELS.values()),
+            initial_value=METHOD_LABELS[initial.method],
         )
         method_note = gui.add_markdown("")
         samples = gui.add_number(
-            "MC samples",
+            BOX_LABELS["samples"](0),
             initial.samples,
             step=1000,
             hint="Monte Carlo trials (JCGM 101: at least 2000 for 95 %)",
         )
         seed = gui.add_number(
-            "seed (−1: fresh)", -1 if initial.seed is None else initial.seed, step=1
+            BOX_LABELS["seed"](0), -1 if initial.seed is None else initial.seed, step=1
         )
         adaptive = gui.add_checkbox("adaptive MC (GUM S1 7.9)", initial.adaptive)
         validate = gui.add_checkbox("validate first order (GUM S1 §8)", initial.validate)
@@ -332,7 +365,11 @@ def build_controls(
     )
 
 
-def on_any(handles: list[Any], callback: Callable[[], object]) -> None:
+def on_any(handles: Sequence[viser.GuiInputHandle[Any]], callback: Callable[[], object]) -> None:
     """Call ``callback()`` whenever any of ``handles`` changes."""
+
+    def handler(_event: object) -> None:
+        callback()
+
     for handle in handles:
-        handle.on_update(lambda _event: callback())
+        handle.on_update(handler)

@@ -16,19 +16,19 @@ import numpy as np
 import plotly.graph_objects as go
 from numpy.typing import NDArray
 
+from app.formats.request import M_TO_UM, METHOD_LABELS, RAD_TO_DEG
 from kinematics.inputs import InputModel, input_pdf
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, N_JOINTS
-from kinematics.results import AxisPdf, UncertaintyResult
+from kinematics.results import AxisPdf, Budget, UncertaintyResult
+from kinematics.statistics import gaussian_pdfs
 
-M_TO_UM = 1e6
-RAD_TO_DEG = 180.0 / np.pi
-
-# Colours: the method's PDF in the plotly blue, the first-order overlay in a contrasting
-# dark orange, dashed, so the two read apart in greyscale print too.
+# Colours: the method's PDF in plotly's blue, filled; the first-order overlay in plotly's
+# red, dashed, so the two read apart in greyscale print too; the input PDF in its green.
 METHOD_COLOR = "#1f77b4"
 GAUSS_COLOR = "#d62728"
 INPUT_COLOR = "#2ca02c"
-# Nine inputs: six joints in a sequential-ish palette, three stage axes in greys/browns.
+# One colour per input: the first nine of plotly's qualitative palette (D3 Category10),
+# joints q1-q6 blue to brown, stage sx, sy, sz grey, olive, cyan.
 BUDGET_COLORS: tuple[str, ...] = (
     "#1f77b4",
     "#ff7f0e",
@@ -40,13 +40,6 @@ BUDGET_COLORS: tuple[str, ...] = (
     "#bcbd22",
     "#17becf",
 )
-METHOD_LABELS: dict[str, str] = {
-    "linear": "first order (GUM)",
-    "second-order": "second order (GUM 5.1.2)",
-    "mc": "Monte Carlo (GUM S1)",
-    "lotus": "discrete LOTUS (paper eq. 7-9)",
-}
-
 PLOT_CONFIG: dict[str, Any] = {
     "displaylogo": False,
     "modeBarButtonsToRemove": ["sendChartToCloud"],
@@ -214,19 +207,32 @@ def _note(domain: tuple[float, float, float, float], text: str) -> dict[str, Any
     }
 
 
+def first_order_pdfs(result: UncertaintyResult) -> tuple[AxisPdf, AxisPdf, AxisPdf] | None:
+    """Return the first-order Gaussian PDFs of ``result``'s axes, None for a linear result.
+
+    They come from the first-order covariance every result carries, centred on the
+    nominal point (JCGM 100: the first-order estimate is the nominal value).
+    """
+    first = result.first_order
+    if result.method == "linear" or first is None:
+        return None
+    std = np.sqrt(np.clip(np.diag(first.covariance_m2), 0.0, None))
+    return gaussian_pdfs(np.asarray(result.nominal_position_m), std)
+
+
 def pdf_figure(
     result: UncertaintyResult,
-    first_order: UncertaintyResult | None,
     input_index: int = 0,
     columns: int = 2,
     height: int | None = None,
 ) -> go.Figure:
     """Return the paper's Figure 4 for ``result``: one input PDF and the x, y, z PDFs.
 
+    The first-order Gaussian (``first_order_pdfs``) is overlaid, dashed, on the PDFs of
+    any other method.
+
     Args:
         result: The analysis shown (any method).
-        first_order: The first-order (linear) result overlaid as a dashed Gaussian, or
-            None to show ``result`` alone.
         input_index: Which of the nine inputs panel (a) shows (0-5 joints, 6-8 stage).
         columns: Panels per row: 2 gives the paper's 2 x 2 grid, 1 a column for a
             narrow side panel.
@@ -280,6 +286,7 @@ def pdf_figure(
         annotations.append(_note(domains[0], f"{name} is exact (σ = 0)"))
 
     method_label = METHOD_LABELS.get(result.method, result.method)
+    overlay = first_order_pdfs(result)
     for k, axis in enumerate(AXIS_NAMES):
         ref = str(k + 2)
         x, y = _axis_curve(result.pdfs[k], float(result.nominal_position_m[k]))
@@ -337,8 +344,8 @@ def pdf_figure(
                     f"no spread in {axis}<br>(σ below the numerical floor;<br>moments undefined)",
                 )
             )
-        if first_order is not None and first_order is not result:
-            fx, fy = _axis_curve(first_order.pdfs[k], float(result.nominal_position_m[k]))
+        if overlay is not None:
+            fx, fy = _axis_curve(overlay[k], float(result.nominal_position_m[k]))
             if fx.size:
                 traces.append(
                     {
@@ -374,22 +381,23 @@ def pdf_figure(
     return _figure({"data": traces, "layout": layout})
 
 
-def budget_figure(first_order: UncertaintyResult, height: int | None = None) -> go.Figure:
+def budget_figure(budget: Budget | None, height: int | None = None) -> go.Figure:
     """Return the first-order uncertainty budget as stacked horizontal bars.
 
     Args:
-        first_order: A result carrying a ``budget`` (linear or second-order).
+        budget: The first-order budget (``app.dashboard.compute.Computed.budget`` has one
+            for every method).
         height: Figure height in px, None to fill the container.
 
     One bar per axis (x, y, z), split into the nine inputs' shares of that axis'
     variance in percent, ``100 (J_ij u_j)^2 / u_i(y)^2``; hover gives the contribution
     as a standard uncertainty in um.
+
+    Raises:
+        ValueError: ``budget`` is None (a result of a method that reports none).
     """
-    budget = first_order.budget
     if budget is None:
-        raise ValueError(
-            f"a {first_order.method!r} result has no budget; pass a first-order result"
-        )
+        raise ValueError("no budget given; pass the first-order budget of the result")
     shares = np.asarray(budget.shares) * 100.0
     contrib_um = np.sqrt(np.clip(np.asarray(budget.contributions_m2), 0.0, None)) * M_TO_UM
     axes = [f"{a}" for a in AXIS_NAMES]

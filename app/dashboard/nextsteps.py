@@ -15,7 +15,7 @@ Three folders on one tab:
 
 Usage (the dashboard wires it)::
 
-    panel = NextStepsPanel(server, backend, lambda: (shown.settings, shown.result),
+    panel = NextStepsPanel(server, backend, lambda: (shown.request, shown.result),
                            apply_settings=dashboard.apply_settings)
 
 Long jobs run on their own thread; callbacks only start them or assign handle values.
@@ -38,7 +38,7 @@ from app.formats.figures_nextsteps import (
     encoder_histogram_figure,
     tracker_overlay_figure,
 )
-from app.formats.request import AnalysisSettings
+from app.formats.request import RAD_TO_DEG, AnalysisRequest, AnalysisSettings
 from app.formats.tracker import (
     FileFormatError,
     Measurements,
@@ -69,8 +69,9 @@ from kinematics.tracker_compare import (
     tracker_standard_uncertainty_m,
 )
 
-CurrentState = Callable[[], tuple[AnalysisSettings, UncertaintyResult | None]]
-"""Returns the dashboard's current settings and its last result (None while computing)."""
+CurrentState = Callable[[], tuple[AnalysisRequest, UncertaintyResult | None]]
+"""Returns the dashboard's current request (the robot model in use included) and its
+result (None while computing)."""
 
 MEASURED_RGB = (31, 119, 180)
 PREDICTED_RGB = (214, 39, 40)
@@ -135,7 +136,7 @@ class NextStepsPanel:
     Args:
         server: The viser server (its GUI and scene are shared by every browser).
         backend: The machine: read for recordings, moved by the closed loop.
-        current: Returns the current analysis settings and result.
+        current: Returns the current analysis request and result.
         tab_group: Where to add the tab; None makes a tab group of its own.
         apply_settings: Called with new settings when the user takes the fitted encoder
             sigmas into the analysis; None hides that button.
@@ -335,9 +336,9 @@ class NextStepsPanel:
         """Put the recording's fitted joint sigmas (deg) into the analysis."""
         if self.stats is None or self.apply_settings is None:
             return
-        settings, _ = self.current()
-        sigma_deg = tuple(float(s) for s in np.degrees(self.stats.std_rad))
-        self.apply_settings(settings.replace(joint_sigma_deg=sigma_deg))
+        request, _ = self.current()
+        sigma_deg = tuple(float(s) for s in self.stats.std_rad * RAD_TO_DEG)
+        self.apply_settings(request.settings.replace(joint_sigma_deg=sigma_deg))
 
     def save_recording(self, path: Path) -> None:
         """Write the last recording on the server's disk (never over an existing file)."""
@@ -375,10 +376,9 @@ class NextStepsPanel:
 
     def simulate(self) -> None:
         """Simulate AT960 readings of repeated approaches to the current pose, and compare."""
-        settings, _ = self.current()
-        robot = settings.to_robot()
+        request, _ = self.current()
         readings = simulate_measurements(
-            robot, settings.to_inputs(robot), SIMULATED_READINGS, self.rng, self.tracker2base
+            request.robot, request.inputs, SIMULATED_READINGS, self.rng, self.tracker2base
         )
         self.measurements = Measurements(readings.points_tracker_m, None, readings.t_s)
         self.compare()
@@ -445,11 +445,9 @@ class NextStepsPanel:
         tolerance = float(self.tolerance.value) * 1e-6
         readings = int(self.readings.value)
         try:
-            settings, _ = self.current()
-            robot = settings.to_robot()
-            joints = approach_joints(
-                robot, np.radians(np.asarray(settings.joints_deg)), MID_TRAVEL_M, target
-            )
+            request, _ = self.current()
+            robot = request.robot
+            joints = approach_joints(robot, request.joints_rad, MID_TRAVEL_M, target)
             tracker = SimulatedTracker(
                 robot,
                 backend_pose_source(self.backend),

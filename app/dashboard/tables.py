@@ -1,4 +1,4 @@
-"""Statistics of a result as table rows (for CSV and JSON) and as dashboard markdown.
+"""Statistics of a result as dashboard markdown (the CSV is ``app.formats.results``'s).
 
 The table imitates the paper's Table 2 (mean, standard deviation, skewness per axis) and
 adds the excess kurtosis and the 95 % coverage interval, each column with its unit.
@@ -6,46 +6,13 @@ adds the excess kurtosis and the 95 % coverage interval, each column with its un
 
 from __future__ import annotations
 
-import csv
-import io
-from typing import Any
-
+from app.formats.request import M_TO_MM, M_TO_UM
 from kinematics.model import AXIS_NAMES
 from kinematics.results import UncertaintyResult
-
-M_TO_UM = 1e6
-M_TO_MM = 1e3
 
 
 def _moment(value: float | None) -> str:
     return "undefined" if value is None else f"{value:.4g}"
-
-
-def stats_rows(result: UncertaintyResult) -> list[dict[str, Any]]:
-    """Return one row per axis with SI values: the statistics table in machine form.
-
-    Keys: axis, nominal_m, mean_m, std_m, skewness, excess_kurtosis (None where
-    undefined), moment_note, ci95_low_m, ci95_high_m, method, samples.
-    """
-    rows = []
-    for k, axis in enumerate(AXIS_NAMES):
-        low, high = (float(v) for v in result.coverage_interval_95_m[k])
-        rows.append(
-            {
-                "axis": axis,
-                "nominal_m": float(result.nominal_position_m[k]),
-                "mean_m": float(result.mean_m[k]),
-                "std_m": float(result.std_m[k]),
-                "skewness": result.skewness[k],
-                "excess_kurtosis": result.excess_kurtosis[k],
-                "moment_note": result.moment_notes[k],
-                "ci95_low_m": low,
-                "ci95_high_m": high,
-                "method": result.method,
-                "samples": result.samples,
-            }
-        )
-    return rows
 
 
 def stats_markdown(result: UncertaintyResult) -> str:
@@ -102,14 +69,3 @@ def summary_markdown(result: UncertaintyResult, exaggeration: float) -> str:
     if notes:
         parts.append("\n".join(f"- ⚠ {w}" for w in dict.fromkeys(notes)))
     return "\n\n".join(parts)
-
-
-def stats_csv(result: UncertaintyResult) -> str:
-    """Return the statistics table as CSV text (header first; SI units in the column names)."""
-    rows = stats_rows(result)
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
-    return buffer.getvalue()

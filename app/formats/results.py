@@ -1,20 +1,36 @@
-"""Results as plain data: the JSON object of ``augur analyze --json`` and statistics CSV rows.
+"""Results as plain data: the one JSON document of a result, and the statistics CSV.
 
-Shared by the command line and the dashboard's report bundle so both write the same
-fields. Values stay SI (m, m^2, rad) as the field names say; None where undefined.
+``result_to_dict`` is what ``augur analyze --json`` prints and what a dashboard report
+bundle writes as ``stats.json`` (under ``"result"``), so both carry the same fields for the
+same request. Values stay SI (m, m^2, rad) as the field names say; None where undefined
+(JSON has no NaN). Conventions, chosen once:
+
+- ``ellipsoid_95.axes`` is a list of three unit vectors, ``axes[i]`` along
+  ``semi_axes_m[i]`` (the columns of ``Ellipsoid.axes``, written as rows);
+- a budget gives, per axis and input, both the raw first-order contribution
+  ``(J_ai u_i)^2`` in m^2 and its share of the axis' (uncorrelated) first-order variance;
+  ``budget`` is what the method reports (first and second order), ``first_order.budget``
+  is there for every method;
+- ``seed`` is the seed the Monte Carlo drew from (None when nothing was drawn), and with
+  a request ``command`` is the ``augur analyze`` line that reproduces the result.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import math
 from typing import Any
 
 import numpy as np
 
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisRequest
+from kinematics.linear import budget as first_order_budget_of
 from kinematics.model import AXIS_NAMES, INPUT_NAMES
-from kinematics.results import UncertaintyResult
+from kinematics.results import Budget, FirstOrder, UncertaintyResult
 from kinematics.robots import DHTable
+
+FRAME = "DH base frame of the paper's Table 1 (URDF base_link = Rz(pi) of it)"
 
 
 def _floats(values: Any) -> Any:
@@ -26,29 +42,61 @@ def _floats(values: Any) -> Any:
     return [_floats(v) for v in arr]
 
 
-def result_to_dict(
-    result: UncertaintyResult,
-    settings: AnalysisSettings | None = None,
-    dh: DHTable | None = None,
-) -> dict[str, Any]:
-    """Return the JSON-ready dictionary of a result (the ``augur analyze --json`` object).
+def _optional_floats(values: Any) -> Any:
+    return None if values is None else _floats(values)
 
-    With ``dh``, the DH table used is included (a controller's calibration is not named
-    by ``--robot`` alone).
+
+def first_order_budget(result: UncertaintyResult) -> Budget:
+    """Return the first-order budget of ``result``: its own, or from its first order.
+
+    Raises:
+        ValueError: ``result`` carries neither a budget nor its first-order propagation.
     """
+    if result.budget is not None:
+        return result.budget
+    if result.first_order is None:
+        raise ValueError(f"a {result.method!r} result without its first order has no budget")
+    return first_order_budget_of(result.first_order.jacobian[:3], result.inputs)
+
+
+def budget_to_dict(budget: Budget) -> dict[str, Any]:
+    """Return ``{"shares": {axis: {input: share}}, "contributions_m2": {...}}``."""
+    return {
+        key: {
+            axis: {name: float(values[a, j]) for j, name in enumerate(budget.input_names)}
+            for a, axis in enumerate(AXIS_NAMES)
+        }
+        for key, values in (
+            ("shares", budget.shares),
+            ("contributions_m2", budget.contributions_m2),
+        )
+    }
+
+
+def _first_order_to_dict(first: FirstOrder, budget: Budget) -> dict[str, Any]:
+    return {
+        "covariance_m2": _floats(first.covariance_m2),
+        "std_m": _floats(np.sqrt(np.clip(np.diag(first.covariance_m2), 0.0, None))),
+        "orientation_covariance_rad2": _floats(first.orientation_covariance_rad2),
+        "jacobian": _floats(first.jacobian),
+        "budget": budget_to_dict(budget),
+    }
+
+
+def dh_to_dict(dh: DHTable) -> dict[str, Any]:
+    """Return a DH table as JSON (SI), so a controller's calibration is on record."""
+    return {
+        "name": dh.name,
+        "theta_rad": _floats(dh.theta),
+        "a_m": _floats(dh.a),
+        "d_m": _floats(dh.d),
+        "alpha_rad": _floats(dh.alpha),
+    }
+
+
+def _statistics(result: UncertaintyResult) -> dict[str, Any]:
     ell = result.ellipsoid_95
-    inputs = result.inputs
-    out: dict[str, Any] = {
-        "method": result.method,
-        "robot": result.robot,
-        "frame": "DH base frame of the paper's Table 1",
-        "inputs": {
-            "names": list(INPUT_NAMES),
-            "nominal": _floats(inputs.nominal),
-            "std": _floats(inputs.std),
-            "distributions": list(inputs.kinds),
-            "units": ["rad"] * 6 + ["m"] * 3,
-        },
+    return {
         "nominal_position_m": _floats(result.nominal_position_m),
         "mean_m": _floats(result.mean_m),
         "std_m": _floats(result.std_m),
@@ -57,83 +105,103 @@ def result_to_dict(
         "excess_kurtosis": list(result.excess_kurtosis),
         "moment_notes": list(result.moment_notes),
         "coverage_interval_95_m": _floats(result.coverage_interval_95_m),
-        "shortest_interval_95_m": None
-        if result.shortest_interval_95_m is None
-        else _floats(result.shortest_interval_95_m),
+        "shortest_interval_95_m": _optional_floats(result.shortest_interval_95_m),
         "ellipsoid_95": {
             "k": ell.k,
             "coverage": ell.coverage,
             "center_m": _floats(ell.center_m),
             "semi_axes_m": _floats(ell.semi_axes_m),
-            "axes": _floats(ell.axes.T),
+            "axes": _floats(np.asarray(ell.axes).T),
         },
-        "budget": None,
-        "orientation_std_deg": None
-        if result.orientation_std_deg is None
-        else _floats(result.orientation_std_deg),
+        "orientation_std_deg": _optional_floats(result.orientation_std_deg),
+    }
+
+
+def _validation(result: UncertaintyResult) -> dict[str, Any] | None:
+    v = result.validation
+    if v is None:
+        return None
+    return {
+        "passed": v.passed,
+        "axis_passed": list(v.axis_passed),
+        "delta_m": _floats(v.delta_m),
+        "d_low_m": _floats(v.d_low_m),
+        "d_high_m": _floats(v.d_high_m),
+        "mc_samples": v.mc_samples,
+        "fraction_inside_ellipsoid": v.fraction_inside_ellipsoid,
+    }
+
+
+def result_to_dict(
+    result: UncertaintyResult, request: AnalysisRequest | None = None
+) -> dict[str, Any]:
+    """Return the JSON-ready document of a result (see the module docstring).
+
+    With ``request``, the DH table used and the reproducing command line are included
+    (a controller's calibration is not named by ``--robot`` alone).
+    """
+    inputs = result.inputs
+    out: dict[str, Any] = {
+        "method": result.method,
+        "robot": result.robot,
+        "frame": FRAME,
+        "inputs": {
+            "names": list(INPUT_NAMES),
+            "nominal": _floats(inputs.nominal),
+            "std": _floats(inputs.std),
+            "distributions": list(inputs.kinds),
+            "units": ["rad"] * 6 + ["m"] * 3,
+        },
+        **_statistics(result),
+        "budget": None if result.budget is None else budget_to_dict(result.budget),
+        "first_order": None,
         "samples": result.samples,
         "seed": result.seed,
-        "validation": None,
+        "validation": _validation(result),
         "warnings": list(result.warnings),
         "elapsed_s": result.elapsed_s,
     }
-    if result.budget is not None:
-        out["budget"] = {
-            axis: {name: float(result.budget.shares[a, j]) for j, name in enumerate(INPUT_NAMES)}
-            for a, axis in enumerate(AXIS_NAMES)
-        }
-    if result.validation is not None:
-        v = result.validation
-        out["validation"] = {
-            "passed": v.passed,
-            "axis_passed": list(v.axis_passed),
-            "delta_m": _floats(v.delta_m),
-            "d_low_m": _floats(v.d_low_m),
-            "d_high_m": _floats(v.d_high_m),
-            "mc_samples": v.mc_samples,
-            "fraction_inside_ellipsoid": v.fraction_inside_ellipsoid,
-        }
-    if dh is not None:
-        out["dh"] = {
-            "name": dh.name,
-            "theta_rad": _floats(dh.theta),
-            "a_m": _floats(dh.a),
-            "d_m": _floats(dh.d),
-            "alpha_rad": _floats(dh.alpha),
-        }
-    if settings is not None:
-        out["command"] = settings.to_command()
+    if result.first_order is not None:
+        out["first_order"] = _first_order_to_dict(result.first_order, first_order_budget(result))
+    if request is not None:
+        out["dh"] = dh_to_dict(request.robot.dh)
+        out["command"] = request.to_command()
     return out
 
 
-STATS_CSV_HEADER: tuple[str, ...] = (
-    "axis",
-    "nominal_m",
-    "mean_m",
-    "std_m",
-    "skewness",
-    "excess_kurtosis",
-    "interval_95_low_m",
-    "interval_95_high_m",
-)
+def stats_rows(result: UncertaintyResult) -> list[dict[str, Any]]:
+    """Return one row per axis with SI values: the statistics table in machine form.
+
+    Keys: axis, nominal_m, mean_m, std_m, skewness, excess_kurtosis (None where
+    undefined), moment_note, ci95_low_m, ci95_high_m, method, samples.
+    """
+    rows = []
+    for k, axis in enumerate(AXIS_NAMES):
+        low, high = (float(v) for v in result.coverage_interval_95_m[k])
+        rows.append(
+            {
+                "axis": axis,
+                "nominal_m": float(result.nominal_position_m[k]),
+                "mean_m": float(result.mean_m[k]),
+                "std_m": float(result.std_m[k]),
+                "skewness": result.skewness[k],
+                "excess_kurtosis": result.excess_kurtosis[k],
+                "moment_note": result.moment_notes[k],
+                "ci95_low_m": low,
+                "ci95_high_m": high,
+                "method": result.method,
+                "samples": result.samples,
+            }
+        )
+    return rows
 
 
-def stats_rows(result: UncertaintyResult) -> list[list[str]]:
-    """Return one CSV row per axis (header ``STATS_CSV_HEADER``); empty cells where undefined."""
-
-    def cell(v: float | None) -> str:
-        return "" if v is None else repr(float(v))
-
-    return [
-        [
-            AXIS_NAMES[a],
-            cell(result.nominal_position_m[a]),
-            cell(result.mean_m[a]),
-            cell(result.std_m[a]),
-            cell(result.skewness[a]),
-            cell(result.excess_kurtosis[a]),
-            cell(result.coverage_interval_95_m[a, 0]),
-            cell(result.coverage_interval_95_m[a, 1]),
-        ]
-        for a in range(3)
-    ]
+def stats_csv(result: UncertaintyResult) -> str:
+    """Return the statistics table as CSV text (header first; SI units in the column names)."""
+    rows = stats_rows(result)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+    return buffer.getvalue()

@@ -65,8 +65,14 @@ def test_json_has_every_documented_field(capsys: pytest.CaptureFixture[str]) -> 
         assert key in out, key
     assert set(out["ellipsoid_95"]) >= {"k", "semi_axes_m", "axes"}
     assert out["ellipsoid_95"]["k"] == pytest.approx(math.sqrt(7.814727903251178), rel=1e-12)
-    assert set(out["budget"]) == {"x", "y", "z"}
-    assert sum(out["budget"]["x"].values()) == pytest.approx(1.0, rel=1e-12)
+    assert set(out["budget"]) == {"shares", "contributions_m2"}
+    assert set(out["budget"]["shares"]) == {"x", "y", "z"}
+    assert sum(out["budget"]["shares"]["x"].values()) == pytest.approx(1.0, rel=1e-12)
+    # Shares are the contributions over their sum (the uncorrelated first-order variance).
+    contributions = out["budget"]["contributions_m2"]["x"]
+    for name, share in out["budget"]["shares"]["x"].items():
+        assert share == pytest.approx(contributions[name] / sum(contributions.values()))
+    assert out["first_order"]["budget"] == out["budget"]  # linear: the method's own
     assert out["inputs"]["nominal"][0] == pytest.approx(math.radians(10), rel=1e-15)
     assert out["inputs"]["std"][6] == pytest.approx(15e-6, rel=1e-15)
     assert out["validation"]["mc_samples"] == 20000

@@ -94,7 +94,7 @@ def test_lotus_is_refused_with_the_reason_when_more_than_two_inputs_are_uncertai
     assert dashboard.wait_idle(30.0)
     assert dashboard.shown is shown
     assert "at most 2 uncertain inputs" in dashboard.message.content
-    assert "lotus takes at most 2" in dashboard.controls.method_note.content
+    assert "lotus handles at most 2" in dashboard.controls.method_note.content
     # Once another method is chosen, lotus leaves the list until it could run again.
     settle(dashboard, LINEAR)
     assert not any("lotus" in o for o in dashboard.controls.method.options)
@@ -172,11 +172,11 @@ def test_report_bundle_holds_inputs_stats_and_figures_and_never_overwrites(
     assert shown is not None
     np.testing.assert_allclose([float(r["std_m"]) for r in rows], shown.computed.result.std_m)
     inputs = json.loads((first.folder / "inputs.json").read_text())
-    assert inputs["command"] == shown.computed.settings.to_command()
+    assert inputs["command"] == shown.computed.request.to_command()
     assert inputs["settings"]["joints_deg"] == list(LINEAR.joints_deg)
     assert (first.folder / "command.txt").read_text().startswith("augur analyze --robot ur5")
     stats = json.loads((first.folder / "stats.json").read_text())
-    assert stats["result"]["method"] == "linear" and "budget" in stats["first_order"]
+    assert stats["result"]["method"] == "linear" and "budget" in stats["result"]["first_order"]
 
 
 def test_an_arm_without_meshes_is_drawn_as_its_dh_skeleton(dashboard: Dashboard) -> None:

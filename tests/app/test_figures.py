@@ -10,9 +10,16 @@ import plotly.graph_objects as go
 import pytest
 
 from app.dashboard.compute import robot_model
-from app.dashboard.figures import budget_figure, input_pdf_curve, panel_domains, pdf_figure
-from app.dashboard.tables import stats_csv, stats_markdown, summary_markdown
+from app.dashboard.figures import (
+    budget_figure,
+    first_order_pdfs,
+    input_pdf_curve,
+    panel_domains,
+    pdf_figure,
+)
+from app.dashboard.tables import stats_markdown, summary_markdown
 from app.formats.request import PAPER_TABLE2
+from app.formats.results import stats_csv
 from kinematics.analysis import analyze
 from kinematics.results import UncertaintyResult
 from tests.app.conftest import LINEAR
@@ -24,6 +31,17 @@ def _results(settings=LINEAR, method="linear") -> tuple[UncertaintyResult, Uncer
     first = analyze(robot, inputs, "linear")
     result = first if method == "linear" else analyze(robot, inputs, method, samples=20_000, seed=3)
     return result, first
+
+
+def test_the_overlay_is_the_linear_result_from_the_first_order_every_result_carries() -> None:
+    result, first = _results(method="mc")
+    overlay = first_order_pdfs(result)
+    assert overlay is not None and first_order_pdfs(first) is None
+    for k in range(3):  # the same first order, so the same Gaussian to float64 rounding
+        np.testing.assert_allclose(overlay[k].grid_m, first.pdfs[k].grid_m, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(
+            overlay[k].density_per_m, first.pdfs[k].density_per_m, rtol=1e-12
+        )
 
 
 def _area(fig: go.Figure, name: str, axis: str) -> float:
@@ -46,7 +64,7 @@ def test_panel_domains_are_valid_and_disjoint(columns: int) -> None:
 @pytest.mark.parametrize("method", ["linear", "mc"])
 def test_pdf_figure_is_valid_plotly_with_unit_area_densities(method: str) -> None:
     result, first = _results(method=method)
-    fig = pdf_figure(result, first, input_index=1, columns=2)
+    fig = pdf_figure(result, input_index=1, columns=2)
     go.Figure(fig.to_plotly_json())  # full validation: raises on any invalid property
     # Densities per um over um (per deg over deg for the input) integrate to one; the
     # Gaussian curves span +/-4 sigma or more and the histogram its sample range, so the
@@ -69,8 +87,8 @@ def test_input_pdf_curve_in_degrees_and_micrometres() -> None:
 
 
 def test_exact_input_and_degenerate_axis_are_annotated_not_plotted() -> None:
-    result, first = _results(PAPER_TABLE2, "lotus")
-    fig = pdf_figure(result, first, input_index=3)
+    result, _ = _results(PAPER_TABLE2, "lotus")
+    fig = pdf_figure(result, input_index=3)
     notes = " ".join(a.text for a in fig.layout.annotations)
     assert "q4 is exact" in notes
     assert "numerical floor" in notes  # z of Table 2: no spread, moments undefined
@@ -82,12 +100,12 @@ def test_exact_input_and_degenerate_axis_are_annotated_not_plotted() -> None:
 
 def test_budget_bars_are_shares_in_percent_summing_to_100() -> None:
     _, first = _results()
-    fig = budget_figure(first)
+    fig = budget_figure(first.budget)
     go.Figure(fig.to_plotly_json())
     total = np.sum([np.asarray(t.x, float) for t in fig.data], axis=0)
     np.testing.assert_allclose(total, 100.0, rtol=1e-9)
     with pytest.raises(ValueError, match="no budget"):
-        budget_figure(_results(method="mc")[0])
+        budget_figure(_results(method="mc")[0].budget)
 
 
 def test_stats_csv_round_trips_the_numbers() -> None:

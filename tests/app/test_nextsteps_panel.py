@@ -10,7 +10,7 @@ import pytest
 import viser
 
 from app.dashboard.nextsteps import NextStepsPanel
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisSettings, build_request
 from app.formats.tracker import Recording
 from hardware.sim import SimulatedBackend
 from kinematics.analysis import analyze
@@ -32,6 +32,7 @@ SETTINGS = AnalysisSettings(
     stage_sigma_um=(3.0,) * 3,
     method="linear",
 )
+REQUEST = build_request(SETTINGS)
 
 
 class Panel:
@@ -40,13 +41,12 @@ class Panel:
     def __init__(self) -> None:
         self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.backend = SimulatedBackend(seed=70, initial_joints_rad=JOINTS_RAD, initial_stage_m=MID)
-        robot = SETTINGS.to_robot()
-        self.result: UncertaintyResult = analyze(robot, SETTINGS.to_inputs(robot), "linear")
+        self.result: UncertaintyResult = analyze(REQUEST.robot, REQUEST.inputs, "linear")
         self.applied: list[AnalysisSettings] = []
         self.panel = NextStepsPanel(
             self.server,
             self.backend,
-            lambda: (SETTINGS, self.result),
+            lambda: (REQUEST, self.result),
             apply_settings=self.applied.append,
             seed=71,
         )

@@ -7,27 +7,30 @@ overwriting), holding:
 - ``pdfs.html``, ``budget.html``: the interactive figures (plotly.js written once beside
   them), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
   Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
-- ``stats.csv``, ``stats.json``: the statistics table and the full result summary (SI);
-- ``inputs.json``: every input (robot, pose, sigmas, distributions, method, samples,
-  seed) in user units, and ``command.txt``: the ``augur analyze`` line that reproduces
-  the numbers.
+- ``stats.csv``, ``stats.json``: the statistics table and the full result document of
+  ``app.formats.results`` (SI), the one ``augur analyze --json`` prints;
+- ``inputs.json``: the request in user units (robot, pose, sigmas, distributions,
+  method, samples, the seed drawn from, the DH table's source), and ``command.txt``: the
+  ``augur analyze`` line that reproduces the numbers (``--seed N`` for a fresh seed,
+  ``--controller-dh`` on the controller's table).
+
+The dashboard renders the figures and the 3-D view and hands them in; what goes into the
+folder is decided here.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as dt
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import plotly.graph_objects as go
 from numpy.typing import NDArray
 
-from app.dashboard.compute import Computed
-from app.dashboard.tables import stats_csv, stats_rows
+from app.formats.request import AnalysisRequest
+from app.formats.results import result_to_dict, stats_csv, stats_rows
 from kinematics.results import UncertaintyResult
 
 
@@ -60,70 +63,21 @@ def new_report_folder(reports_dir: Path, now: dt.datetime | None = None) -> Path
     raise RuntimeError(f"could not create a new report folder in {reports_dir}")
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if isinstance(value, tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    return value
-
-
-def result_summary(result: UncertaintyResult) -> dict[str, Any]:
-    """Return the result as a JSON-ready dict (SI units, the big arrays left out)."""
-    ell = result.ellipsoid_95
-    summary: dict[str, Any] = {
-        "method": result.method,
-        "robot": result.robot,
-        "frame": "DH base frame of the paper's Table 1 (URDF base_link = Rz(pi) of it)",
-        "nominal_position_m": result.nominal_position_m,
-        "mean_m": result.mean_m,
-        "std_m": result.std_m,
-        "covariance_m2": result.covariance_m2,
-        "skewness": result.skewness,
-        "excess_kurtosis": result.excess_kurtosis,
-        "moment_notes": result.moment_notes,
-        "coverage_interval_95_m": result.coverage_interval_95_m,
-        "shortest_interval_95_m": result.shortest_interval_95_m,
-        "ellipsoid_95": {
-            "center_m": ell.center_m,
-            "semi_axes_m": ell.semi_axes_m,
-            "axes_columns": ell.axes,
-            "k": ell.k,
-            "coverage": ell.coverage,
-        },
-        "orientation_std_deg": result.orientation_std_deg,
-        "samples": result.samples,
-        "warnings": result.warnings,
-        "elapsed_s": result.elapsed_s,
-    }
-    if result.budget is not None:
-        summary["budget"] = {
-            "input_names": result.budget.input_names,
-            "contributions_m2": result.budget.contributions_m2,
-            "shares": result.budget.shares,
-        }
-    if result.validation is not None:
-        summary["validation"] = dataclasses.asdict(result.validation)
-    return {k: _jsonable(v) for k, v in summary.items()}
-
-
 def save_report(
     reports_dir: Path,
-    computed: Computed,
+    request: AnalysisRequest,
+    result: UncertaintyResult,
     figures: dict[str, go.Figure],
     view_rgb: NDArray[np.uint8] | None,
     view_note: str | None = None,
     png_figures: bool = True,
 ) -> ReportBundle:
-    """Write a report bundle of ``computed`` into a new folder under ``reports_dir``.
+    """Write a report bundle of ``result`` into a new folder under ``reports_dir``.
 
     Args:
         reports_dir: Parent folder (created if missing).
-        computed: The state and results shown.
+        request: The request analysed.
+        result: Its result.
         figures: Name (file stem) to figure, e.g. ``{"pdfs": ..., "budget": ...}``.
         view_rgb: Shape (H, W, 3) or (H, W, 4), the browser's render of the 3-D view, or
             None when it could not be had (``view_note`` says why).
@@ -156,29 +110,17 @@ def save_report(
                 notes.append(f"{stem}.png not written (static export unavailable: {exc})")
                 break
             files.append(f"{stem}.png")
-    (folder / "stats.csv").write_text(stats_csv(computed.result), encoding="utf-8")
-    files.append("stats.csv")
-    stats = {
-        "rows": stats_rows(computed.result),
-        "result": result_summary(computed.result),
-        "first_order": result_summary(computed.first_order),
+    documents = {
+        "stats.csv": stats_csv(result),
+        "stats.json": json.dumps(
+            {"rows": stats_rows(result), "result": result_to_dict(result, request)}, indent=2
+        ),
+        "inputs.json": json.dumps(request.to_dict(), indent=2),
+        "command.txt": request.to_command() + "\n",
     }
-    (folder / "stats.json").write_text(json.dumps(stats, indent=2), encoding="utf-8")
-    files.append("stats.json")
-    command = computed.settings.to_command()
-    inputs = {
-        "settings": _jsonable(dataclasses.asdict(computed.settings)),
-        "units": {
-            "joints_deg": "deg",
-            "stage_mm": "mm",
-            "joint_sigma_deg": "deg",
-            "stage_sigma_um": "um",
-        },
-        "command": command,
-    }
-    (folder / "inputs.json").write_text(json.dumps(inputs, indent=2), encoding="utf-8")
-    (folder / "command.txt").write_text(command + "\n", encoding="utf-8")
-    files += ["inputs.json", "command.txt"]
+    for name, text in documents.items():
+        (folder / name).write_text(text, encoding="utf-8")
+        files.append(name)
     if notes:
         (folder / "NOTES.txt").write_text("\n".join(notes) + "\n", encoding="utf-8")
         files.append("NOTES.txt")
