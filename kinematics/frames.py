@@ -1,7 +1,7 @@
 """Frame conventions in one place: DH base vs URDF base_link, and quaternion order.
 
 The DH base frame of the paper's Table 1 and the ``base_link`` frame of the ROS
-``ur_description`` URDF differ by a rotation of pi about z (metrology.md section 1):
+``ur_description`` URDF differ by a rotation of pi about z (``docs/model.md``):
 ``Rz(pi) @ base_link2tool0 == dh_base2flange``.
 """
 

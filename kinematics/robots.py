@@ -2,7 +2,7 @@
 
 Standard DH (the paper's eq. 1, Table 1): ``T_i = Rz(theta_i + q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``.
 Nominal UR tables are those published by Universal Robots (metres, radians); see
-``shared/notes/metrology.md`` section 1.
+``docs/model.md``.
 """
 
 from __future__ import annotations

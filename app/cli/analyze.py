@@ -13,15 +13,13 @@ from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.request import (
     DIST_CHOICES,
-    M_TO_MM,
-    M_TO_UM,
     METHOD_LABELS,
-    RAD_TO_DEG,
     AnalysisRequest,
     AnalysisSettings,
     build_request,
 )
 from app.formats.results import result_to_dict
+from app.formats.units import M_TO_MM, M_TO_UM, RAD_TO_DEG
 from app.workflows.analysis import run_analysis
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, AugmentedRobot
 from kinematics.results import METHODS, UncertaintyResult

@@ -20,19 +20,23 @@ import signal
 import sys
 import threading
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.formats.encoders import (
+    ENCODER_COLUMNS,
+    analyze_flags,
+    encoder_notes,
+    encoder_summary,
+    encoder_table,
+    statistics_document,
+)
 from app.formats.tracker import read_recording, write_recording
 from app.workflows.encoders import MAX_SECONDS, record_joints
 from hardware.base import Backend, BackendError
 from kinematics.encoders import (
     ENCODER_INPUT_USES,
     EncoderStatistics,
-    JointStatistics,
     encoder_input_model,
     encoder_statistics,
 )
@@ -60,71 +64,17 @@ def open_backend_from_args(args: argparse.Namespace, allow_motion: bool = False)
     return backend
 
 
-def statistics_document(stats: EncoderStatistics, source: str) -> dict[str, Any]:
-    """Return the JSON document of ``augur encoders analyze --json``."""
-
-    def joint_doc(j: JointStatistics) -> dict[str, Any]:
-        return {
-            "joint": j.joint,
-            "samples": j.samples,
-            "mean_rad": j.mean_rad,
-            "mean_standard_error_rad": j.mean_standard_error_rad,
-            "std_rad": j.std_rad,
-            "std_standard_error_rad": j.std_standard_error_rad,
-            "std_sheppard_rad": j.std_sheppard_rad,
-            "skewness": j.skewness,
-            "excess_kurtosis": j.excess_kurtosis,
-            "distinct_values": j.distinct_values,
-            "quantisation_step_rad": j.quantisation_step_rad,
-            "normality_test": j.normality_test,
-            "normality_p": j.normality_p,
-            "drift_rad_per_s": j.drift_rad_per_s,
-            "drift_standard_error_rad_per_s": j.drift_standard_error_rad_per_s,
-            "lag1_autocorrelation": j.lag1_autocorrelation,
-            "effective_samples": j.effective_samples,
-            "notes": list(j.notes),
-        }
-
-    return {
-        "file": source,
-        "samples": stats.samples,
-        "duration_s": stats.duration_s,
-        "rate_hz": stats.rate_hz,
-        "joints": [joint_doc(j) for j in stats.joints],
-        "joint_sigma_deg": np.degrees(stats.std_rad).tolist(),
-        "analyze_flags": analyze_flags(stats),
-    }
-
-
-def analyze_flags(stats: EncoderStatistics) -> str:
-    """Return the ``augur analyze`` flag that uses the fitted sigmas (deg)."""
-    return "--joint-sigma-deg " + ",".join(f"{s:.6g}" for s in np.degrees(stats.std_rad))
-
-
-def _optional(value: float | None, fmt: str) -> str:
-    return "—" if value is None else format(value, fmt)
-
-
 def statistics_table(stats: EncoderStatistics, source: str) -> str:
     """Return the human-readable report of ``augur encoders analyze``."""
+    widths = (5, 14, 15, 7, 7, 11, 9, 17, 6, 7)
     lines = [
-        f"{source}: {stats.samples} readings over {stats.duration_s:.4g} s "
-        f"({stats.rate_hz:.4g} Hz)",
+        f"{source}: {encoder_summary(stats)}",
         "",
-        f"{'joint':>5} {'mean (deg)':>14} {'std (urad)':>15} {'skew':>7} {'ex.kurt':>7} "
-        f"{'step (urad)':>11} {'normal p':>9} {'drift (urad/s)':>17} {'r1':>6} {'n_eff':>7}",
+        " ".join(f"{h:>{w}}" for h, w in zip(ENCODER_COLUMNS, widths, strict=True)),
     ]
-    for j in stats.joints:
-        std = f"{j.std_rad * 1e6:.4g}±{j.std_standard_error_rad * 1e6:.2g}"
-        drift = f"{j.drift_rad_per_s * 1e6:.3g}±{j.drift_standard_error_rad_per_s * 1e6:.2g}"
-        step = None if j.quantisation_step_rad is None else j.quantisation_step_rad * 1e6
-        lines.append(
-            f"{j.joint:>5} {math.degrees(j.mean_rad):>14.8f} {std:>15} "
-            f"{_optional(j.skewness, '.3f'):>7} {_optional(j.excess_kurtosis, '.3f'):>7} "
-            f"{_optional(step, '.4g'):>11} {_optional(j.normality_p, '.3g'):>9} {drift:>17} "
-            f"{_optional(j.lag1_autocorrelation, '.3f'):>6} {j.effective_samples:>7.0f}"
-        )
-    notes = [note for j in stats.joints for note in j.notes]
+    for row in encoder_table(stats):
+        lines.append(" ".join(f"{c:>{w}}" for c, w in zip(row, widths, strict=True)))
+    notes = encoder_notes(stats)
     if notes:
         lines += ["", "notes:"] + [f"  - {note}" for note in notes]
     lines += [

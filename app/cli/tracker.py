@@ -1,8 +1,8 @@
 """``augur tracker``: register a laser tracker to the robot base and compare its readings.
 
-- ``augur tracker register PAIRS.csv [--json] [--out TRANSFORM.json]``: least-squares rigid
-  fit (Kabsch/Umeyama) of tracker points to the model's predictions at the recorded
-  poses; prints the transform, each pair's residual and their RMS.
+- ``augur tracker register PAIRS.csv [--json] [--out TRANSFORM.json] [--html FIG.html]``:
+  least-squares rigid fit (Kabsch/Umeyama) of tracker points to the model's predictions
+  at the recorded poses; prints the transform, each pair's residual and their RMS.
 - ``augur tracker compare MEAS.csv --transform TRANSFORM.json`` + the pose/sigma flags of
   ``augur analyze`` ``[--json] [--html FIG.html]``: repeated readings at one pose against
   the predicted position PDF with the tracker's MPE included.
@@ -37,6 +37,7 @@ from app.formats.tracker import (
     write_pairs,
     write_transform,
 )
+from app.formats.units import M_TO_UM
 from kinematics.model import check_inputs, make_robot
 from kinematics.registration import Registration, RigidTransform, register_points
 from kinematics.results import UncertaintyResult
@@ -50,9 +51,6 @@ from kinematics.tracker_compare import (
     tracker_mpe_m,
     tracker_standard_uncertainty_m,
 )
-
-M_TO_UM = 1e6
-
 
 # --- register -----------------------------------------------------------------------------
 
@@ -112,9 +110,15 @@ def registration_report(registration: Registration, ids: Sequence[str] | None, s
 def run_register(args: argparse.Namespace) -> int:
     """Fit the tracker-to-base transform of a pairs file and print or save it."""
     out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.force:
-        raise UsageError(f"{out} exists; pass --force to overwrite it")
+    html = Path(args.html) if args.html else None
+    for path in (out, html):
+        if path is not None and path.exists() and not args.force:
+            raise UsageError(f"{path} exists; pass --force to overwrite it")
     registration, pairs = register_pairs_file(args.pairs, args.robot)
+    if html is not None:
+        from app.formats.figures_nextsteps import registration_figure
+
+        registration_figure(registration, pairs.ids).write_html(html, include_plotlyjs="cdn")
     if out is not None:
         write_transform(
             out,
@@ -358,7 +362,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     reg.add_argument("--robot", choices=ROBOT_NAMES, default="ur5", help="arm model [ur5]")
     reg.add_argument("--json", action="store_true", help="print JSON (SI units)")
     reg.add_argument("--out", metavar="TRANSFORM.json", help="save the transform")
-    reg.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    reg.add_argument("--html", metavar="FIG.html", help="also write each pair's residual")
+    reg.add_argument("--force", action="store_true", help="overwrite an existing --out/--html")
     reg.set_defaults(func=run_register)
 
     cmp_ = actions.add_parser(

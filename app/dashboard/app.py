@@ -54,6 +54,7 @@ from app.formats.request import (
     build_request,
     lotus_unavailable_reason,
 )
+from app.formats.units import M_TO_MM, RAD_TO_DEG
 from hardware.base import Backend, BackendError
 from hardware.live import LiveBackend
 from hardware.ur_calibration import UrCalibration
@@ -346,9 +347,9 @@ class Dashboard:
         current = self.controls.read()
         settings = current
         if joints_rad is not None:
-            settings = settings.replace(joints_deg=tuple(np.degrees(joints_rad).tolist()))
+            settings = settings.replace(joints_deg=tuple((joints_rad * RAD_TO_DEG).tolist()))
         if stage_m is not None:
-            settings = settings.replace(stage_mm=tuple((np.asarray(stage_m) * 1e3).tolist()))
+            settings = settings.replace(stage_mm=tuple((np.asarray(stage_m) * M_TO_MM).tolist()))
         with self._quiet():
             self.controls.show_pose(settings)
         self.request_update()

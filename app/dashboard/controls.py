@@ -19,12 +19,12 @@ import viser
 from app.dashboard.compute import DASHBOARD_SAMPLES
 from app.formats.request import (
     DIST_CHOICES,
-    M_TO_MM,
     METHOD_LABELS,
     PAPER_TABLE2,
     AnalysisSettings,
     FieldError,
 )
+from app.formats.units import M_TO_MM, RAD_TO_DEG
 from kinematics.model import INPUT_NAMES, N_JOINTS
 from kinematics.robots import ROBOT_NAMES
 
@@ -249,8 +249,8 @@ def build_controls(
         joints = [
             gui.add_slider(
                 BOX_LABELS["joints_deg"](i),
-                min=round(float(np.degrees(limits[i, 0])), 6),
-                max=round(float(np.degrees(limits[i, 1])), 6),
+                min=round(float(limits[i, 0] * RAD_TO_DEG), 6),
+                max=round(float(limits[i, 1] * RAD_TO_DEG), 6),
                 step=0.1,
                 initial_value=initial.joints_deg[i],
             )

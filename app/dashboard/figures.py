@@ -16,7 +16,8 @@ import numpy as np
 import plotly.graph_objects as go
 from numpy.typing import NDArray
 
-from app.formats.request import M_TO_UM, METHOD_LABELS, RAD_TO_DEG
+from app.formats.request import METHOD_LABELS
+from app.formats.units import M_TO_UM, RAD_TO_DEG
 from kinematics.inputs import InputModel, input_pdf
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, N_JOINTS
 from kinematics.results import AxisPdf, Budget, UncertaintyResult

@@ -24,7 +24,6 @@ The maths is in ``kinematics``; the figures in ``app.formats.figures_nextsteps``
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -33,12 +32,18 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.formats.encoders import (
+    ENCODER_COLUMNS,
+    encoder_notes,
+    encoder_summary,
+    encoder_table,
+)
 from app.formats.figures_nextsteps import (
     convergence_figure,
     encoder_histogram_figure,
     tracker_overlay_figure,
 )
-from app.formats.request import RAD_TO_DEG, AnalysisRequest, AnalysisSettings
+from app.formats.request import AnalysisRequest, AnalysisSettings
 from app.formats.tracker import (
     FileFormatError,
     Measurements,
@@ -48,6 +53,7 @@ from app.formats.tracker import (
     read_transform,
     write_recording,
 )
+from app.formats.units import DEG_TO_RAD, M_TO_UM, MM_TO_M, RAD_TO_DEG, UM_TO_M
 from app.workflows.encoders import record_joints
 from app.workflows.finepos import FinePositioningRun, run_fine_positioning
 from hardware.base import Backend, BackendError, MotionNotAllowedError
@@ -82,29 +88,25 @@ SIMULATED_READINGS = 200
 SIM_ARM_ERROR_DEG = 0.05
 
 
+ENCODER_MARKDOWN_COLUMNS = (0, 2, 3, 4, 5, 6, 7, 8)
+"""The columns of ``app.formats.encoders.encoder_table`` the side panel has room for."""
+
+
 def encoder_markdown(stats: EncoderStatistics) -> str:
     """Return the statistics of a recording as a markdown table (urad, deg)."""
 
-    def opt(value: float | None, fmt: str) -> str:
-        return "—" if value is None else format(value, fmt)
+    def cells(row: tuple[str, ...]) -> str:
+        return "| " + " | ".join(row[c] for c in ENCODER_MARKDOWN_COLUMNS) + " |"
 
     rows = [
-        f"**{stats.samples} readings, {stats.duration_s:.3g} s, {stats.rate_hz:.4g} Hz**",
+        f"**{encoder_summary(stats)}**",
         "",
-        "| joint | σ (µrad) | skew | ex. kurt | step (µrad) | normal p | drift (µrad/s) | r₁ |",
-        "|---|---|---|---|---|---|---|---|",
+        cells(ENCODER_COLUMNS),
+        "|" + "---|" * len(ENCODER_MARKDOWN_COLUMNS),
+        *(cells(row) for row in encoder_table(stats)),
+        "",
+        *(f"- {n}" for n in encoder_notes(stats)),
     ]
-    for j in stats.joints:
-        step = None if j.quantisation_step_rad is None else j.quantisation_step_rad * 1e6
-        rows.append(
-            f"| {j.joint} | {j.std_rad * 1e6:.3g} ± {j.std_standard_error_rad * 1e6:.1g} "
-            f"| {opt(j.skewness, '.2f')} | {opt(j.excess_kurtosis, '.2f')} "
-            f"| {opt(step, '.3g')} | {opt(j.normality_p, '.2g')} "
-            f"| {j.drift_rad_per_s * 1e6:.2g} ± {j.drift_standard_error_rad_per_s * 1e6:.1g} "
-            f"| {opt(j.lag1_autocorrelation, '.2f')} |"
-        )
-    notes = [n for j in stats.joints for n in j.notes]
-    rows += ["", *(f"- {n}" for n in notes)]
     return "\n".join(rows)
 
 
@@ -115,17 +117,17 @@ def comparison_markdown(comparison: TrackerComparison, u_m: float) -> str:
     rows = [
         f"**{comparison.fraction_inside_95:.1%}** of {comparison.measurements} readings inside "
         f"the predicted 95 % ellipsoid (interval {low:.1%}–{high:.1%}: {verdict} 95 %).",
-        f"Tracker u = {u_m * 1e6:.1f} µm per coordinate (MPE/√3).",
+        f"Tracker u = {u_m * M_TO_UM:.1f} µm per coordinate (MPE/√3).",
         "",
         "| axis | offset (µm) | measured σ | model σ | model + tracker σ |",
         "|---|---|---|---|---|",
     ]
     for k, axis in enumerate("xyz"):
         rows.append(
-            f"| {axis} | {comparison.mean_offset_m[k] * 1e6:+.1f} "
-            f"| {comparison.measured_std_m[k] * 1e6:.3g} "
-            f"| {comparison.predicted_std_m[k] * 1e6:.3g} "
-            f"| {comparison.combined_std_m[k] * 1e6:.3g} |"
+            f"| {axis} | {comparison.mean_offset_m[k] * M_TO_UM:+.1f} "
+            f"| {comparison.measured_std_m[k] * M_TO_UM:.3g} "
+            f"| {comparison.predicted_std_m[k] * M_TO_UM:.3g} "
+            f"| {comparison.combined_std_m[k] * M_TO_UM:.3g} |"
         )
     return "\n".join(rows)
 
@@ -162,7 +164,7 @@ class NextStepsPanel:
         self.apply_settings = apply_settings
         self.tracker2base = tracker2base
         self.rng = np.random.default_rng(seed)
-        self.arm_error_rad = self.rng.normal(0.0, math.radians(SIM_ARM_ERROR_DEG), 6)
+        self.arm_error_rad = self.rng.normal(0.0, SIM_ARM_ERROR_DEG * DEG_TO_RAD, 6)
         self.recording: Recording | None = None
         self.stats: EncoderStatistics | None = None
         self.measurements: Measurements | None = None
@@ -278,11 +280,6 @@ class NextStepsPanel:
                     self._busy.discard(name)
 
         threading.Thread(target=work, name=f"augur-next-{name}", daemon=True).start()
-
-    def busy(self) -> bool:
-        """Return True while a recording, a tracker job or the closed loop runs."""
-        with self._busy_lock:
-            return bool(self._busy)
 
     # --- encoders -------------------------------------------------------------------------
 
@@ -441,8 +438,8 @@ class NextStepsPanel:
         self._loop_stop.clear()
         self._steps = []
         self.run_button.disabled = True
-        target = np.asarray(self.target.value, dtype=np.float64) * 1e-3
-        tolerance = float(self.tolerance.value) * 1e-6
+        target = np.asarray(self.target.value, dtype=np.float64) * MM_TO_M
+        tolerance = float(self.tolerance.value) * UM_TO_M
         readings = int(self.readings.value)
         try:
             request, _ = self.current()
@@ -467,7 +464,7 @@ class NextStepsPanel:
             def on_step(step: FineStep) -> None:
                 self._steps.append(step)
                 self.loop_status.content = (
-                    f"step {step.iteration}: |error| {step.error_norm_m * 1e6:.1f} µm"
+                    f"step {step.iteration}: |error| {step.error_norm_m * M_TO_UM:.1f} µm"
                 )
                 self.loop_plot.figure = convergence_figure(self._steps, tolerance, floor_guess)
 
@@ -492,8 +489,8 @@ class NextStepsPanel:
             self.run_button.disabled = not bool(getattr(self.backend, "motion_allowed", False))
         self.run = run
         self.loop_status.content = (
-            f"**{run.reason}**: {run.message} (final {run.final_error_m * 1e6:.1f} µm, "
-            f"noise floor {run.noise_floor_m * 1e6:.1f} µm)"
+            f"**{run.reason}**: {run.message} (final {run.final_error_m * M_TO_UM:.1f} µm, "
+            f"noise floor {run.noise_floor_m * M_TO_UM:.1f} µm)"
         )
         self.loop_plot.figure = convergence_figure(
             run.steps, run.tolerance_m, run.noise_floor_m, run.reason

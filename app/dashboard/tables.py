@@ -6,7 +6,7 @@ adds the excess kurtosis and the 95 % coverage interval, each column with its un
 
 from __future__ import annotations
 
-from app.formats.request import M_TO_MM, M_TO_UM
+from app.formats.units import M_TO_MM, M_TO_UM, S_TO_MS
 from kinematics.model import AXIS_NAMES
 from kinematics.results import UncertaintyResult
 
@@ -59,7 +59,9 @@ def summary_markdown(result: UncertaintyResult, exaggeration: float) -> str:
             f"{100 * v.fraction_inside_ellipsoid:.1f} % of MC points inside its ellipsoid."
         )
     samples = "" if result.samples is None else f", {result.samples:,} samples"
-    parts.append(f"Computed by **{result.method}**{samples} in {result.elapsed_s * 1e3:.1f} ms.")
+    parts.append(
+        f"Computed by **{result.method}**{samples} in {result.elapsed_s * S_TO_MS:.1f} ms."
+    )
     notes = [
         f"{axis}: {note}"
         for axis, note in zip(AXIS_NAMES, result.moment_notes, strict=True)

@@ -32,15 +32,12 @@ class Outcome(Generic[RequestT, ResultT]):
         request: The request as submitted.
         result: The computed result, None when ``error`` is set.
         error: The exception ``compute`` raised, None on success.
-        superseded: True when a newer request was already waiting when this one finished
-            (the caller may skip slow updates for such an outcome).
     """
 
     version: int
     request: RequestT
     result: ResultT | None
     error: Exception | None
-    superseded: bool
 
 
 class CoalescingWorker(Generic[RequestT, ResultT]):
@@ -118,12 +115,10 @@ class CoalescingWorker(Generic[RequestT, ResultT]):
                 error: Exception | None = None
             except Exception as exc:  # delivered to the GUI as a message, never swallowed
                 result, error = None, exc
-            with self._cond:
-                superseded = self._pending is not None
             try:
                 if version > self._finished:
                     self._finished = version
-                    self._deliver(Outcome(version, request, result, error, superseded))
+                    self._deliver(Outcome(version, request, result, error))
             except Exception:
                 # A failing display update must not kill the only analysis thread.
                 _LOG.exception("showing analysis %d failed", version)

@@ -20,6 +20,7 @@ import plotly.graph_objects as go
 from numpy.typing import ArrayLike, NDArray
 from plotly.subplots import make_subplots
 
+from app.formats.units import M_TO_UM, RAD_TO_URAD
 from kinematics.encoders import EncoderStatistics
 from kinematics.fine_positioning import FineStep
 from kinematics.model import AXIS_NAMES
@@ -27,8 +28,6 @@ from kinematics.registration import Registration
 from kinematics.results import UncertaintyResult
 from kinematics.tracker_compare import TrackerComparison
 
-RAD_TO_URAD = 1e6
-M_TO_UM = 1e6
 MEASURED_COLOR = "#1f77b4"
 PREDICTED_COLOR = "#d62728"
 MODEL_COLOR = "#7f7f7f"

@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from app.formats.units import DEG_TO_RAD, M_TO_MM, MM_TO_M, UM_TO_M
 from kinematics.analysis import MIN_SAMPLES
 from kinematics.chain import Chain
 from kinematics.inputs import InputModel, make_inputs
@@ -32,14 +33,6 @@ from kinematics.robots import ROBOT_NAMES
 DIST_CHOICES: tuple[str, ...] = ("normal", "uniform")
 DEFAULT_JOINT_SIGMA_DEG = 0.1  # AksIM accuracy +/-0.1 deg read as a Gaussian sigma (paper 2.1)
 DEFAULT_STAGE_SIGMA_UM = 15.0  # X-LSM050A accuracy 15 um (paper 2.2)
-
-DEG_TO_RAD = np.pi / 180.0
-RAD_TO_DEG = 180.0 / np.pi
-MM_TO_M = 1e-3
-UM_TO_M = 1e-6
-M_TO_MM = 1e3
-M_TO_UM = 1e6
-"""Unit factors between the user units of the settings and SI: the only copies in app/."""
 
 METHOD_LABELS: dict[str, str] = {
     "linear": "first order (GUM)",

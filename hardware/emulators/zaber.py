@@ -2,7 +2,7 @@
 
 Zaber devices speak the same ASCII protocol over RS-232 and TCP, so ``zaber_motion``'s
 ``Connection.open_tcp(host, port)`` talks to this emulator exactly as ``open_serial_port``
-talks to a real chain. It implements what augur and the notes in hardware.md rely on:
+talks to a real chain. It implements what augur's Zaber backend relies on:
 
 - requests ``/D A NN command:CS`` (device, axis, message id, optional LRC checksum) and
   replies ``@0D A NN OK|RJ IDLE|BUSY FLAG DATA`` echoing the message id;

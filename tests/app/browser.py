@@ -1,8 +1,8 @@
 """Headless Chromium for the dashboard tests (Debian ``chromium`` + the ``playwright`` package).
 
-No ``playwright install``: the system Chromium is launched with the flags that make
-software WebGL work here (see shared/notes/viser.md). Also runnable by hand to take a
-screenshot: ``python -m tests.app.browser URL OUT.png``.
+No ``playwright install``: the system Chromium is launched with ``CHROMIUM_ARGS``, with
+which its software WebGL (SwiftShader) renders the scene without a GPU. Also runnable by
+hand to take a screenshot: ``python -m tests.app.browser URL OUT.png``.
 """
 
 from __future__ import annotations

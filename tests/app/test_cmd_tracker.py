@@ -171,6 +171,12 @@ def test_register_recovers_the_simulated_tracker_placement(
     np.testing.assert_allclose(saved.rotation, rotation, rtol=0, atol=0)
     assert main(["tracker", "register", str(pairs), "--out", str(out)]) == 2
     assert "exists" in capsys.readouterr().err
+    html = tmp_path / "residuals.html"
+    assert main(["tracker", "register", str(pairs), "--html", str(html)]) == 0
+    # The residual bars (registration_figure, tested on its own) in a standalone page.
+    assert "|residual|" in html.read_text()
+    assert main(["tracker", "register", str(pairs), "--html", str(html)]) == 2
+    assert "exists" in capsys.readouterr().err
 
 
 def test_register_refuses_too_few_or_collinear_points(

@@ -20,7 +20,7 @@ from kinematics.frames import dh_base_to_urdf_base
 from tests.app.conftest import LINEAR, settle
 
 # float64 forward kinematics through two different chains (pinocchio DH model vs the
-# URDF through yourdfpy) agree to ~1e-11 m (metrology.md section 1); 1e-9 m leaves margin.
+# URDF through yourdfpy) agree to ~1e-11 m (docs/model.md); 1e-9 m leaves margin.
 FK_TOL_M = 1e-9
 
 

@@ -35,7 +35,6 @@ def test_requests_submitted_while_busy_collapse_to_the_newest() -> None:
     assert computed == [1, 4]
     assert [o.version for o in delivered] == [1, 4]
     assert [o.result for o in delivered] == [10, 40]
-    assert delivered[0].superseded and not delivered[1].superseded
 
 
 def test_errors_are_delivered_and_the_worker_keeps_running() -> None:

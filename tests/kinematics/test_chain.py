@@ -43,7 +43,7 @@ def random_inputs(rng: np.random.Generator, n: int, robot=None) -> np.ndarray:
 
 
 def test_flange_at_zero_matches_published_position() -> None:
-    # metrology.md: DH flange at q = 0 is (-0.81725, -0.19145, -0.005491) m.
+    # docs/model.md: DH flange at q = 0 is (-0.81725, -0.19145, -0.005491) m.
     _, p = flange_pose(make_robot("ur5"), np.zeros(6))
     np.testing.assert_allclose(p, [-0.81725, -0.19145, -0.005491], atol=EXACT)
 
