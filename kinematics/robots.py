@@ -4,7 +4,7 @@ Standard DH (the paper's eq. 1, Table 1): ``T_i = Rz(theta_i + q_i) Tz(d_i) Tx(a
 followed by Hayati's ``Ry(beta_i)`` (zero in the nominal tables; a calibration sets it for
 the nearly parallel joints 2 and 3, where a tilt would otherwise need d of hundreds of m).
 Nominal UR tables are those published by Universal Robots (metres, radians); see
-``shared/notes/metrology.md`` section 1.
+``docs/model.md``.
 """
 
 from __future__ import annotations
