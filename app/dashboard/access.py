@@ -138,6 +138,16 @@ def open_server(host: str, port: int, access: Access) -> tuple[viser.ViserServer
     # The websockets server reads process_request for each new connection.
     seen["server"].process_request = bound.wrap(seen["process_request"])
     guard = MessageGuard(server, role_of=lambda cid: _role_of_client(server, bound, cid))
+
+    def tell_viewers(client: viser.ClientHandle) -> None:
+        if _role_of_client(server, bound, client.client_id) == VIEWER:
+            client.add_notification(
+                "Read-only view",
+                "You see everything and may press STOP; other changes are not applied.",
+                with_close_button=True,
+            )
+
+    server.on_client_connect(tell_viewers)
     return server, guard
 
 
