@@ -32,17 +32,20 @@ from hardware.config import LabConfig, ZaberSpec
 from hardware.emulators.zaber import ZaberChainEmulator
 from hardware.live import LiveBackend
 from tests.app.conftest import LINEAR
-from tests.hardware.emulator_process import wait_for
+from tests.hardware.emulator_process import start_ur_emulator, wait_for
 
 _probe = itertools.count(1)
 
 
 class Lab:
-    """A served dashboard on the Zaber emulator, as ``augur serve --backend live`` runs it."""
+    """A served dashboard on the Zaber emulator (and optionally the UR emulator's host), as
+    ``augur serve --backend live`` runs it."""
 
-    def __init__(self, tmp_path: Path, allow_motion: bool, access: Access) -> None:
+    def __init__(
+        self, tmp_path: Path, allow_motion: bool, access: Access, ur_host: str | None = None
+    ) -> None:
         self.chain = ZaberChainEmulator("127.0.0.1", 0, speed_m_s=0.05).start()
-        config = LabConfig(zaber=ZaberSpec("tcp", "127.0.0.1", self.chain.port))
+        config = LabConfig(ur_host=ur_host, zaber=ZaberSpec("tcp", "127.0.0.1", self.chain.port))
         self.backend = LiveBackend(config, allow_motion=allow_motion)
         self.reports = tmp_path / "reports"
         self.server, self.dash = open_dashboard(
@@ -57,7 +60,7 @@ class Lab:
             allow_motion=allow_motion,
         )
         self.port = self.server.get_port()
-        wait_for(lambda: self.backend.state().stage_m is not None, 5.0, "stages connected")
+        wait_for(lambda: all(d.connected for d in self.backend.state().devices), 10.0, "connected")
         assert self.dash.wait_idle(60.0)
 
     def connect(self, **options: object) -> RawClient:
@@ -122,6 +125,25 @@ def test_stop_cannot_be_switched_off(lab: Lab, updates: dict[str, object]) -> No
         with lab.connect() as operator:
             operator.click(button)
             wait_for(lambda b=before: lab.stops() > b, 2.0, "stop at the Zaber emulator")
+
+
+def test_after_the_attack_stop_still_reaches_the_arm_and_the_stages(tmp_path: Path) -> None:
+    ur = start_ur_emulator()
+    lab = Lab(tmp_path, allow_motion=False, access=Access(token=None), ur_host=ur.host)
+    try:
+        with lab.connect() as attacker:
+            attacker.update(lab.dash.machine.stop_button, update_cb=[])
+            lab.settle(attacker)
+        assert ur.events("dashboard: stop") == [] and lab.stops() == 0
+        with lab.connect() as operator:
+            operator.click(lab.dash.machine.stop_button)
+            wait_for(lambda: lab.stops() > 0, 2.0, "stop at the Zaber emulator")
+            wait_for(lambda: ur.events("dashboard: stop"), 2.0, "stop at the UR emulator")
+        # Without --allow-motion nothing else reached the arm: no program, no moveJ.
+        assert ur.events("rtde: movej") == [] and ur.events("script") == []
+    finally:
+        lab.close()
+        ur.kill()
 
 
 def test_disabled_and_read_only_controls_change_nothing(
