@@ -48,6 +48,8 @@ MAX_TEXT_CHARS = 1000
 """Longest text a browser may put in a text box."""
 MAX_UPLOAD_BYTES = 20 * 1024 * 1024
 """Largest upload accepted (20 MiB: tracker files and recordings are far smaller)."""
+UPLOAD_PART_BYTES = 512 * 1024
+"""The part size of viser's browser client (``UploadButton.tsx``)."""
 
 Role = str
 """``"editor"`` (may change controls), ``"viewer"`` (sees everything, presses only stop)."""
@@ -170,14 +172,28 @@ class MessageGuard:
             return "upload to no enabled upload button"
         if self.role_of(client_id) != EDITOR:
             return "upload from a read-only viewer"
-        size = message.size_bytes
+        size, parts = message.size_bytes, message.part_count
         if not (isinstance(size, int) and 0 <= size <= self.max_upload_bytes):
+            limit = self.max_upload_bytes / 2**20
+            self._tell(client_id, f"{message.filename!r} is larger than {limit:g} MiB")
             return f"upload of {size} bytes (at most {self.max_upload_bytes})"
+        # viser's browser client sends 512 KiB parts: no more parts than that needs.
+        if not (isinstance(parts, int) and 0 <= parts <= size // UPLOAD_PART_BYTES + 1):
+            return f"upload of {size} bytes in {parts} parts"
         with self._lock:
-            if any(u.client_id == client_id for u in self._uploads.values()):
-                return "a second upload while one is unfinished"
-            self._uploads[message.transfer_uuid] = _Upload(client_id, size)
+            busy = any(u.client_id == client_id for u in self._uploads.values())
+            if not busy:
+                self._uploads[message.transfer_uuid] = _Upload(client_id, size)
+        if busy:
+            self._tell(client_id, "one upload at a time: wait for the one under way")
+            return "a second upload while one is unfinished"
         return None
+
+    def _tell(self, client_id: int, text: str) -> None:
+        """Tell a browser why its upload was refused (the only refusal a user can cause)."""
+        client = self.server.get_clients().get(client_id)
+        if client is not None:
+            client.add_notification("Upload refused", text, color="yellow", auto_close_seconds=10.0)
 
     def _check_upload_part(self, client_id: int, message: vm.FileTransferPart) -> str | None:
         with self._lock:

@@ -24,10 +24,10 @@ from websockets.exceptions import InvalidStatus
 
 import app.dashboard.app as dashboard_app
 from app.dashboard.access import Access
-from app.dashboard.guard import MAX_UPLOAD_BYTES, VISER_VERSION
+from app.dashboard.guard import MAX_UPLOAD_BYTES, UPLOAD_PART_BYTES, VISER_VERSION
 from app.dashboard.lab import open_dashboard, shut_down
 from app.dashboard.rawclient import RawClient
-from app.formats.tracker import Recording
+from app.formats.tracker import Recording, write_recording
 from hardware.config import LabConfig, ZaberSpec
 from hardware.emulators.zaber import ZaberChainEmulator
 from hardware.live import LiveBackend
@@ -206,8 +206,17 @@ def test_report_and_upload_floods_are_bounded(lab: Lab, monkeypatch: pytest.Monk
     with lab.connect() as attacker:
         for _ in range(20):
             attacker.click(lab.dash.controls.report)
-        # An upload declared too big, then one that sends more than it declared, then a
-        # second one while the first is unfinished.
+        # An upload declared too big, one in a million empty parts, one that sends more
+        # than it declared, and a second one while that one is unfinished.
+        attacker.send(
+            "FileTransferStartUpload",
+            source_component_uuid=upload._impl.uuid,
+            transfer_uuid="many",
+            filename="many.csv",
+            mime_type="text/csv",
+            part_count=10**6,
+            size_bytes=10,
+        )
         attacker.send(
             "FileTransferStartUpload",
             source_component_uuid=upload._impl.uuid,
@@ -223,7 +232,7 @@ def test_report_and_upload_floods_are_bounded(lab: Lab, monkeypatch: pytest.Monk
             transfer_uuid="liar",
             filename="liar.csv",
             mime_type="text/csv",
-            part_count=10,
+            part_count=1,
             size_bytes=1000,
         )
         attacker.send(
@@ -251,6 +260,37 @@ def test_report_and_upload_floods_are_bounded(lab: Lab, monkeypatch: pytest.Monk
     assert [p.name for p in lab.reports.glob("*.js")] == ["plotly.min.js"]
     size = sum(p.stat().st_size for p in lab.reports.rglob("*") if p.is_file())
     assert size < 6e6  # one plotly.js (4.8 MB), not one per bundle
+
+
+def test_a_real_upload_passes_the_gate(lab: Lab, tmp_path: Path) -> None:
+    t = np.arange(200) * 0.008
+    path = tmp_path / "rec.csv"
+    write_recording(path, t, np.zeros((200, 6)) + np.sin(t)[:, None] * 1e-5)
+    content = path.read_bytes()
+    upload = lab.dash.next_steps.upload_recording
+    part = UPLOAD_PART_BYTES
+    chunks = [content[i : i + part] for i in range(0, len(content), part)]
+    with lab.connect() as browser:
+        browser.send(
+            "FileTransferStartUpload",
+            source_component_uuid=upload._impl.uuid,
+            transfer_uuid="ok",
+            filename="rec.csv",
+            mime_type="text/csv",
+            part_count=len(chunks),
+            size_bytes=len(content),
+        )
+        for i, chunk in enumerate(chunks):
+            browser.send(
+                "FileTransferPart",
+                source_component_uuid=upload._impl.uuid,
+                transfer_uuid="ok",
+                part_index=i,
+                content=chunk,
+            )
+        wait_for(lambda: lab.dash.next_steps.recording is not None, 10.0, "the upload analysed")
+    recording = lab.dash.next_steps.recording
+    assert recording is not None and recording.t_s.size == 200
 
 
 def test_stop_reaches_the_devices_under_a_flood(lab: Lab, monkeypatch: pytest.MonkeyPatch) -> None:
