@@ -131,6 +131,8 @@ class Dashboard:
         self._submit_lock = threading.Lock()
         self._suspended = 0
         self.shown: Shown | None = None
+        # Each browser's own light-rendering box, by client id (see scene.offer_light_rendering).
+        self.light_boxes: dict[int, viser.GuiCheckboxHandle] = {}
         self._reframe_at: int | None = None  # reframe the cameras once this version shows
         self.last_error: str | None = None
 
@@ -476,7 +478,7 @@ class Dashboard:
     # --- clients and reports -------------------------------------------------------------
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        offer_light_rendering(client)
+        self.light_boxes[client.client_id] = offer_light_rendering(client)
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT

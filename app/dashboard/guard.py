@@ -122,8 +122,11 @@ class MessageGuard:
         async def gated(client_id: infra.ClientId, message: infra.Message) -> None:
             reason = self.check(client_id, message) if server_wide else None
             if not server_wide and not isinstance(message, _ALWAYS_ALLOWED):
-                # A browser's own connection only takes the replies it owns; every GUI
-                # message was judged (and logged) by the server-wide gate already.
+                # A browser's own connection only takes the replies it owns, and the
+                # values of its own controls (``client.gui``: they change its view only);
+                # every other GUI message was judged (and logged) by the server-wide gate.
+                if self.check_own_update(client_id, message) is None:
+                    await dispatch(client_id, message)
                 return
             if reason is not None:
                 self._log_drop(client_id, message, reason)
@@ -149,8 +152,33 @@ class MessageGuard:
             return self._check_upload_part(client_id, message)
         return f"message type {type(message).__name__} is not accepted from browsers"
 
+    def _own_handle(self, client_id: int, uuid: str) -> Any:
+        """Return the control ``uuid`` of browser ``client_id``'s own GUI, or None."""
+        client = self.server.get_clients().get(client_id)
+        return None if client is None else client.gui._gui_input_handle_from_uuid.get(uuid)
+
+    def check_own_update(self, client_id: int, message: infra.Message) -> str | None:
+        """Return why a browser's own-connection message is dropped, None when it may pass.
+
+        Only ``{"value": v}`` for an enabled, visible control of that browser's own GUI,
+        with ``v`` valid for it; viewers too (it changes nothing but their own view).
+        """
+        if not isinstance(message, vm.GuiUpdateMessage):
+            return "not a control update"
+        handle = self._own_handle(client_id, message.uuid)
+        if handle is None or handle._impl.removed:
+            return f"no control {message.uuid!r} of this browser"
+        props = handle._impl.props
+        if set(message.updates) != {"value"}:
+            return "only 'value' may be set"
+        if getattr(props, "disabled", False) or not getattr(props, "visible", True):
+            return "disabled or hidden"
+        return value_problem(handle, message.updates["value"])
+
     def _check_update(self, client_id: int, message: vm.GuiUpdateMessage) -> str | None:
         handle = self.gui._gui_input_handle_from_uuid.get(message.uuid)
+        if handle is None and self._own_handle(client_id, message.uuid) is not None:
+            return None  # judged on the browser's own connection; unknown to viser's here
         if handle is None or handle._impl.removed:
             return f"no control {message.uuid!r}"
         label = getattr(handle._impl.props, "label", message.uuid)
