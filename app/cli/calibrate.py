@@ -380,12 +380,13 @@ def run_collect(args: argparse.Namespace) -> int:
     checker = collision_checker(robot, args.floor_mm * 1e-3)
     backend = open_backend_from_args(args, allow_motion=True)
     try:
-        set_pose = getattr(backend, "set_pose", None)
-        if args.backend == "sim" and callable(set_pose):
+        from hardware.sim import SimulatedBackend
+
+        if isinstance(backend, SimulatedBackend):
             # The simulation moves nothing real: start it at the first pose of the list
             # and move at the UR5's and the stages' top speeds.
-            set_pose(poses[0, :6], poses[0, 6:])
-            backend.joint_speed_rad_s, backend.stage_speed_m_s = 3.0, 0.1  # type: ignore[attr-defined]
+            backend.set_pose(poses[0, :6], poses[0, 6:])
+            backend.joint_speed_rad_s, backend.stage_speed_m_s = 3.0, 0.1
         state = backend.state()
         if state.joints_rad is None or state.stage_m is None:
             raise UsageError(f"{backend.name}: no joint or stage reading; is it connected?")
