@@ -55,7 +55,7 @@ from app.formats.request import (
     lotus_unavailable_reason,
 )
 from app.formats.units import M_TO_MM, RAD_TO_DEG
-from hardware.base import Backend, BackendError
+from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
 from hardware.live import LiveBackend
 from hardware.ur_calibration import UrCalibration
 from kinematics.chain import Chain, build_chain
@@ -244,8 +244,9 @@ class Dashboard:
             self._update_method_note(settings)
             try:
                 request = self.build(settings)
-            except FieldError as exc:
-                self._set_message(f"{box_label(exc)}. Showing the last good state.")
+            except ValueError as exc:  # FieldError names its box; a budget error is its own
+                text = box_label(exc) if isinstance(exc, FieldError) else str(exc)
+                self._set_message(f"{text}. Showing the last good state.")
                 return None
             self._set_message(None)
             self.request = request
@@ -307,7 +308,7 @@ class Dashboard:
             if not live:
                 self._use_calibration(None, None)
             self.controls.set_pose_editable(not self.machine.mirroring)
-            if getattr(old, "motion_allowed", False) and not live:
+            if old.motion_allowed and not live:
                 old.stop()  # nothing this dashboard started keeps moving unwatched
             old.close()
         self.request_update()
@@ -315,16 +316,17 @@ class Dashboard:
     def select_dh(self, choice: str) -> None:
         """Use the nominal DH table or the one the UR controller publishes; analyse again."""
         if choice == "controller":
-            read = getattr(self.backend, "read_ur_calibration", None)
+            backend = self.backend
             try:
-                if read is None or not self.machine.live:
+                if not isinstance(backend, CalibrationSource) or not self.machine.live:
                     raise BackendError("only a live UR5 publishes its calibration")
-                cal = read()
+                cal = backend.read_ur_calibration()
             except (BackendError, ValueError) as exc:
                 self.machine.message = f"**controller DH table not read**: {exc}"
                 self.machine.dh.value = DH_LABELS["nominal"]
                 return
-            host = self.backend.config.ur_host if isinstance(self.backend, LiveBackend) else None
+            # The host goes into the reproducing command line (--ur-host H --controller-dh).
+            host = backend.config.ur_host if isinstance(backend, LiveBackend) else None
             self._use_calibration(cal, host)
             robot, _, _ = self._model_in_use(self.request.settings.robot)
             self.machine.message = f"DH model: {robot.dh.name}"
@@ -361,10 +363,10 @@ class Dashboard:
 
     def _tell_backend(self, request: AnalysisRequest) -> None:
         """Keep a simulated backend at the slider pose (it then reports that pose back)."""
-        set_pose = getattr(self.backend, "set_pose", None)
-        if set_pose is None or self.machine.live:
+        backend = self.backend
+        if not isinstance(backend, PoseSettable) or self.machine.live:
             return
-        set_pose(request.joints_rad, request.stage_m)
+        backend.set_pose(request.joints_rad, request.stage_m)
 
     def _update_method_note(self, settings: AnalysisSettings) -> None:
         reason = lotus_unavailable_reason(settings)
@@ -421,12 +423,12 @@ class Dashboard:
         if for_report:
             pdfs = pdf_figure(computed.result, index, columns=2, height=REPORT_PDF_SIZE[1])
             pdfs.update_layout(width=REPORT_PDF_SIZE[0])
-            budget = budget_figure(computed.budget, height=REPORT_BUDGET_SIZE[1])
+            budget = budget_figure(computed.result.budget, height=REPORT_BUDGET_SIZE[1])
             budget.update_layout(width=REPORT_BUDGET_SIZE[0])
             return {"pdfs": pdfs, "budget": budget}
         return {
             "pdfs": pdf_figure(computed.result, index, columns=1),
-            "budget": budget_figure(computed.budget),
+            "budget": budget_figure(computed.result.budget),
         }
 
     def _draw(self, computed: Computed) -> None:

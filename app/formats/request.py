@@ -20,17 +20,21 @@ from typing import Any, Literal
 
 import numpy as np
 
+from app.formats.budget import UncertaintyBudget, flags_of
 from app.formats.units import DEG_TO_RAD, M_TO_MM, MM_TO_M, UM_TO_M
 from kinematics.analysis import MIN_SAMPLES
 from kinematics.chain import Chain
 from kinematics.inputs import InputModel, make_inputs
-from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS
 from kinematics.model import INPUT_NAMES, N_JOINTS, AugmentedRobot, make_robot
-from kinematics.montecarlo import fresh_seed
+from kinematics.parameters import GROUPS
 from kinematics.results import METHODS
 from kinematics.robots import ROBOT_NAMES
 
-DIST_CHOICES: tuple[str, ...] = ("normal", "uniform")
+LOTUS_MAX_INPUTS = 2
+"""Discrete LOTUS costs n^inputs: at most two uncertain inputs (``kinematics.lotus``;
+not imported from there, which would load scipy.stats for every first-order run)."""
+
+DIST_CHOICES: tuple[str, ...] = ("normal", "uniform", "triangular", "arcsine")
 DEFAULT_JOINT_SIGMA_DEG = 0.1  # AksIM accuracy +/-0.1 deg read as a Gaussian sigma (paper 2.1)
 DEFAULT_STAGE_SIGMA_UM = 15.0  # X-LSM050A accuracy 15 um (paper 2.2)
 
@@ -62,6 +66,8 @@ FLAGS: dict[str, str] = {
     "method": "--method",
     "samples": "--samples",
     "seed": "--seed",
+    "group_scale": "--group-scale",
+    "budget": "--budget/--input",
 }
 """The ``augur analyze`` flag of each settings field (what a command-line error names)."""
 
@@ -103,6 +109,12 @@ class AnalysisSettings:
         seed: Random seed, None for fresh entropy.
         adaptive: Use the adaptive Monte Carlo procedure (JCGM 101 7.9).
         validate: Check first order against Monte Carlo (JCGM 101 section 8).
+        budget_file: The budget file read (``--budget``), None for none.
+        file_budget: What it holds.
+        flag_budget: The ``--input``/``--correlate``/``--cte-per-k`` flags; they take
+            precedence over the file.
+        group_scale: ``(group, factor)`` pairs multiplying every standard uncertainty of
+            a group of ``kinematics.parameters.GROUPS`` (0 to 10; 1 where not given).
     """
 
     robot: str = "ur5"
@@ -117,6 +129,18 @@ class AnalysisSettings:
     seed: int | None = None
     adaptive: bool = False
     validate: bool = False
+    budget_file: str | None = None
+    file_budget: UncertaintyBudget | None = None
+    flag_budget: UncertaintyBudget = field(default_factory=UncertaintyBudget)
+    group_scale: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def budget(self) -> UncertaintyBudget:
+        """Return the budget in force: the file, then the flags, then the group scales."""
+        merged = self.flag_budget
+        if self.file_budget is not None:
+            merged = self.file_budget.merged(self.flag_budget)
+        return merged.scaled(dict(self.group_scale)) if self.group_scale else merged
 
     def replace(self, **changes: object) -> AnalysisSettings:
         """Return a copy with some fields changed."""
@@ -146,9 +170,13 @@ class AnalysisSettings:
 
 
 def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
-    """Return why lotus cannot run for ``settings`` (how many inputs are uncertain), or None."""
+    """Return why lotus cannot run for the pose sigmas of ``settings``, or None."""
     sigmas = settings.joint_sigma_deg + settings.stage_sigma_um
-    count = sum(1 for s in sigmas if s > 0)
+    return _lotus_reason(sum(1 for s in sigmas if s > 0))
+
+
+def _lotus_reason(count: int) -> str | None:
+    """Return why lotus cannot run with ``count`` uncertain inputs, or None."""
     if count == 0:
         return "lotus needs at least one uncertain input"
     if count > LOTUS_MAX_INPUTS:
@@ -200,10 +228,21 @@ def _check_method(settings: AnalysisSettings, min_samples: int) -> None:
             None,
             f"{{name}} is {settings.samples}; use at least {min_samples} Monte Carlo trials",
         )
-    if settings.method == "lotus":
-        reason = lotus_unavailable_reason(settings)
-        if reason is not None:
-            raise FieldError("method", None, f"{{name}}: {reason}")
+    for i, (group, factor) in enumerate(settings.group_scale):
+        if group not in GROUPS:
+            raise FieldError(
+                "group_scale", i, f"{{name}}: unknown group {group!r}; valid: {', '.join(GROUPS)}"
+            )
+        if not np.isfinite(factor) or not 0.0 <= factor <= 10.0:
+            raise FieldError(
+                "group_scale", i, f"{{name}} {group}={factor:g}: the factor must be in [0, 10]"
+            )
+
+
+def _check_lotus(settings: AnalysisSettings, uncertain: int) -> None:
+    reason = _lotus_reason(uncertain) if settings.method == "lotus" else None
+    if reason is not None:
+        raise FieldError("method", None, f"{{name}}: {reason}")
 
 
 def _check_settings(settings: AnalysisSettings, min_samples: int) -> None:
@@ -216,8 +255,12 @@ def _check_settings(settings: AnalysisSettings, min_samples: int) -> None:
     _check_method(settings, min_samples)
 
 
-def _check_limits(robot: AugmentedRobot, nominal: np.ndarray) -> None:
-    """Raise ``FieldError`` for the first input (SI) outside the limits, in user units."""
+def _check_limits(robot: AugmentedRobot, nominal: np.ndarray, field: str | None = None) -> None:
+    """Raise ``FieldError`` for the first input (SI) outside the limits, in user units.
+
+    ``field`` names the field at fault where it is not the pose (a budget value that
+    moves a nominal input).
+    """
     limits = robot.limits
     for i, value in enumerate(nominal):
         low, high = limits[i]
@@ -229,11 +272,21 @@ def _check_limits(robot: AugmentedRobot, nominal: np.ndarray) -> None:
         joint = i < N_JOINTS
         scale, unit = (1.0 / DEG_TO_RAD, "deg") if joint else (M_TO_MM, "mm")
         raise FieldError(
-            "joints_deg" if joint else "stage_mm",
-            i if joint else i - N_JOINTS,
+            field or ("joints_deg" if joint else "stage_mm"),
+            None if field else (i if joint else i - N_JOINTS),
             f"{{name}}: {INPUT_NAMES[i]} = {value * scale:.6g} {unit} is outside its valid "
             f"range [{low * scale:.6g}, {high * scale:.6g}] {unit}",
         )
+
+
+def _with_budget(settings: AnalysisSettings, robot: AugmentedRobot, base: InputModel) -> InputModel:
+    """Return ``base`` with the settings' uncertainty budget applied, checked again."""
+    budget = settings.budget
+    if not budget.entries and not budget.correlations:
+        return base
+    inputs = budget.to_inputs(base)
+    _check_limits(robot, inputs.nominal[: len(INPUT_NAMES)], field="budget")
+    return inputs
 
 
 @dataclass(frozen=True)
@@ -329,13 +382,19 @@ def build_request(
         ]
     )
     kinds = (settings.joint_dist,) * N_JOINTS + (settings.stage_dist,) * 3
+    inputs = _with_budget(settings, robot, make_inputs(nominal, std, kinds))
+    _check_lotus(settings, int(inputs.uncertain.size))
     seed = None
-    if settings.uses_monte_carlo:
-        seed = settings.seed if settings.seed is not None else fresh_seed()
+    if settings.uses_monte_carlo and settings.seed is None:
+        from kinematics.montecarlo import fresh_seed  # numba: only where Monte Carlo runs
+
+        seed = fresh_seed()
+    elif settings.uses_monte_carlo:
+        seed = settings.seed
     return AnalysisRequest(
         settings=settings,
         robot=robot,
-        inputs=make_inputs(nominal, std, kinds),
+        inputs=inputs,
         seed=seed,
         dh_source=dh_source,
         ur_host=ur_host,
@@ -371,6 +430,11 @@ def command_line(
         parts.append("--adaptive")
     if settings.validate:
         parts.append("--validate")
+    if settings.budget_file is not None:
+        parts += ["--budget", settings.budget_file]
+    parts += flags_of(settings.flag_budget)
+    for group, factor in settings.group_scale:
+        parts += ["--group-scale", f"{group}={factor:.12g}"]
     if dh_source == "controller":
         parts += ["--ur-host", ur_host or "H", "--controller-dh"]
     return shlex.join(parts)

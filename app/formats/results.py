@@ -7,10 +7,11 @@ same request. Values stay SI (m, m^2, rad) as the field names say; None where un
 
 - ``ellipsoid_95.axes`` is a list of three unit vectors, ``axes[i]`` along
   ``semi_axes_m[i]`` (the columns of ``Ellipsoid.axes``, written as rows);
-- a budget gives, per axis and input, both the raw first-order contribution
-  ``(J_ai u_i)^2`` in m^2 and its share of the axis' (uncorrelated) first-order variance;
-  ``budget`` is what the method reports (first and second order), ``first_order.budget``
-  is there for every method;
+- ``budget`` is the first-order budget every method reports (``budget_to_dict``): per
+  input its group, its share of each axis' variance and of the trace, and the standard
+  uncertainty it alone gives each axis (``u_contribution_m``, so the scale is on record,
+  not only the shares); per group the summed shares; the correlation terms' share;
+- ``first_order`` is the first-order propagation itself (covariance, Jacobian);
 - ``seed`` is the seed the Monte Carlo drew from (None when nothing was drawn), and with
   a request ``command`` is the ``augur analyze`` line that reproduces the result.
 """
@@ -18,15 +19,18 @@ same request. Values stay SI (m, m^2, rad) as the field names say; None where un
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 from typing import Any
 
 import numpy as np
 
+from app.formats.budget import input_rows
 from app.formats.request import AnalysisRequest
-from kinematics.linear import budget as first_order_budget_of
-from kinematics.model import AXIS_NAMES, INPUT_NAMES
+from kinematics.inputs import InputModel
+from kinematics.model import AXIS_NAMES
+from kinematics.parameters import SI_UNITS
 from kinematics.results import Budget, FirstOrder, UncertaintyResult
 from kinematics.robots import DHTable
 
@@ -46,40 +50,94 @@ def _optional_floats(values: Any) -> Any:
     return None if values is None else _floats(values)
 
 
-def first_order_budget(result: UncertaintyResult) -> Budget:
-    """Return the first-order budget of ``result``: its own, or from its first order.
+def _axes_total(values: Any, total: float) -> dict[str, float | None]:
+    out: dict[str, float | None] = {a: _floats(values[i]) for i, a in enumerate(AXIS_NAMES)}
+    out["total"] = _floats(total)
+    return out
 
-    Raises:
-        ValueError: ``result`` carries neither a budget nor its first-order propagation.
-    """
-    if result.budget is not None:
-        return result.budget
-    if result.first_order is None:
-        raise ValueError(f"a {result.method!r} result without its first order has no budget")
-    return first_order_budget_of(result.first_order.jacobian[:3], result.inputs)
+
+def _correlation(inputs: InputModel) -> list[dict[str, Any]]:
+    """Return the correlated pairs ``[{"names": [a, b], "r": r}]`` of ``inputs``."""
+    if inputs.covariance is None:
+        return []
+    std = np.where(inputs.std > 0.0, inputs.std, 1.0)
+    corr = inputs.covariance / np.outer(std, std)
+    n = inputs.size
+    return [
+        {"names": [inputs.names[i], inputs.names[j]], "r": float(corr[i, j])}
+        for i in range(n)
+        for j in range(i + 1, n)
+        if corr[i, j] != 0.0
+    ]
 
 
 def budget_to_dict(budget: Budget) -> dict[str, Any]:
-    """Return ``{"shares": {axis: {input: share}}, "contributions_m2": {...}}``."""
-    return {
-        key: {
-            axis: {name: float(values[a, j]) for j, name in enumerate(budget.input_names)}
-            for a, axis in enumerate(AXIS_NAMES)
+    """Return the budget keyed by input (largest total share first) and by group.
+
+    Shares are fractions of each axis' first-order variance and of its trace
+    (``total``); ``u_contribution_m`` is ``|J_aj| u_j``, the standard uncertainty each
+    input alone gives each axis. ``monte_carlo_one_at_a_time`` holds the Monte Carlo
+    shares where first order failed validation, else None.
+    """
+    total = budget.total_shares
+    by_input = {}
+    mc = budget.mc_shares
+    for j in budget.ranked():
+        name = budget.input_names[j]
+        by_input[name] = {
+            "group": budget.groups[j],
+            "shares": _axes_total(budget.shares[:, j], total[j]),
+            "u_contribution_m": _floats(np.sqrt(budget.contributions_m2[:, j])),
+            "monte_carlo_one_at_a_time": None if mc is None else _floats(mc[:, j]),
         }
-        for key, values in (
-            ("shares", budget.shares),
-            ("contributions_m2", budget.contributions_m2),
-        )
+    group_axis = budget.group_sum(budget.shares)
+    group_total = budget.group_sum(total)
+    order = np.argsort(-group_total, kind="stable")
+    by_group = {
+        budget.group_names[g]: {
+            "shares": _axes_total(group_axis[:, g], group_total[g]),
+            "inputs": [
+                n
+                for n, gr in zip(budget.input_names, budget.groups, strict=True)
+                if gr == budget.group_names[g]
+            ],
+        }
+        for g in order
+    }
+    variance = budget.variance_m2
+    trace = float(np.sum(variance)) if variance is not None else 0.0
+    corr_m2 = budget.correlation_m2 if budget.correlation_m2 is not None else np.zeros(3)
+    return {
+        "basis": "first order (JCGM 100 5.1): (J_aj u_j)^2 / u_a(y)^2",
+        "by_input": by_input,
+        "by_group": by_group,
+        "correlation": _axes_total(
+            budget.correlation_shares, float(np.sum(corr_m2)) / trace if trace > 0 else 0.0
+        ),
     }
 
 
-def _first_order_to_dict(first: FirstOrder, budget: Budget) -> dict[str, Any]:
+def _first_order_to_dict(first: FirstOrder) -> dict[str, Any]:
     return {
         "covariance_m2": _floats(first.covariance_m2),
         "std_m": _floats(np.sqrt(np.clip(np.diag(first.covariance_m2), 0.0, None))),
         "orientation_covariance_rad2": _floats(first.orientation_covariance_rad2),
         "jacobian": _floats(first.jacobian),
-        "budget": budget_to_dict(budget),
+    }
+
+
+def _inputs(result: UncertaintyResult, request: AnalysisRequest | None) -> dict[str, Any]:
+    inputs = result.inputs
+    spec = request.settings.budget if request is not None else None
+    return {
+        "names": list(inputs.names),
+        "nominal": _floats(inputs.nominal),
+        "std": _floats(inputs.std),
+        "distributions": list(inputs.kinds),
+        "units": [SI_UNITS[n] for n in inputs.names],
+        "cte_per_k": inputs.cte_per_k,
+        "correlation": _correlation(inputs),
+        "budget": [dataclasses.asdict(row) for row in input_rows(inputs, spec)],
     }
 
 
@@ -140,18 +198,11 @@ def result_to_dict(
     With ``request``, the DH table used and the reproducing command line are included
     (a controller's calibration is not named by ``--robot`` alone).
     """
-    inputs = result.inputs
     out: dict[str, Any] = {
         "method": result.method,
         "robot": result.robot,
         "frame": FRAME,
-        "inputs": {
-            "names": list(INPUT_NAMES),
-            "nominal": _floats(inputs.nominal),
-            "std": _floats(inputs.std),
-            "distributions": list(inputs.kinds),
-            "units": ["rad"] * 6 + ["m"] * 3,
-        },
+        "inputs": _inputs(result, request),
         **_statistics(result),
         "budget": None if result.budget is None else budget_to_dict(result.budget),
         "first_order": None,
@@ -162,7 +213,7 @@ def result_to_dict(
         "elapsed_s": result.elapsed_s,
     }
     if result.first_order is not None:
-        out["first_order"] = _first_order_to_dict(result.first_order, first_order_budget(result))
+        out["first_order"] = _first_order_to_dict(result.first_order)
     if request is not None:
         out["dh"] = dh_to_dict(request.robot.dh)
         out["command"] = request.to_command()

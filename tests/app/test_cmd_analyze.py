@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from app.cli import main
@@ -65,14 +66,20 @@ def test_json_has_every_documented_field(capsys: pytest.CaptureFixture[str]) -> 
         assert key in out, key
     assert set(out["ellipsoid_95"]) >= {"k", "semi_axes_m", "axes"}
     assert out["ellipsoid_95"]["k"] == pytest.approx(math.sqrt(7.814727903251178), rel=1e-12)
-    assert set(out["budget"]) == {"shares", "contributions_m2"}
-    assert set(out["budget"]["shares"]) == {"x", "y", "z"}
-    assert sum(out["budget"]["shares"]["x"].values()) == pytest.approx(1.0, rel=1e-12)
-    # Shares are the contributions over their sum (the uncorrelated first-order variance).
-    contributions = out["budget"]["contributions_m2"]["x"]
-    for name, share in out["budget"]["shares"]["x"].items():
-        assert share == pytest.approx(contributions[name] / sum(contributions.values()))
-    assert out["first_order"]["budget"] == out["budget"]  # linear: the method's own
+    budget = out["budget"]
+    assert set(budget) == {"basis", "by_input", "by_group", "correlation"}
+    by_input = budget["by_input"]
+    assert sum(e["shares"]["x"] for e in by_input.values()) == pytest.approx(1.0, rel=1e-12)
+    # Uncorrelated: each share is its contribution (J u)^2 over their sum, so the shares
+    # and the u contributions on record agree.
+    u_x = {n: e["u_contribution_m"][0] for n, e in by_input.items()}
+    for name, entry in by_input.items():
+        share = u_x[name] ** 2 / sum(u**2 for u in u_x.values())
+        assert entry["shares"]["x"] == pytest.approx(share, rel=1e-12, abs=1e-15)
+    assert budget["correlation"]["x"] == pytest.approx(0.0, abs=1e-12)
+    assert np.sqrt(out["first_order"]["covariance_m2"][0][0]) == pytest.approx(
+        math.sqrt(sum(u**2 for u in u_x.values())), rel=1e-12
+    )
     assert out["inputs"]["nominal"][0] == pytest.approx(math.radians(10), rel=1e-15)
     assert out["inputs"]["std"][6] == pytest.approx(15e-6, rel=1e-15)
     assert out["validation"]["mc_samples"] == 20000
@@ -86,7 +93,9 @@ def test_mc_reports_samples_and_seed(capsys: pytest.CaptureFixture[str]) -> None
     out = run_json(capsys, "--samples", "5000")
     assert out["samples"] == 5000 and isinstance(out["seed"], int)
     assert out["shortest_interval_95_m"] is not None
-    assert out["budget"] is None
+    # The first-order budget comes with every method (first order is computed anyway).
+    z_shares = [e["shares"]["z"] for e in out["budget"]["by_input"].values()]
+    assert sum(z_shares) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_readable_table(capsys: pytest.CaptureFixture[str]) -> None:

@@ -200,3 +200,10 @@ def test_on_the_controller_table_the_report_and_next_steps_use_it(
     assert np.all(np.abs(comparison.mean_offset_m) < bound)
     calibrated_p = np.array(dash.shown.computed.result.nominal_position_m)
     assert np.linalg.norm(calibrated_p - nominal_p) > 10 * np.linalg.norm(bound)
+
+
+def test_the_lotus_limit_the_request_checks_is_the_kinematics_one() -> None:
+    from app.formats.request import LOTUS_MAX_INPUTS
+    from kinematics.lotus import MAX_INPUTS
+
+    assert LOTUS_MAX_INPUTS == MAX_INPUTS
