@@ -243,6 +243,69 @@ class Decision:
     next_stage_m: NDArray[np.float64] | None
 
 
+def _check_decide_arguments(
+    steps: Sequence[FineStep], tolerance_m: float, gain: float, max_iterations: int, patience: int
+) -> None:
+    if not steps:
+        raise ValueError("decide needs at least one measured step")
+    if not (math.isfinite(tolerance_m) and tolerance_m > 0.0):
+        raise ValueError(f"tolerance must be a positive length in m, got {tolerance_m}")
+    if not 0.0 < gain <= 1.0:
+        raise ValueError(f"gain must be in (0, 1], got {gain}")
+    if max_iterations < 0 or patience < 1:
+        raise ValueError(
+            f"max_iterations must be >= 0 and patience >= 1, got {max_iterations}, {patience}"
+        )
+
+
+def _reached(last: FineStep, tolerance_m: float, noise_floor: float) -> Decision | None:
+    """Return the stop at the tolerance, or at the noise floor when that is above it."""
+    um = 1e6
+    if tolerance_m >= noise_floor:
+        if last.error_norm_m <= tolerance_m:
+            return Decision(
+                "converged",
+                f"error {last.error_norm_m * um:.2f} um is within the tolerance "
+                f"{tolerance_m * um:.2f} um after {last.iteration} correction(s)",
+                None,
+            )
+    elif last.error_norm_m <= noise_floor:
+        return Decision(
+            "noise-floor",
+            f"error {last.error_norm_m * um:.2f} um is within the noise floor "
+            f"{noise_floor * um:.2f} um (95 % radius of tracker noise and stage "
+            f"repeatability), which is above the tolerance {tolerance_m * um:.2f} um: the "
+            "tolerance cannot be confirmed; average more readings or relax it",
+            None,
+        )
+    return None
+
+
+def _exhausted(steps: Sequence[FineStep], max_iterations: int, patience: int) -> Decision | None:
+    """Return the stop at the iteration limit or for lack of progress, else None."""
+    um = 1e6
+    last = steps[-1]
+    if last.iteration >= max_iterations:
+        return Decision(
+            "max-iterations",
+            f"error {last.error_norm_m * um:.2f} um after the maximum of {max_iterations} "
+            "correction(s)",
+            None,
+        )
+    if len(steps) > patience:
+        best_before = min(s.error_norm_m for s in steps[:-patience])
+        best_recent = min(s.error_norm_m for s in steps[-patience:])
+        if best_recent > 0.9 * best_before:
+            return Decision(
+                "not-converging",
+                f"no 10 % improvement in the last {patience} corrections (best "
+                f"{best_before * um:.2f} um before, {best_recent * um:.2f} um since); the "
+                "stage-to-base mapping or the tracker registration is probably wrong",
+                None,
+            )
+    return None
+
+
 def decide(
     steps: Sequence[FineStep],
     axes_base: ArrayLike,
@@ -273,53 +336,12 @@ def decide(
     would be luck, not proof); iteration limit; no progress; the next set-point outside
     the travel.
     """
-    if not steps:
-        raise ValueError("decide needs at least one measured step")
-    if not (math.isfinite(tolerance_m) and tolerance_m > 0.0):
-        raise ValueError(f"tolerance must be a positive length in m, got {tolerance_m}")
-    if not 0.0 < gain <= 1.0:
-        raise ValueError(f"gain must be in (0, 1], got {gain}")
-    if max_iterations < 0 or patience < 1:
-        raise ValueError(
-            f"max_iterations must be >= 0 and patience >= 1, got {max_iterations}, {patience}"
-        )
+    _check_decide_arguments(steps, tolerance_m, gain, max_iterations, patience)
     last = steps[-1]
     um = 1e6
-    if tolerance_m >= noise_floor:
-        if last.error_norm_m <= tolerance_m:
-            return Decision(
-                "converged",
-                f"error {last.error_norm_m * um:.2f} um is within the tolerance "
-                f"{tolerance_m * um:.2f} um after {last.iteration} correction(s)",
-                None,
-            )
-    elif last.error_norm_m <= noise_floor:
-        return Decision(
-            "noise-floor",
-            f"error {last.error_norm_m * um:.2f} um is within the noise floor "
-            f"{noise_floor * um:.2f} um (95 % radius of tracker noise and stage "
-            f"repeatability), which is above the tolerance {tolerance_m * um:.2f} um: the "
-            "tolerance cannot be confirmed; average more readings or relax it",
-            None,
-        )
-    if last.iteration >= max_iterations:
-        return Decision(
-            "max-iterations",
-            f"error {last.error_norm_m * um:.2f} um after the maximum of {max_iterations} "
-            "correction(s)",
-            None,
-        )
-    if len(steps) > patience:
-        best_before = min(s.error_norm_m for s in steps[:-patience])
-        best_recent = min(s.error_norm_m for s in steps[-patience:])
-        if best_recent > 0.9 * best_before:
-            return Decision(
-                "not-converging",
-                f"no 10 % improvement in the last {patience} corrections (best "
-                f"{best_before * um:.2f} um before, {best_recent * um:.2f} um since); the "
-                "stage-to-base mapping or the tracker registration is probably wrong",
-                None,
-            )
+    stop = _reached(last, tolerance_m, noise_floor) or _exhausted(steps, max_iterations, patience)
+    if stop is not None:
+        return stop
     step = gain * stage_correction(axes_base, last.error_base_m)
     proposed = last.stage_m + step
     violation = travel_violation(proposed, travel_m)

@@ -402,6 +402,15 @@ def build_request(
     )
 
 
+def _budget_flags(settings: AnalysisSettings) -> list[str]:
+    """Return the ``--budget``, ``--input``... flags that reproduce the settings' budget."""
+    parts = [] if settings.budget_file is None else ["--budget", settings.budget_file]
+    parts += flags_of(settings.flag_budget)
+    for group, factor in settings.group_scale:
+        parts += ["--group-scale", f"{group}={factor:.12g}"]
+    return parts
+
+
 def command_line(
     settings: AnalysisSettings,
     seed: int | None,
@@ -426,15 +435,12 @@ def command_line(
         parts += ["--samples", str(settings.samples)]
     if seed is not None:
         parts += ["--seed", str(seed)]
-    if settings.adaptive:
-        parts.append("--adaptive")
-    if settings.validate:
-        parts.append("--validate")
-    if settings.budget_file is not None:
-        parts += ["--budget", settings.budget_file]
-    parts += flags_of(settings.flag_budget)
-    for group, factor in settings.group_scale:
-        parts += ["--group-scale", f"{group}={factor:.12g}"]
+    parts += [
+        flag
+        for flag, on in (("--adaptive", settings.adaptive), ("--validate", settings.validate))
+        if on
+    ]
+    parts += _budget_flags(settings)
     if dh_source == "controller":
         parts += ["--ur-host", ur_host or "H", "--controller-dh"]
     return shlex.join(parts)

@@ -248,16 +248,10 @@ def read_pairs(path: str | Path) -> Pairs:
     )
 
 
-def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
-    """Read a tracker-to-base transform JSON (``rotation`` 3 x 3, ``translation_m`` 3).
-
-    Args:
-        path: The file, or only its name for messages when ``text`` is given.
-        text: The file's content, or None to read ``path``.
-    """
-    p = Path(path)
+def _load_json(p: Path, text: str | None) -> object:
+    """Return the parsed JSON of ``p`` (or of ``text``); a bad file is a FileFormatError."""
     try:
-        data = json.loads(p.read_text(encoding="utf-8") if text is None else text)
+        return json.loads(p.read_text(encoding="utf-8") if text is None else text)
     except FileNotFoundError:
         raise FileFormatError(f"{p}: no such file") from None
     except json.JSONDecodeError as exc:
@@ -266,6 +260,10 @@ def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
         ) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FileFormatError(f"{p}: cannot read: {exc}") from None
+
+
+def _transform_arrays(p: Path, data: object) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (rotation (3, 3), translation (3,)) of a transform document, shapes checked."""
     if not isinstance(data, dict):
         raise FileFormatError(f"{p}: expected a JSON object with rotation and translation_m")
     for key in ("rotation", "translation_m"):
@@ -286,6 +284,18 @@ def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
         raise FileFormatError(
             f"{p}: translation_m must be 3 numbers, got shape {translation.shape}"
         )
+    return rotation, translation
+
+
+def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
+    """Read a tracker-to-base transform JSON (``rotation`` 3 x 3, ``translation_m`` 3).
+
+    Args:
+        path: The file, or only its name for messages when ``text`` is given.
+        text: The file's content, or None to read ``path``.
+    """
+    p = Path(path)
+    rotation, translation = _transform_arrays(p, _load_json(p, text))
     try:
         return RigidTransform(rotation, translation)
     except ValueError as exc:

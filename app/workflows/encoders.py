@@ -26,6 +26,47 @@ ProgressCallback = Callable[[float, float, int], None]
 """Called as ``progress(elapsed_s, total_s, readings)`` while recording."""
 
 
+def _wait_for_first_reading(backend: Backend, timeout_s: float) -> None:
+    """Block until the backend has a joint reading; BackendError after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while backend.state().joints_time_s is None:
+        if time.monotonic() > deadline:
+            raise BackendError(
+                f"{backend.name}: no joint reading within {timeout_s:g} s; is the arm connected?"
+            )
+        time.sleep(0.01)
+
+
+class _Collector:
+    """Keeps each new joint reading of a backend; raises when they stop coming."""
+
+    def __init__(self, backend: Backend, stale_after_s: float) -> None:
+        self.backend = backend
+        self.stale_after_s = stale_after_s
+        self.times: list[float] = []
+        self.readings: list[np.ndarray] = []
+        self.last_time: float | None = None
+        self.last_new = time.monotonic()
+
+    def poll(self, now: float) -> None:
+        """Take the backend's reading if it is new (``now`` from ``time.monotonic``)."""
+        state = self.backend.state()
+        name, count = self.backend.name, len(self.times)
+        if state.joints_rad is None or state.joints_time_s is None:
+            if now - self.last_new > self.stale_after_s:
+                raise BackendError(f"{name}: lost the joint readings after {count} readings")
+        elif self.last_time is None or state.joints_time_s > self.last_time:
+            self.last_time = state.joints_time_s
+            self.last_new = now
+            self.times.append(state.joints_time_s)
+            self.readings.append(np.array(state.joints_rad, dtype=np.float64))
+        elif now - self.last_new > self.stale_after_s:
+            raise BackendError(
+                f"{name}: no new joint reading for {now - self.last_new:.1f} s "
+                f"after {count} readings; is the arm still connected?"
+            )
+
+
 def record_joints(
     backend: Backend,
     seconds: float,
@@ -58,44 +99,20 @@ def record_joints(
     """
     if not (math.isfinite(seconds) and 0.0 < seconds <= MAX_SECONDS):
         raise ValueError(f"--seconds must be in (0, {MAX_SECONDS:g}] s, got {seconds}")
-    deadline = time.monotonic() + first_reading_timeout_s
-    while backend.state().joints_time_s is None:
-        if time.monotonic() > deadline:
-            raise BackendError(
-                f"{backend.name}: no joint reading within {first_reading_timeout_s:g} s; "
-                "is the arm connected?"
-            )
-        time.sleep(0.01)
-    times: list[float] = []
-    readings: list[np.ndarray] = []
-    last_time: float | None = None
+    _wait_for_first_reading(backend, first_reading_timeout_s)
+    collector = _Collector(backend, stale_after_s)
     start = time.monotonic()
-    last_new = start
     next_report = start
     while True:
         now = time.monotonic()
         if now - start >= seconds or (stop is not None and stop.is_set()):
             break
-        state = backend.state()
-        if state.joints_rad is None or state.joints_time_s is None:
-            if now - last_new > stale_after_s:
-                raise BackendError(
-                    f"{backend.name}: lost the joint readings after {len(times)} readings"
-                )
-        elif last_time is None or state.joints_time_s > last_time:
-            last_time = state.joints_time_s
-            last_new = now
-            times.append(state.joints_time_s)
-            readings.append(np.array(state.joints_rad, dtype=np.float64))
-        elif now - last_new > stale_after_s:
-            raise BackendError(
-                f"{backend.name}: no new joint reading for {now - last_new:.1f} s "
-                f"after {len(times)} readings; is the arm still connected?"
-            )
+        collector.poll(now)
         if progress is not None and now >= next_report:
-            progress(now - start, seconds, len(times))
+            progress(now - start, seconds, len(collector.times))
             next_report = now + 0.2
         time.sleep(POLL_S)
+    times, readings = collector.times, collector.readings
     if progress is not None:
         progress(min(time.monotonic() - start, seconds), seconds, len(times))
     if len(times) < 3:
