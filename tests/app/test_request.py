@@ -14,6 +14,7 @@ import pytest
 import viser
 
 import app.dashboard.app as dashboard_app
+import app.dashboard.geometry as dashboard_geometry
 import kinematics.analysis
 from app.cli import main
 from app.dashboard.app import Dashboard
@@ -75,7 +76,7 @@ def test_one_control_change_checks_converts_and_propagates_once(
     dashboard: Dashboard, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     settle(dashboard, LINEAR.replace(method="mc", samples=5000, seed=4))
-    calls = {"build_request": 0, "first_order": 0}
+    calls = {"build_request": 0, "first_order": 0, "nominal_pose": 0, "scene_fk": 0}
 
     def counted(name: str, real: Any) -> Any:
         def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -91,13 +92,24 @@ def test_one_control_change_checks_converts_and_propagates_once(
         kinematics.analysis, "first_order", counted("first_order", kinematics.analysis.first_order)
     )
 
+    monkeypatch.setattr(
+        kinematics.analysis,
+        "nominal_pose",
+        counted("nominal_pose", kinematics.analysis.nominal_pose),
+    )
+    monkeypatch.setattr(
+        dashboard_geometry, "end_pose", counted("scene_fk", dashboard_geometry.end_pose)
+    )
+
     def no_second_conversion(*_args: Any, **_kwargs: Any) -> Any:
         raise AssertionError("the settings were converted again")
 
     monkeypatch.setattr(AnalysisSettings, "to_inputs", no_second_conversion)
     dashboard.controls.joints[0].value = 17.0
     assert dashboard.wait_idle(30.0)
-    assert calls == {"build_request": 1, "first_order": 1}
+    # One check and conversion, one first-order propagation, the nominal forward
+    # kinematics once for the analysis and once for the scene (it needs the flange pose).
+    assert calls == {"build_request": 1, "first_order": 1, "nominal_pose": 1, "scene_fk": 1}
     shown = dashboard.shown
     assert shown is not None and shown.computed.settings.joints_deg[0] == 17.0
     # The same object went to the worker, is what the report and Next steps get.
