@@ -39,6 +39,7 @@ from app.dashboard.controls import (
     on_any,
 )
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config
+from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_download
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
@@ -70,6 +71,8 @@ CAMERA_FOV_RAD = 0.7
 """A 40 deg field of view: little perspective distortion, the arm fills the view."""
 RENDER_SIZE = (960, 1280)
 """(height, width) in px of the 3-D view saved in a report bundle."""
+RENDER_TIMEOUT_S = 20.0
+"""How long a report waits for the browser's render of the 3-D view."""
 REPORT_PDF_SIZE = (900, 680)
 REPORT_BUDGET_SIZE = (800, 300)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
@@ -121,6 +124,8 @@ class Dashboard:
         self._ur_host: str | None = None
         self._controller_models: dict[str, tuple[AugmentedRobot, Chain]] = {}
         self.reports_dir = Path(reports_dir)
+        self.files = ReportsFolder(self.reports_dir)  # every file goes here, server-named
+        self.report_limits = ReportLimits()
         self.png_figures = png_figures
         self._display_lock = threading.RLock()
         self._submit_lock = threading.Lock()
@@ -156,6 +161,7 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+            files=self.files,
         )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
@@ -185,7 +191,7 @@ class Dashboard:
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())
         c.preset.on_update(lambda _e: self._apply(PRESETS[str(c.preset.value)]))
         c.reset.on_click(lambda _e: self._apply(DEFAULT_SETTINGS))
-        c.report.on_click(lambda event: self._report(event.client))
+        c.report.on_click(self._report)
         c.frame.on_click(lambda _e: self.frame_cameras())
         server.on_client_connect(self._on_connect)
         self.request_update()
@@ -265,8 +271,9 @@ class Dashboard:
     def _apply(self, settings: AnalysisSettings) -> None:
         self.apply_settings(settings)
 
-    def _report(self, client: viser.ClientHandle | None) -> None:
-        self.save_report_for(client)
+    def _report(self, event: viser.GuiEvent) -> None:
+        # Within the limits on bundles a minute and renders at once (app.dashboard.files).
+        self.report_limits.run(event.client, self.save_report_for)
 
     def frame_cameras(self) -> None:
         """Point every browser's camera at the arm and the end point of the shown state."""
@@ -480,9 +487,13 @@ class Dashboard:
         else:
             try:
                 height, width = RENDER_SIZE
-                view = client.get_render(height, width, transport_format="png", timeout=20.0)
+                view = client.get_render(
+                    height, width, transport_format="png", timeout=RENDER_TIMEOUT_S
+                )
             except TimeoutError as exc:
                 note = f"the browser did not render in time ({exc})"
+            except RuntimeError as exc:  # the browser left before sending its frame
+                note = f"no render from the browser ({exc})"
         figures = self.figures(shown.computed, for_report=True)
         computed = shown.computed
         bundle = save_report(
@@ -497,9 +508,11 @@ class Dashboard:
         if client is not None:
             notice.remove()
             skipped = f" Skipped: {'; '.join(bundle.notes)}" if bundle.notes else ""
+            zipped = bundle_zip(bundle.folder, self.files.shared_plotly_js())
+            send_download(client, f"{bundle.folder.name}.zip", zipped)
             client.add_notification(
                 "Report saved",
-                f"{bundle.folder.resolve()} ({len(bundle.files)} files).{skipped}",
+                f"{bundle.folder.name} ({len(bundle.files)} files), sent as a download.{skipped}",
                 auto_close_seconds=30.0,
                 color="green",
             )
@@ -508,7 +521,7 @@ class Dashboard:
 
     def _set_report_note(self, bundle: ReportBundle) -> None:
         self.command.content = (
-            f"Report saved to `{bundle.folder.resolve()}`.\n\n"
+            f"Report saved as `{bundle.folder.name}` in the reports folder.\n\n"
             + self.command.content.split("\n\n")[-1]
         )
 

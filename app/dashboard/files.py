@@ -22,9 +22,9 @@ from typing import TypeVar
 
 import viser
 
+from app.formats.report import shared_plotly_js
+
 STEM_MAX_CHARS = 48
-PLOTLY_JS = "plotly.min.js"
-"""The one copy of plotly.js per reports folder, beside the bundle folders."""
 BUNDLES_PER_MINUTE = 6
 """Report bundles accepted per minute, from all browsers together."""
 CONCURRENT_RENDERS = 1
@@ -73,16 +73,8 @@ class ReportsFolder:
 
     def shared_plotly_js(self) -> Path:
         """Write ``plotly.min.js`` into the reports folder once; return its path."""
-        path = self.root / PLOTLY_JS
         with self._lock:
-            if not path.exists():
-                from plotly.offline import get_plotlyjs
-
-                self.root.mkdir(parents=True, exist_ok=True)
-                partial = path.with_suffix(".js.partial")
-                partial.write_text(get_plotlyjs(), encoding="utf-8")
-                partial.replace(path)  # readers never see half a file
-        return path
+            return shared_plotly_js(self.root)
 
 
 def bundle_zip(folder: Path, plotly_js: Path | None) -> bytes:

@@ -4,8 +4,9 @@ One new folder per bundle, named by UTC time stamp (a suffix is added rather tha
 overwriting), holding:
 
 - ``view.png``: the 3-D view as rendered by the requesting browser (when it could render);
-- ``pdfs.html``, ``budget.html``: the interactive figures (plotly.js written once beside
-  them), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
+- ``pdfs.html``, ``budget.html``: the interactive figures (loading the one
+  ``plotly.min.js`` of the reports folder, beside the bundle folders: 4.8 MB once, not per
+  bundle), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
   Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
 - ``stats.csv``, ``stats.json``: the statistics table and the full result document of
   ``app.formats.results`` (SI), the one ``augur analyze --json`` prints;
@@ -32,6 +33,9 @@ from numpy.typing import NDArray
 from app.formats.request import AnalysisRequest
 from app.formats.results import result_to_dict, stats_csv, stats_rows
 from kinematics.results import UncertaintyResult
+
+PLOTLY_JS = "plotly.min.js"
+"""The one copy of plotly.js per reports folder, beside the bundle folders."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +65,23 @@ def new_report_folder(reports_dir: Path, now: dt.datetime | None = None) -> Path
             continue
         return folder
     raise RuntimeError(f"could not create a new report folder in {reports_dir}")
+
+
+def shared_plotly_js(reports_dir: Path) -> Path:
+    """Write ``plotly.min.js`` into the reports folder once; return its path.
+
+    Written to a partial file first and renamed, so a reader never sees half a file. Two
+    writers racing write the same bytes; the rename is atomic.
+    """
+    path = Path(reports_dir) / PLOTLY_JS
+    if not path.exists():
+        from plotly.offline import get_plotlyjs
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(".js.partial")
+        partial.write_text(get_plotlyjs(), encoding="utf-8")
+        partial.replace(path)
+    return path
 
 
 def save_report(
@@ -94,13 +115,9 @@ def save_report(
         files.append("view.png")
     else:
         notes.append(f"3-D view not saved: {view_note or 'no browser render'}")
-    for i, (stem, fig) in enumerate(figures.items()):
-        # The first figure writes plotly.min.js beside itself; the others reuse it.
-        fig.write_html(
-            folder / f"{stem}.html",
-            include_plotlyjs="directory" if i == 0 else "plotly.min.js",
-            full_html=True,
-        )
+    shared_plotly_js(reports_dir)
+    for stem, fig in figures.items():
+        fig.write_html(folder / f"{stem}.html", include_plotlyjs=f"../{PLOTLY_JS}", full_html=True)
         files.append(f"{stem}.html")
     if png_figures:
         for stem, fig in figures.items():

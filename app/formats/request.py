@@ -30,10 +30,6 @@ from kinematics.parameters import GROUPS
 from kinematics.results import METHODS
 from kinematics.robots import ROBOT_NAMES
 
-LOTUS_MAX_INPUTS = 2
-"""Discrete LOTUS costs n^inputs: at most two uncertain inputs (``kinematics.lotus``;
-not imported from there, which would load scipy.stats for every first-order run)."""
-
 DIST_CHOICES: tuple[str, ...] = ("normal", "uniform", "triangular", "arcsine")
 DEFAULT_JOINT_SIGMA_DEG = 0.1  # AksIM accuracy +/-0.1 deg read as a Gaussian sigma (paper 2.1)
 DEFAULT_STAGE_SIGMA_UM = 15.0  # X-LSM050A accuracy 15 um (paper 2.2)
@@ -67,7 +63,7 @@ FLAGS: dict[str, str] = {
     "samples": "--samples",
     "seed": "--seed",
     "group_scale": "--group-scale",
-    "budget": "--budget/--input",
+    "budget": "--budget",
 }
 """The ``augur analyze`` flag of each settings field (what a command-line error names)."""
 
@@ -170,13 +166,13 @@ class AnalysisSettings:
 
 
 def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
-    """Return why lotus cannot run for the pose sigmas of ``settings``, or None."""
+    """Return why lotus cannot run for ``settings`` (how many inputs are uncertain), or None."""
+    from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS  # scipy.stats: only here
+
     sigmas = settings.joint_sigma_deg + settings.stage_sigma_um
-    return _lotus_reason(sum(1 for s in sigmas if s > 0))
-
-
-def _lotus_reason(count: int) -> str | None:
-    """Return why lotus cannot run with ``count`` uncertain inputs, or None."""
+    count = sum(1 for s in sigmas if s > 0) + sum(
+        1 for e in settings.budget.entries if e.sigma > 0 and e.name not in INPUT_NAMES
+    )
     if count == 0:
         return "lotus needs at least one uncertain input"
     if count > LOTUS_MAX_INPUTS:
@@ -228,21 +224,10 @@ def _check_method(settings: AnalysisSettings, min_samples: int) -> None:
             None,
             f"{{name}} is {settings.samples}; use at least {min_samples} Monte Carlo trials",
         )
-    for i, (group, factor) in enumerate(settings.group_scale):
-        if group not in GROUPS:
-            raise FieldError(
-                "group_scale", i, f"{{name}}: unknown group {group!r}; valid: {', '.join(GROUPS)}"
-            )
-        if not np.isfinite(factor) or not 0.0 <= factor <= 10.0:
-            raise FieldError(
-                "group_scale", i, f"{{name}} {group}={factor:g}: the factor must be in [0, 10]"
-            )
-
-
-def _check_lotus(settings: AnalysisSettings, uncertain: int) -> None:
-    reason = _lotus_reason(uncertain) if settings.method == "lotus" else None
-    if reason is not None:
-        raise FieldError("method", None, f"{{name}}: {reason}")
+    if settings.method == "lotus":
+        reason = lotus_unavailable_reason(settings)
+        if reason is not None:
+            raise FieldError("method", None, f"{{name}}: {reason}")
 
 
 def _check_settings(settings: AnalysisSettings, min_samples: int) -> None:
@@ -253,14 +238,25 @@ def _check_settings(settings: AnalysisSettings, min_samples: int) -> None:
     _check_vector("stage_sigma_um", settings.stage_sigma_um, 3, sigma=True)
     _check_choices(settings)
     _check_method(settings, min_samples)
+    _check_group_scale(settings)
 
 
-def _check_limits(robot: AugmentedRobot, nominal: np.ndarray, field: str | None = None) -> None:
-    """Raise ``FieldError`` for the first input (SI) outside the limits, in user units.
+def _check_group_scale(settings: AnalysisSettings) -> None:
+    for group, factor in settings.group_scale:
+        if group not in GROUPS:
+            raise FieldError(
+                "group_scale",
+                None,
+                f"{{name}}: unknown group {group!r}; valid: {', '.join(GROUPS)}",
+            )
+        if not np.isfinite(factor) or not 0.0 <= factor <= 10.0:
+            raise FieldError(
+                "group_scale", None, f"{{name}} {group}={factor:g}: the factor must be in [0, 10]"
+            )
 
-    ``field`` names the field at fault where it is not the pose (a budget value that
-    moves a nominal input).
-    """
+
+def _check_limits(robot: AugmentedRobot, nominal: np.ndarray) -> None:
+    """Raise ``FieldError`` for the first input (SI) outside the limits, in user units."""
     limits = robot.limits
     for i, value in enumerate(nominal):
         low, high = limits[i]
@@ -272,21 +268,11 @@ def _check_limits(robot: AugmentedRobot, nominal: np.ndarray, field: str | None 
         joint = i < N_JOINTS
         scale, unit = (1.0 / DEG_TO_RAD, "deg") if joint else (M_TO_MM, "mm")
         raise FieldError(
-            field or ("joints_deg" if joint else "stage_mm"),
-            None if field else (i if joint else i - N_JOINTS),
+            "joints_deg" if joint else "stage_mm",
+            i if joint else i - N_JOINTS,
             f"{{name}}: {INPUT_NAMES[i]} = {value * scale:.6g} {unit} is outside its valid "
             f"range [{low * scale:.6g}, {high * scale:.6g}] {unit}",
         )
-
-
-def _with_budget(settings: AnalysisSettings, robot: AugmentedRobot, base: InputModel) -> InputModel:
-    """Return ``base`` with the settings' uncertainty budget applied, checked again."""
-    budget = settings.budget
-    if not budget.entries and not budget.correlations:
-        return base
-    inputs = budget.to_inputs(base)
-    _check_limits(robot, inputs.nominal[: len(INPUT_NAMES)], field="budget")
-    return inputs
 
 
 @dataclass(frozen=True)
@@ -299,7 +285,8 @@ class AnalysisRequest:
         settings: The settings as typed (user units; ``seed`` None means "fresh").
         robot: The robot model in use: the nominal one of ``settings.robot`` or one with the
             DH table the UR controller publishes.
-        inputs: The nine SI inputs (rad, m) of ``settings``, inside ``robot``'s limits.
+        inputs: The SI inputs of ``settings`` (the nine pose inputs in rad and m, inside
+            ``robot``'s limits, then any budget inputs).
         seed: The seed the Monte Carlo draws from (drawn once here for a fresh one, so the
             request reproduces); None when the method draws nothing.
         dh_source: ``"nominal"`` or ``"controller"`` (the table read from ``ur_host``).
@@ -382,15 +369,16 @@ def build_request(
         ]
     )
     kinds = (settings.joint_dist,) * N_JOINTS + (settings.stage_dist,) * 3
-    inputs = _with_budget(settings, robot, make_inputs(nominal, std, kinds))
-    _check_lotus(settings, int(inputs.uncertain.size))
+    inputs = make_inputs(nominal, std, kinds)
+    budget = settings.budget
+    if budget.entries or budget.correlations:
+        inputs = budget.to_inputs(inputs)
+        _check_limits(robot, inputs.nominal[: N_JOINTS + 3])  # a budget value may move the pose
     seed = None
-    if settings.uses_monte_carlo and settings.seed is None:
+    if settings.uses_monte_carlo:
         from kinematics.montecarlo import fresh_seed  # numba: only where Monte Carlo runs
 
-        seed = fresh_seed()
-    elif settings.uses_monte_carlo:
-        seed = settings.seed
+        seed = settings.seed if settings.seed is not None else fresh_seed()
     return AnalysisRequest(
         settings=settings,
         robot=robot,

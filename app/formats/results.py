@@ -7,11 +7,11 @@ same request. Values stay SI (m, m^2, rad) as the field names say; None where un
 
 - ``ellipsoid_95.axes`` is a list of three unit vectors, ``axes[i]`` along
   ``semi_axes_m[i]`` (the columns of ``Ellipsoid.axes``, written as rows);
-- ``budget`` is the first-order budget every method reports (``budget_to_dict``): per
-  input its group, its share of each axis' variance and of the trace, and the standard
-  uncertainty it alone gives each axis (``u_contribution_m``, so the scale is on record,
-  not only the shares); per group the summed shares; the correlation terms' share;
-- ``first_order`` is the first-order propagation itself (covariance, Jacobian);
+- ``budget`` is ``{axis: {input: share}}`` of the first-order variance, as in the first
+  round; ``uncertainty_budget`` is the whole budget keyed by input (largest first, with
+  ``u_contribution_m = |J_aj| u_j`` and the shares of each axis and of the trace) and by
+  group; both are what the method reports (first and second order), and
+  ``first_order.budget`` holds the same for every method;
 - ``seed`` is the seed the Monte Carlo drew from (None when nothing was drawn), and with
   a request ``command`` is the ``augur analyze`` line that reproduces the result.
 """
@@ -29,6 +29,7 @@ import numpy as np
 from app.formats.budget import input_rows
 from app.formats.request import AnalysisRequest
 from kinematics.inputs import InputModel
+from kinematics.linear import budget as first_order_budget_of
 from kinematics.model import AXIS_NAMES
 from kinematics.parameters import SI_UNITS
 from kinematics.results import Budget, FirstOrder, UncertaintyResult
@@ -48,6 +49,19 @@ def _floats(values: Any) -> Any:
 
 def _optional_floats(values: Any) -> Any:
     return None if values is None else _floats(values)
+
+
+def first_order_budget(result: UncertaintyResult) -> Budget:
+    """Return the first-order budget of ``result``: its own, or from its first order.
+
+    Raises:
+        ValueError: ``result`` carries neither a budget nor its first-order propagation.
+    """
+    if result.budget is not None:
+        return result.budget
+    if result.first_order is None:
+        raise ValueError(f"a {result.method!r} result without its first order has no budget")
+    return first_order_budget_of(result.first_order.jacobian[:3], result.inputs)
 
 
 def _axes_total(values: Any, total: float) -> dict[str, float | None]:
@@ -117,27 +131,21 @@ def budget_to_dict(budget: Budget) -> dict[str, Any]:
     }
 
 
-def _first_order_to_dict(first: FirstOrder) -> dict[str, Any]:
+def shares_by_axis(budget: Budget) -> dict[str, dict[str, float]]:
+    """Return ``{axis: {input: share}}``: the ``budget`` key of the first round, kept."""
+    return {
+        axis: {name: float(budget.shares[a, j]) for j, name in enumerate(budget.input_names)}
+        for a, axis in enumerate(AXIS_NAMES)
+    }
+
+
+def _first_order_to_dict(first: FirstOrder, budget: Budget) -> dict[str, Any]:
     return {
         "covariance_m2": _floats(first.covariance_m2),
         "std_m": _floats(np.sqrt(np.clip(np.diag(first.covariance_m2), 0.0, None))),
         "orientation_covariance_rad2": _floats(first.orientation_covariance_rad2),
         "jacobian": _floats(first.jacobian),
-    }
-
-
-def _inputs(result: UncertaintyResult, request: AnalysisRequest | None) -> dict[str, Any]:
-    inputs = result.inputs
-    spec = request.settings.budget if request is not None else None
-    return {
-        "names": list(inputs.names),
-        "nominal": _floats(inputs.nominal),
-        "std": _floats(inputs.std),
-        "distributions": list(inputs.kinds),
-        "units": [SI_UNITS[n] for n in inputs.names],
-        "cte_per_k": inputs.cte_per_k,
-        "correlation": _correlation(inputs),
-        "budget": [dataclasses.asdict(row) for row in input_rows(inputs, spec)],
+        "budget": budget_to_dict(budget),
     }
 
 
@@ -198,13 +206,27 @@ def result_to_dict(
     With ``request``, the DH table used and the reproducing command line are included
     (a controller's calibration is not named by ``--robot`` alone).
     """
+    inputs = result.inputs
     out: dict[str, Any] = {
         "method": result.method,
         "robot": result.robot,
         "frame": FRAME,
-        "inputs": _inputs(result, request),
+        "inputs": {
+            "names": list(inputs.names),
+            "nominal": _floats(inputs.nominal),
+            "std": _floats(inputs.std),
+            "distributions": list(inputs.kinds),
+            "units": [SI_UNITS[n] for n in inputs.names],
+            "cte_per_k": inputs.cte_per_k,
+            "correlation": _correlation(inputs),
+            "budget": [
+                dataclasses.asdict(row)
+                for row in input_rows(inputs, request.settings.budget if request else None)
+            ],
+        },
         **_statistics(result),
-        "budget": None if result.budget is None else budget_to_dict(result.budget),
+        "budget": None if result.budget is None else shares_by_axis(result.budget),
+        "uncertainty_budget": None if result.budget is None else budget_to_dict(result.budget),
         "first_order": None,
         "samples": result.samples,
         "seed": result.seed,
@@ -213,7 +235,7 @@ def result_to_dict(
         "elapsed_s": result.elapsed_s,
     }
     if result.first_order is not None:
-        out["first_order"] = _first_order_to_dict(result.first_order)
+        out["first_order"] = _first_order_to_dict(result.first_order, first_order_budget(result))
     if request is not None:
         out["dh"] = dh_to_dict(request.robot.dh)
         out["command"] = request.to_command()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 
-import numpy as np
 import pytest
 
 from app.cli import main
@@ -66,20 +65,17 @@ def test_json_has_every_documented_field(capsys: pytest.CaptureFixture[str]) -> 
         assert key in out, key
     assert set(out["ellipsoid_95"]) >= {"k", "semi_axes_m", "axes"}
     assert out["ellipsoid_95"]["k"] == pytest.approx(math.sqrt(7.814727903251178), rel=1e-12)
-    budget = out["budget"]
-    assert set(budget) == {"basis", "by_input", "by_group", "correlation"}
-    by_input = budget["by_input"]
-    assert sum(e["shares"]["x"] for e in by_input.values()) == pytest.approx(1.0, rel=1e-12)
-    # Uncorrelated: each share is its contribution (J u)^2 over their sum, so the shares
-    # and the u contributions on record agree.
-    u_x = {n: e["u_contribution_m"][0] for n, e in by_input.items()}
+    assert set(out["budget"]) == {"x", "y", "z"}
+    assert sum(out["budget"]["x"].values()) == pytest.approx(1.0, rel=1e-12)
+    # The whole budget: each input's share is its contribution (|J_aj| u_j)^2 over the
+    # axis' uncorrelated first-order variance.
+    by_input = out["uncertainty_budget"]["by_input"]
+    contributions = {n: e["u_contribution_m"][0] ** 2 for n, e in by_input.items()}
     for name, entry in by_input.items():
-        share = u_x[name] ** 2 / sum(u**2 for u in u_x.values())
-        assert entry["shares"]["x"] == pytest.approx(share, rel=1e-12, abs=1e-15)
-    assert budget["correlation"]["x"] == pytest.approx(0.0, abs=1e-12)
-    assert np.sqrt(out["first_order"]["covariance_m2"][0][0]) == pytest.approx(
-        math.sqrt(sum(u**2 for u in u_x.values())), rel=1e-12
-    )
+        share = entry["shares"]["x"]
+        assert share == pytest.approx(contributions[name] / sum(contributions.values()))
+        assert share == pytest.approx(out["budget"]["x"][name], rel=1e-12)
+    assert out["first_order"]["budget"] == out["uncertainty_budget"]  # linear: its own
     assert out["inputs"]["nominal"][0] == pytest.approx(math.radians(10), rel=1e-15)
     assert out["inputs"]["std"][6] == pytest.approx(15e-6, rel=1e-15)
     assert out["validation"]["mc_samples"] == 20000
@@ -94,8 +90,7 @@ def test_mc_reports_samples_and_seed(capsys: pytest.CaptureFixture[str]) -> None
     assert out["samples"] == 5000 and isinstance(out["seed"], int)
     assert out["shortest_interval_95_m"] is not None
     # The first-order budget comes with every method (first order is computed anyway).
-    z_shares = [e["shares"]["z"] for e in out["budget"]["by_input"].values()]
-    assert sum(z_shares) == pytest.approx(1.0, rel=1e-12)
+    assert sum(out["budget"]["z"].values()) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_readable_table(capsys: pytest.CaptureFixture[str]) -> None:
