@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -363,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shares(values: Sequence[float]) -> str:
+def _shares(values: Iterable[float]) -> str:
     return "".join(f"{100 * v:>8.2f}" for v in values)
 
 
@@ -399,7 +399,8 @@ def budget_lines(
     corr = budget.correlation_shares
     if np.any(corr != 0.0):
         trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
-        corr_total = float(np.sum(budget.correlation_m2) / trace) if trace > 0 else 0.0
+        corr_m2 = budget.correlation_m2 if budget.correlation_m2 is not None else np.zeros(3)
+        corr_total = float(np.sum(corr_m2) / trace) if trace > 0 else 0.0
         lines.append(f"{'correlation terms':<34}" + _shares([*corr, corr_total]))
     if exact:
         lines.append(f"  exact (u = 0): {', '.join(exact)}")

@@ -178,7 +178,10 @@ def test_report_bundle_holds_inputs_stats_and_figures_and_never_overwrites(
     assert inputs["settings"]["joints_deg"] == list(LINEAR.joints_deg)
     assert (first.folder / "command.txt").read_text().startswith("augur analyze --robot ur5")
     stats = json.loads((first.folder / "stats.json").read_text())
-    assert stats["result"]["method"] == "linear" and "budget" in stats["result"]["first_order"]
+    assert stats["result"]["method"] == "linear"
+    assert stats["result"]["uncertainty_budget"]["basis"].startswith("first order")
+    assert "budget" in stats["result"]["first_order"]
+    assert stats["result"]["first_order"]["covariance_m2"] == stats["result"]["covariance_m2"]
 
 
 def test_an_arm_without_meshes_is_drawn_as_its_dh_skeleton(dashboard: Dashboard) -> None:
