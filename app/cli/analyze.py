@@ -12,6 +12,7 @@ import numpy as np
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.cli.warming import announce_compiling
 from app.formats.budget import UncertaintyBudget
 from app.formats.request import (
     DIST_CHOICES,
@@ -331,6 +332,8 @@ def _request(args: argparse.Namespace) -> AnalysisRequest:
     """Return the request of the flags: the pose read live if asked, the DH table in use."""
     settings = settings_from_args(args)
     request = build_request(settings)  # bad flags fail here, before any connection
+    if settings.method == "mc" or settings.validate:
+        announce_compiling("analyze")
     if args.backend == "live":
         joints, stage = live_pose(args, settings)
         settings = settings.replace(joints_deg=joints, stage_mm=stage)

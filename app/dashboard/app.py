@@ -43,7 +43,7 @@ from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_do
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
-from app.dashboard.scene import RobotScene
+from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.report import ReportBundle, save_report
@@ -401,7 +401,10 @@ class Dashboard:
             if self.shown is not None and outcome.version <= self.shown.version:
                 return
             self.shown = Shown(outcome.version, outcome.result)
-            self._draw(outcome.result)
+            # A newer request is already queued (a slider being dragged): show the numbers
+            # and the scene, leave the figures, the browser's most expensive redraw, to
+            # the last result.
+            self._draw(outcome.result, figures=outcome.version >= self.worker.latest_version)
             if self._reframe_at is not None and outcome.version >= self._reframe_at:
                 self._reframe_at = None
                 self.scene.frame_clients(outcome.result.pose)
@@ -438,30 +441,44 @@ class Dashboard:
             "budget": budget_figure(computed.result.budget),
         }
 
-    def _draw(self, computed: Computed) -> None:
+    def _draw(self, computed: Computed, figures: bool = True) -> None:
         factor = self.exaggeration()
+        figs = self.figures(computed) if figures else None
+        # One batch for every browser: the scene and the panel change in one render
+        # (a software-WebGL browser pays each render); viser drops unchanged values.
+        with self.server.atomic():
+            self._draw_batch(computed, figs, factor)
+
+    def _draw_batch(
+        self, computed: Computed, figs: dict[str, go.Figure] | None, factor: float
+    ) -> None:
         c = self.controls
         self.scene.show_frames(bool(c.show_frames.value))
         self.scene.show_cloud(bool(c.show_cloud.value))
         meshes = computed.settings.robot == URDF_ROBOT
         self.scene.set_pose(computed.request.joints_rad, computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
-        figs = self.figures(computed)
-        self.pdf_plot.figure = figs["pdfs"]
-        self.budget_plot.figure = figs["budget"]
+        if figs is not None:
+            self.pdf_plot.figure = figs["pdfs"]
+            self.budget_plot.figure = figs["budget"]
         self.stats.content = stats_markdown(computed.result)
-        self.summary.content = summary_markdown(computed.result, factor) + (
+        skeleton = (
             ""
             if meshes
             else f"\n\n*3-D view: no meshes for the {computed.settings.robot}; "
             "drawn as its DH skeleton.*"
         )
-        self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
+        self.summary.content = (
+            summary_markdown(computed.result, factor)
+            + skeleton
+            + f"\n\nDH model: **{computed.result.robot}**."
+        )
         self.command.content = f"Reproduce: `{computed.request.to_command()}`"
 
     # --- clients and reports -------------------------------------------------------------
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        offer_light_rendering(client)
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT
