@@ -28,6 +28,7 @@ half their separation).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -36,16 +37,24 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 
+from kinematics.analysis import analyze
 from kinematics.batch import chain_constants
+from kinematics.chain import Chain
 from kinematics.collision import CollisionChecker
 from kinematics.ik import BRANCHES, Branch, dh_frames, flange_for_end_point, solve_batch
+from kinematics.inputs import InputModel
 from kinematics.model import N_INPUTS, N_JOINTS, AugmentedRobot
+from kinematics.results import UncertaintyResult
 from kinematics.statistics import COVERAGE, chi2_k
 
 OBJECTIVES: tuple[str, ...] = ("trace", "max-axis", "volume", "direction", "target")
 K95_3D = chi2_k(COVERAGE, 3)
 SINGULAR_DEG = 1.0
 """A candidate this close (deg) to a singularity is flagged."""
+# Significant digits of the re-check's validation tolerance (JCGM 101 8.1). With 1e5
+# trials the ends of a Monte Carlo 95 % interval scatter by about 0.008 u, as large as a
+# two-digit tolerance (0.005 u to 0.05 u): two digits would fail first order at random.
+RECHECK_NDIG = 1
 # Objective of a configuration that is not reachable (outside the limits): never chosen.
 _UNREACHABLE = math.inf
 
@@ -596,3 +605,55 @@ def check_inputs_batch(robot: AugmentedRobot, x: ArrayLike) -> NDArray[np.bool_]
         raise ValueError(f"expected inputs of shape (N, 9), got {xv.shape}")
     lim = robot.limits
     return np.all((xv >= lim[:, 0] - 1e-12) & (xv <= lim[:, 1] + 1e-12), axis=-1)
+
+
+@dataclass(frozen=True)
+class Recheck:
+    """A candidate re-checked by Monte Carlo, with validation of first order.
+
+    Attributes:
+        result: The Monte Carlo analysis (``kinematics.analysis.analyze``, method mc,
+            ``validate=True``: JCGM 101 section 8).
+        objective: The objective of the Monte Carlo covariance, with the ellipsoid's
+            sample coverage factor (JCGM 102 7.7.4).
+    """
+
+    result: UncertaintyResult
+    objective: float
+
+    @property
+    def validated(self) -> bool:
+        """Return True when Monte Carlo validates the first-order result."""
+        return self.result.validation is not None and self.result.validation.passed
+
+
+def recheck(
+    robot: AugmentedRobot,
+    inputs: InputModel,
+    x: ArrayLike,
+    objective: Objective,
+    samples: int,
+    seed: int | None,
+    chain: Chain | None = None,
+    ndig: int = RECHECK_NDIG,
+) -> Recheck:
+    """Return the Monte Carlo re-check of configuration ``x`` (9,) with the inputs' PDFs.
+
+    ``inputs`` is the input model of ``augur analyze`` (distributions, correlations);
+    only its nominal values are replaced by ``x``. The validation tolerance has ``ndig``
+    significant digits (JCGM 101 8.1).
+    """
+    at_x = dataclasses.replace(inputs, nominal=np.asarray(x, dtype=np.float64))
+    result = analyze(
+        robot,
+        at_x,
+        "mc",
+        samples=samples,
+        seed=seed,
+        validate=True,
+        ndig=ndig,
+        cloud_points=0,
+        chain=chain,
+    )
+    value = objective_values(objective, result.covariance_m2, result.ellipsoid_95.k)
+    return Recheck(result=result, objective=float(value))

@@ -46,6 +46,12 @@ def parse_numbers(text: str, count: int, flag: str) -> tuple[float, ...]:
 
 def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the pose, uncertainty and method flags shared by analysis commands."""
+    add_uncertainty_arguments(parser)
+    add_method_arguments(parser)
+
+
+def add_uncertainty_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the robot, pose, sigma and distribution flags (``augur analyze``, ``augur plan``)."""
     g = parser.add_argument_group("pose and uncertainty")
     g.add_argument("--robot", choices=ROBOT_NAMES, default="ur5", help="arm model [ur5]")
     g.add_argument(
@@ -84,6 +90,10 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
         default="normal",
         help="stage error distribution [normal]",
     )
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the propagation method flags of ``augur analyze``."""
     m = parser.add_argument_group("method")
     m.add_argument("--method", choices=METHODS, default="mc", help="propagation method [mc]")
     m.add_argument(

@@ -29,6 +29,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "app.cli.tracker",
         "laser-tracker registration and validation of the predicted PDF",
     ),
+    "plan": (
+        "app.cli.plan",
+        "find the least-uncertain configurations that reach a target point",
+    ),
     "finepos": (
         "app.cli.finepos",
         "closed-loop fine positioning: arm near the target, stage corrects on tracker feedback",
