@@ -22,8 +22,10 @@ on the leading axis and written in numpy (stacks of 4 x 4 matrices).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -154,9 +156,51 @@ def dh_frames(dh: DHTable, q: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
+@numba.njit(cache=True)
+def _flange_kernel(q, c, out):  # type: ignore[no-untyped-def]
+    """Fill flange poses ``out`` (N, 4, 4) for joints q (N, 6); ``c`` is (theta, d, a, ca, sa)."""
+    for n in range(q.shape[0]):
+        r00, r01, r02 = 1.0, 0.0, 0.0
+        r10, r11, r12 = 0.0, 1.0, 0.0
+        r20, r21, r22 = 0.0, 0.0, 1.0
+        px, py, pz = 0.0, 0.0, 0.0
+        for i in range(6):
+            th = c[i] + q[n, i]
+            ct = math.cos(th)
+            st = math.sin(th)
+            d, a, ca, sa = c[6 + i], c[12 + i], c[18 + i], c[24 + i]
+            px += r00 * a * ct + r01 * a * st + r02 * d
+            py += r10 * a * ct + r11 * a * st + r12 * d
+            pz += r20 * a * ct + r21 * a * st + r22 * d
+            n00 = r00 * ct + r01 * st
+            n01 = -r00 * st * ca + r01 * ct * ca + r02 * sa
+            n02 = r00 * st * sa - r01 * ct * sa + r02 * ca
+            n10 = r10 * ct + r11 * st
+            n11 = -r10 * st * ca + r11 * ct * ca + r12 * sa
+            n12 = r10 * st * sa - r11 * ct * sa + r12 * ca
+            n20 = r20 * ct + r21 * st
+            n21 = -r20 * st * ca + r21 * ct * ca + r22 * sa
+            n22 = r20 * st * sa - r21 * ct * sa + r22 * ca
+            r00, r01, r02 = n00, n01, n02
+            r10, r11, r12 = n10, n11, n12
+            r20, r21, r22 = n20, n21, n22
+        out[n, 0, 0], out[n, 0, 1], out[n, 0, 2], out[n, 0, 3] = r00, r01, r02, px
+        out[n, 1, 0], out[n, 1, 1], out[n, 1, 2], out[n, 1, 3] = r10, r11, r12, py
+        out[n, 2, 0], out[n, 2, 1], out[n, 2, 2], out[n, 2, 3] = r20, r21, r22, pz
+        out[n, 3, 0], out[n, 3, 1], out[n, 3, 2], out[n, 3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
 def flange_transform(dh: DHTable, q: ArrayLike) -> NDArray[np.float64]:
-    """Return shape (..., 4, 4): the flange pose in the DH base frame for joints q (..., 6)."""
-    return dh_frames(dh, q)[..., 6, :, :]
+    """Return shape (..., 4, 4): the flange pose in the DH base frame for joints q (..., 6).
+
+    Compiled (the same products as ``dh_frames``, which keeps every frame).
+    """
+    qv = np.asarray(q, dtype=np.float64)
+    flat = np.ascontiguousarray(qv.reshape(-1, N_JOINTS))
+    consts = np.concatenate([dh.theta, dh.d, dh.a, np.cos(dh.alpha), np.sin(dh.alpha)])
+    out = np.empty((flat.shape[0], 4, 4))
+    _flange_kernel(flat, consts, out)
+    return out.reshape(*qv.shape[:-1], 4, 4)
 
 
 def _clip_cos(c: NDArray[np.float64], slack: float) -> NDArray[np.float64]:
@@ -244,10 +288,16 @@ def pose_error(
     Errors are target minus reached, in base axes: ``p_t - p`` and ``log(R_t R^T)``.
     """
     frames = dh_frames(dh, q)
-    flange = frames[..., 6, :, :]
+    return (*_flange_error(frames[..., 6, :, :], target), frames)
+
+
+def _flange_error(
+    flange: NDArray[np.float64], target: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (position error, rotation error) of reached flange poses against targets."""
     dp = target[..., :3, 3] - flange[..., :3, 3]
     dr = _log_rotation(target[..., :3, :3] @ np.swapaxes(flange[..., :3, :3], -1, -2))
-    return dp, dr, frames
+    return dp, dr
 
 
 def flange_jacobian(frames: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -402,7 +452,7 @@ def _raw_solutions(
     q = (_closed_form(structure, target, q6_free, slack) - dh.theta).reshape(n * 8, N_JOINTS)
     if exact:
         live = np.isfinite(q).all(axis=-1)
-        dp, dr, _ = pose_error(dh, np.nan_to_num(q), flat_t)
+        dp, dr = _flange_error(flange_transform(dh, np.nan_to_num(q)), flat_t)
         res_p = np.where(live, np.linalg.norm(dp, axis=-1), np.nan)
         res_r = np.where(live, np.linalg.norm(dr, axis=-1), np.nan)
         return q, res_p, res_r

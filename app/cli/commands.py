@@ -33,6 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "app.cli.plan",
         "find the least-uncertain configurations that reach a target point",
     ),
+    "map": (
+        "app.cli.map",
+        "map the least uncertainty reachable over a plane of target points",
+    ),
     "finepos": (
         "app.cli.finepos",
         "closed-loop fine positioning: arm near the target, stage corrects on tracker feedback",

@@ -1,0 +1,219 @@
+"""``augur map``: the best objective over a plane of target points (plotly heatmap, CSV, JSON)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.cli.analyze import add_uncertainty_arguments, parse_numbers, settings_from_args
+from app.cli.commands import help_of
+from app.cli.errors import UsageError
+from app.cli.plan import OBJECTIVE_HELP, parse_objective
+from app.workflows.plan import ORIENTATIONS
+from app.workflows.workspace import (
+    DEFAULT_EXTENT_MM,
+    PLANE_AXES,
+    MapRequest,
+    MapResult,
+    figure_of,
+    map_csv,
+    map_document,
+    run_map,
+)
+from kinematics.ik import BRANCHES
+
+
+def parse_plane(text: str) -> tuple[str, float]:
+    """Return (axis, mm) of ``--plane z=MM``, or a UsageError."""
+    axis, sep, value = text.partition("=")
+    axis = axis.strip().lower()
+    if not sep or axis not in PLANE_AXES:
+        raise UsageError(f"--plane {text!r}: expected x=MM, y=MM or z=MM, e.g. z=300")
+    return axis, parse_numbers(value, 1, "--plane")[0]
+
+
+def parse_branch(text: str) -> int:
+    """Return a branch index from ``0``-``7`` or a tag such as ``L-U-N``."""
+    tags = {b.short: b.index for b in BRANCHES}
+    if text.upper() in tags:
+        return tags[text.upper()]
+    if text.isdigit() and 0 <= int(text) < 8:
+        return int(text)
+    raise UsageError(f"--branch {text!r}: valid: 0 to 7 or {', '.join(tags)}")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``augur map``."""
+    parser = subparsers.add_parser(
+        "map",
+        help=help_of("map"),
+        description=(
+            "Map the planner's objective over a plane of target points: at each point the "
+            "best over every IK branch and the stage travel, and the value on one fixed "
+            "branch; unreachable or colliding points are blank. Batched first order; large "
+            "maps run on dask (--workers N, or --scheduler ADDRESS). Example: augur map "
+            "--plane z=300 --grid 60 --out map.html"
+        ),
+    )
+    g = parser.add_argument_group("map")
+    g.add_argument("--plane", required=True, metavar="AXIS=MM", help="x=MM, y=MM or z=MM")
+    g.add_argument(
+        "--extent",
+        default=",".join(f"{v:g}" for v in DEFAULT_EXTENT_MM),
+        metavar="U0,U1,V0,V1",
+        help="ranges of the two other coordinates in mm (for z=MM: x then y) "
+        f"[{','.join(f'{v:g}' for v in DEFAULT_EXTENT_MM)}]",
+    )
+    g.add_argument("--grid", type=int, default=60, metavar="G", help="points per side [60]")
+    g.add_argument("--objective", default="trace", metavar="KIND[:X,Y,Z]", help=OBJECTIVE_HELP)
+    g.add_argument(
+        "--orientation",
+        choices=ORIENTATIONS,
+        default="vertical",
+        help="stage orientation as in augur plan [vertical]",
+    )
+    g.add_argument(
+        "--branch", default="0", metavar="B", help="fixed branch mapped beside the best [0]"
+    )
+    g.add_argument("--floor-mm", type=float, default=0.0, metavar="Z", help="floor plane [0]")
+    g.add_argument(
+        "--stage-grid", type=int, default=3, metavar="S", help="stage points per axis [3]"
+    )
+    add_uncertainty_arguments(parser)
+    o = parser.add_argument_group("output and cluster")
+    o.add_argument("--out", default=None, metavar="FILE.html", help="plotly heatmap (and .png)")
+    o.add_argument("--csv", default=None, metavar="FILE.csv", help="one row per point")
+    o.add_argument("--json", action="store_true", help="print one JSON object")
+    c = o.add_mutually_exclusive_group()
+    c.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS", help="dask scheduler, e.g. tcp://h:8786"
+    )
+    c.add_argument(
+        "--workers", type=int, default=None, metavar="N", help="start a local dask cluster"
+    )
+    parser.set_defaults(
+        func=run, method="linear", samples=2000, seed=None, adaptive=False, validate=False
+    )
+
+
+def request_from_args(args: argparse.Namespace) -> MapRequest:
+    """Return the checked map request of parsed flags."""
+    axis, value = parse_plane(args.plane)
+    u0, u1, v0, v1 = parse_numbers(args.extent, 4, "--extent")
+    request = MapRequest(
+        settings=settings_from_args(args),
+        plane=axis,
+        plane_mm=value,
+        extent_mm=(u0, u1, v0, v1),
+        grid=args.grid,
+        objective=parse_objective(args.objective),
+        orientation=args.orientation,
+        branch=parse_branch(args.branch),
+        floor_mm=args.floor_mm,
+        stage_grid=args.stage_grid,
+    )
+    try:
+        request.check()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.workers is not None and not 1 <= args.workers <= 64:
+        raise UsageError(f"--workers is {args.workers}; use 1 to 64")
+    return request
+
+
+@contextmanager
+def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
+    """Yield a dask ``Client`` (a scheduler's, or a local cluster on 127.0.0.1), or None."""
+    if scheduler is None and workers is None:
+        yield None
+        return
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except OSError as exc:
+            raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    cluster = LocalCluster(
+        n_workers=workers, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+    )
+    client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        cluster.close()
+
+
+def write_outputs(result: MapResult, out: str | None, csv: str | None) -> list[str]:
+    """Write the HTML (and PNG where static export works) and CSV; return lines to print."""
+    lines = []
+    if out is not None:
+        path = Path(out)
+        fig = figure_of(result)
+        fig.write_html(path, include_plotlyjs="cdn", full_html=True)
+        lines.append(f"map written to {path}")
+        png = path.with_suffix(".png")
+        try:
+            fig.write_image(png, format="png", width=1400, height=650)
+            lines.append(f"map written to {png}")
+        except Exception as exc:  # kaleido raises its own types when Chrome is missing
+            lines.append(f"{png} not written (static export unavailable: {exc})")
+    if csv is not None:
+        Path(csv).write_text(map_csv(result), encoding="utf-8")
+        lines.append(f"map written to {csv}")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Map and write."""
+    request = request_from_args(args)
+    progress = None
+    if not args.json and sys.stderr.isatty():
+
+        def progress(done: int, total: int) -> None:
+            print(f"\r  map: {done}/{total} tasks", end="", file=sys.stderr, flush=True)
+
+    with dask_client(args.scheduler, args.workers) as client:
+        result = run_map(request, client=client, progress=progress)
+    if progress is not None:
+        print(file=sys.stderr)
+    written = write_outputs(result, args.out, args.csv)
+    if args.json:
+        print(json.dumps(map_document(result)))
+        return 0
+    finite = result.best[np.isfinite(result.best)]
+    masked = result.best.size - finite.size
+    print(
+        f"augur map: {request.settings.robot}, {request.plane} = {request.plane_mm:g} mm, "
+        f"{request.grid} x {request.grid} points in {result.tasks} task(s), "
+        f"{result.elapsed_s:.3g} s; {masked} masked (unreachable or colliding)"
+    )
+    if finite.size:
+        from app.cli.plan import objective_text
+
+        low = objective_text(request.objective, float(finite.min()))
+        high = objective_text(request.objective, float(finite.max()))
+        print(f"  {request.objective.label}: best {low}, worst {high}")
+    for line in [*result.notes, *written]:
+        print(f"  {line}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``augur map`` alone (for tests)."""
+    from app.cli import main as cli_main
+
+    return cli_main(["map", *(argv or [])])

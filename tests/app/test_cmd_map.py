@@ -1,0 +1,115 @@
+"""``augur map``: values against the chain, masking, outputs, and a dask cluster on loopback."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.formats.request import AnalysisSettings
+from app.workflows.workspace import MapRequest, run_map
+from kinematics.chain import build_chain, end_jacobian, end_pose
+from kinematics.model import make_robot
+from kinematics.planning import make_objective
+
+SMALL = ["--plane", "z=300", "--extent=-1200,600,-600,600", "--grid", "6"]
+
+
+def test_json_map_masks_the_unreachable_and_best_bounds_the_branch(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["map", "--json", *SMALL]) == 0
+    out = json.loads(capsys.readouterr().out)
+    best = np.array(out["best"], dtype=float)
+    branch = np.array(out["branch_value"], dtype=float)
+    assert best.shape == (6, 6) and out["axes"] == ["x", "y"]
+    # x = -1200 mm is beyond the UR5's 850 mm reach at z = 300: masked.
+    assert np.all(np.isnan(best[0])) and not np.any(np.array(out["reachable"])[0])
+    assert np.isfinite(best).sum() > 10
+    both = np.isfinite(branch)
+    assert np.all(best[both] <= branch[both])
+
+
+def test_map_values_are_those_of_their_configurations() -> None:
+    """The configuration shown at a point reaches it; its trace by pinocchio is the value."""
+    from kinematics.planning import PlanSpec, vertical_rotation
+    from kinematics.workspace import map_points
+
+    robot = make_robot("ur5")
+    inputs = AnalysisSettings().to_inputs(robot)
+    spec = PlanSpec(
+        robot=robot,
+        target_m=np.zeros(3),
+        base2stage_rot=vertical_rotation(0.0),
+        free_yaw=False,
+        cov_x=inputs.cov(),
+        objective=make_objective("trace"),
+        grid=3,
+    )
+    targets = np.array([[-0.5, -0.2, 0.3], [0.3, 0.4, 0.2], [0.0, 0.6, 0.5]])
+    values = map_points(spec, targets, branch=0)
+    chain = build_chain(robot)
+    for k, target in enumerate(targets):
+        x = values.best_x[k]
+        np.testing.assert_allclose(end_pose(chain, chain.data(), x)[1], target, atol=1e-9)
+        jac = end_jacobian(chain, chain.data(), x)[:3]
+        trace = np.sqrt(np.trace(jac @ inputs.cov() @ jac.T))
+        assert values.best[k] == pytest.approx(trace, rel=1e-12)
+
+
+def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    html, csv = tmp_path / "map.html", tmp_path / "map.csv"
+    assert main(["map", *SMALL, "--out", str(html), "--csv", str(csv)]) == 0
+    text = capsys.readouterr().out
+    assert "masked" in text and html.is_file()
+    assert "plotly" in html.read_text(encoding="utf-8").lower()
+    rows = csv.read_text(encoding="utf-8").splitlines()
+    assert rows[0].startswith("x_mm,y_mm,z_mm,best_m") and len(rows) == 1 + 36
+
+
+def test_a_local_dask_cluster_on_loopback_gives_the_same_map() -> None:
+    distributed = pytest.importorskip("distributed")
+    request = MapRequest(
+        settings=AnalysisSettings(),
+        plane="y",
+        plane_mm=-200.0,
+        extent_mm=(-700.0, 300.0, 100.0, 700.0),
+        grid=5,
+        objective=make_objective("max-axis"),
+    )
+    local = run_map(request)
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        assert all(
+            addr.startswith("tcp://127.0.0.1:") for addr in client.scheduler_info()["workers"]
+        )
+        remote = run_map(request, client=client, chunk_points=7)
+    assert remote.tasks == 4
+    np.testing.assert_array_equal(remote.best_branch, local.best_branch)
+    np.testing.assert_allclose(remote.best, local.best, rtol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(remote.branch_value, local.branch_value, rtol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--plane", "w=3"], "expected x=MM, y=MM or z=MM"),
+        (["--plane", "z=300", "--extent", "5,1,0,1"], "u0 < u1"),
+        (["--plane", "z=300", "--branch", "X-Y-Z"], "valid: 0 to 7"),
+        (["--plane", "z=300", "--grid", "1"], "use 2 to 400"),
+        (["--plane", "z=nan"], "not a finite number"),
+    ],
+)
+def test_bad_input_is_one_line(
+    capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    assert main(["map", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
