@@ -15,6 +15,7 @@ import json
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +28,8 @@ from app.workflows.finepos import (
 )
 from hardware.base import BackendError
 from kinematics.fine_positioning import FineStep, approach_joints, travel_violation
+from kinematics.model import AugmentedRobot
+from kinematics.registration import RigidTransform
 
 # --- command line -------------------------------------------------------------------------
 
@@ -85,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
         else approach_joints(robot, seed_joints, start_stage, target)
     )
     transform = read_transform(args.transform) if args.transform else DEFAULT_TRACKER2BASE
+    if args.predict:
+        return predict_only(args, robot, joints, target, transform)
     rng = np.random.default_rng(args.seed)
     backend = open_backend_from_args(args, allow_motion=True)
     try:
@@ -138,6 +143,91 @@ def run(args: argparse.Namespace) -> int:
             f"(tracker u {result.tracker_u_m * 1e6:.2f} um, {args.readings} readings averaged)"
         )
     return 0 if result.converged else 1
+
+
+def predict_only(
+    args: argparse.Namespace,
+    robot: AugmentedRobot,
+    joints: NDArray[np.float64],
+    target: NDArray[np.float64],
+    transform: RigidTransform,
+) -> int:
+    """Print the open- and closed-loop PDFs at the approach and check them on simulated runs."""
+    from app.formats.request import AnalysisSettings
+    from app.workflows.closed_loop import loop_noise, predict, prediction_document
+    from kinematics.fine_positioning import stage_for_target
+
+    _check_range("--runs", args.runs, 1000, 1_000_000)
+    _check_range("--registration-um", args.registration_um, 0.0, 1000.0)
+    s0 = stage_for_target(robot, joints, target)
+    settings = AnalysisSettings(
+        robot=args.robot,
+        joints_deg=tuple(float(v) for v in np.degrees(joints)),
+        stage_mm=tuple(float(v) for v in s0 * 1e3),
+        joint_sigma_deg=(args.sim_arm_error_deg,) * 6,
+    )
+    noise = loop_noise(
+        target, args.readings, transform, registration_u_m=args.registration_um * 1e-6
+    )
+    pred = predict(
+        robot,
+        settings.to_inputs(robot),
+        noise,
+        target_m=target,
+        tolerance_m=args.tolerance_um * 1e-6,
+        runs=args.runs,
+        seed=args.seed,
+    )
+    if args.html:
+        from app.formats.figures_plan import pdf_comparison_figure
+        from app.workflows.closed_loop import histogram, pdf_curves
+
+        grids, open_pdf, closed_pdf = pdf_curves(pred)
+        assert pred.simulation is not None
+        ok = pred.simulation.final_m[pred.simulation.converged]
+        pdf_comparison_figure(grids, open_pdf, closed_pdf, histogram(ok, grids)).write_html(
+            args.html, include_plotlyjs="cdn"
+        )
+    doc = prediction_document(pred)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print(format_prediction(doc, args.sim_arm_error_deg))
+    return 0
+
+
+def format_prediction(doc: dict[str, Any], arm_sigma_deg: float) -> str:
+    """Return the side-by-side text of open- and closed-loop PDFs and the coverage check."""
+
+    def um(values: list[float]) -> str:
+        return ", ".join(f"{v * 1e6:.2f}" for v in values)
+
+    noise = doc["loop_noise"]
+    lines = [
+        "augur finepos --predict: end-point PDF at the approach, Gaussian, first order",
+        f"  open loop (arm joints {arm_sigma_deg:g} deg, stage 15 um): std x,y,z "
+        f"{um(doc['open_loop']['std_m'])} um; 95 % semi-axes "
+        f"{um(doc['open_loop']['ellipsoid_95_semi_axes_m'])} um",
+        f"  closed loop (tracker u {noise['tracker_u_m'] * 1e6:.2f} um / sqrt({noise['readings']}),"
+        f" stage repeatability {noise['stage_repeatability_m'] * 1e6:.2f} um, registration "
+        f"{noise['registration_u_m'] * 1e6:.2f} um): std x,y,z {um(doc['closed_loop']['std_m'])}"
+        f" um; 95 % semi-axes {um(doc['closed_loop']['ellipsoid_95_semi_axes_m'])} um",
+    ]
+    sim = doc.get("simulation")
+    if sim is not None:
+        lines.append(
+            f"  simulated loop runs: {sim['converged']} of {sim['runs']} converged; std x,y,z "
+            f"{um(sim['std_m'])} um (arm errors unknown to the model switched on)"
+        )
+    cov = doc.get("coverage")
+    if cov is not None:
+        low, high = cov["clopper_pearson_95"]
+        lines.append(
+            f"  {100 * cov['fraction']:.2f} % of converged runs inside the predicted closed-loop "
+            f"95 % ellipsoid; Clopper-Pearson 95 % interval [{100 * low:.2f}, {100 * high:.2f}] %"
+            f": {'holds' if cov['holds'] else 'does not hold'}"
+        )
+    return "\n".join(lines)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -227,8 +317,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="live backend: allow this command to move the machine",
     )
+    parser.add_argument(
+        "--predict",
+        action="store_true",
+        help="move nothing: predict the open- and closed-loop PDFs at the approach and check "
+        "the closed-loop one on --runs simulated loop runs",
+    )
+    parser.add_argument(
+        "--runs", type=int, default=2000, metavar="N", help="simulated runs of --predict [2000]"
+    )
+    parser.add_argument(
+        "--registration-um",
+        type=float,
+        default=0.0,
+        metavar="UM",
+        help="--predict: standard uncertainty of the tracker registration at the target [0]",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON (SI units)")
-    parser.add_argument("--html", metavar="FIG.html", help="also write the convergence plot")
+    parser.add_argument(
+        "--html", metavar="FIG.html", help="also write the convergence plot (--predict: the PDFs)"
+    )
     parser.add_argument("--force", action="store_true", help="overwrite an existing --html")
     add_hardware_arguments(parser)
     parser.set_defaults(func=run)

@@ -160,6 +160,8 @@ def pdf_comparison_figure(
                 col=a + 1,
             )
         fig.update_xaxes(title_text="deviation from target [um]", row=1, col=a + 1)
+        # Log density: the closed-loop PDF is about 100 times narrower and taller.
+        fig.update_yaxes(type="log", row=1, col=a + 1)
     fig.update_yaxes(title_text="density [1/um]", row=1, col=1)
     fig.update_layout(
         title="End-point PDF: open loop (the arm alone) and after the fine-positioning loop",
