@@ -7,6 +7,8 @@ import json
 import sys
 from collections.abc import Sequence
 
+import numpy as np
+
 from app.cli.analyze import add_uncertainty_arguments, parse_numbers, settings_from_args
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
@@ -109,6 +111,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--grid", type=int, default=5, metavar="G", help="grid points per stage axis [5]"
     )
     s.add_argument("--seed", type=int, default=None, metavar="S", help="Monte Carlo seed")
+    c = parser.add_argument_group("closed loop")
+    c.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="also give each candidate's end-point PDF after the fine-positioning loop "
+        "(tracker feedback), beside the open-loop one",
+    )
+    c.add_argument(
+        "--readings", type=int, default=10, metavar="N", help="tracker readings averaged [10]"
+    )
+    c.add_argument(
+        "--tolerance-um", type=float, default=25.0, metavar="UM", help="loop tolerance [25]"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object (SI units)")
     # The method flags of analyze do not apply: first order searches, Monte Carlo checks.
     parser.set_defaults(func=run, method="mc", adaptive=False, validate=True)
@@ -139,6 +154,9 @@ def request_from_args(args: argparse.Namespace) -> PlanRequest:
         recheck=args.recheck,
         grid=args.grid,
         seed=args.seed,
+        closed_loop=args.closed_loop,
+        readings=args.readings,
+        tolerance_um=args.tolerance_um,
     )
     try:
         request.check()
@@ -188,6 +206,10 @@ def _row(rank: str, p: Planned, objective: Objective) -> str:
     )
 
 
+def _um(values: np.ndarray) -> str:
+    return ",".join(f"{v * 1e6:.1f}" for v in values)
+
+
 def format_plan(result: PlanResult) -> str:
     """Return the ranked table, improvement factors, notes and analyze lines."""
     req = result.request
@@ -224,6 +246,22 @@ def format_plan(result: PlanResult) -> str:
         for note in result.start.notes:
             lines.append(f"  start: {note}")
     lines.extend(f"note: {n}" for n in result.notes)
+    closed = [(i, c) for i, c in enumerate(result.candidates) if c.closed_loop is not None]
+    if closed:
+        req_cl = result.request
+        lines.append("")
+        lines.append(
+            f"After the fine-positioning loop ({req_cl.readings} tracker readings averaged, "
+            f"tolerance {req_cl.tolerance_um:g} um), first order: std x,y,z and 95 % semi-axes"
+        )
+        for i, cand in closed:
+            assert cand.closed_loop is not None
+            _, ell = cand.closed_loop.ellipsoids()
+            std = np.sqrt(np.diag(cand.closed_loop.closed_cov_m2))
+            lines.append(
+                f"  {i + 1} ({cand.branch}): open loop {_um(cand.std_m)} um -> closed loop "
+                f"{_um(std)} um; semi-axes {_um(ell.semi_axes_m)} um"
+            )
     lines.append("")
     lines.append("Reproduce a candidate with augur analyze:")
     for i, cand in enumerate(result.candidates):

@@ -10,6 +10,7 @@ ranks them.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,6 +22,12 @@ from numpy.typing import NDArray
 
 from app.formats.request import AnalysisSettings
 from app.formats.robot_geometry import load_collision_model, load_stage_geometry
+from app.workflows.closed_loop import (
+    ClosedLoopPrediction,
+    loop_noise,
+    predict,
+    prediction_document,
+)
 from kinematics import statistics
 from kinematics.chain import Chain, build_chain, end_pose
 from kinematics.collision import CollisionChecker
@@ -87,6 +94,9 @@ class PlanRequest:
     grid: int = 5
     seed: int | None = None
     assets_dir: Path | None = None
+    closed_loop: bool = False
+    readings: int = 10
+    tolerance_um: float = 25.0
 
     def check(self) -> None:
         """Raise ValueError naming the first bad value."""
@@ -114,6 +124,10 @@ class PlanRequest:
             )
         if not 2 <= self.grid <= 21:
             raise ValueError(f"grid is {self.grid}; use 2 to 21 points per stage axis")
+        if not 1 <= self.readings <= 1000:
+            raise ValueError(f"readings is {self.readings}; use 1 to 1000")
+        if not (np.isfinite(self.tolerance_um) and 0.01 <= self.tolerance_um <= 10_000):
+            raise ValueError(f"tolerance {self.tolerance_um} um must be in [0.01, 10000] um")
 
 
 @dataclass(frozen=True)
@@ -136,6 +150,7 @@ class Planned:
         feasible: Inside the limits and travel and clear of collision and floor.
         notes: Why it is flagged (collision, singularity, first order not validated).
         analyze_command: The ``augur analyze`` line that reproduces its figures.
+        closed_loop: The open- and closed-loop PDFs here, when asked for.
     """
 
     label: str
@@ -150,6 +165,7 @@ class Planned:
     feasible: bool
     notes: tuple[str, ...]
     analyze_command: str
+    closed_loop: ClosedLoopPrediction | None = None
 
     @property
     def joints_deg(self) -> NDArray[np.float64]:
@@ -359,6 +375,11 @@ def run_plan(
             f"{outcome.unreachable_reason}"
         )
     candidates, seed = _rank(request, robot, start_inputs, outcome, settings, target, chain, say)
+    if request.closed_loop:
+        say("closed-loop PDFs")
+        candidates = tuple(
+            _with_closed_loop(request, robot, start_inputs, c, target) for c in candidates
+        )
     start = None
     if request.start_given:
         start = _start_planned(request, robot, start_inputs, checker, settings, chain, seed)
@@ -462,6 +483,30 @@ def _start_planned(
     return _planned("start", "", x, cov, request.objective, settings, robot, hits, rc, p0)
 
 
+def _with_closed_loop(
+    request: PlanRequest,
+    robot: AugmentedRobot,
+    inputs: InputModel,
+    planned: Planned,
+    target: NDArray[np.float64],
+) -> Planned:
+    """Return ``planned`` with its open- and closed-loop PDFs (first order)."""
+    at_x = dataclasses.replace(inputs, nominal=planned.x.copy())
+    noise = loop_noise(target, request.readings)
+    pred = predict(robot, at_x, noise, tolerance_m=request.tolerance_um * 1e-6)
+    notes = list(planned.notes)
+    # The loop corrects the arm's error with the stage: it needs that much travel left.
+    reach = float(pred.ellipsoids()[0].semi_axes_m.max())
+    travel = robot.stage.travel_m
+    margin = float(np.min(np.minimum(planned.x[6:] - travel[:, 0], travel[:, 1] - planned.x[6:])))
+    if margin < reach:
+        notes.append(
+            f"the stage is {margin * 1e3:.2f} mm from the end of its travel, less than the "
+            f"open-loop 95 % error ({reach * 1e3:.2f} mm) the loop may have to correct"
+        )
+    return dataclasses.replace(planned, closed_loop=pred, notes=tuple(notes))
+
+
 def _floats(values: Any) -> Any:
     return np.asarray(values, dtype=np.float64).tolist()
 
@@ -486,6 +531,7 @@ def planned_to_dict(p: Planned) -> dict[str, Any]:
         "feasible": p.feasible,
         "notes": list(p.notes),
         "analyze": p.analyze_command,
+        "closed_loop": None if p.closed_loop is None else prediction_document(p.closed_loop),
     }
 
 

@@ -125,3 +125,42 @@ def test_bad_input_is_one_line(
     assert main(["plan", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_closed_loop_pdfs_are_given_per_candidate(capsys: pytest.CaptureFixture[str]) -> None:
+    out = run_json(capsys, TARGET, "--closed-loop", "--recheck", "0")
+    for c in out["candidates"]:
+        loop = c["closed_loop"]
+        closed = np.array(loop["closed_loop"]["std_m"])
+        opened = np.array(loop["open_loop"]["std_m"])
+        # The tracker and the stage set it: tens of times narrower than the arm alone.
+        assert np.all(closed < opened / 20)
+        np.testing.assert_allclose(opened, c["std_m"], rtol=1e-9)
+    # Stage at the end of its travel: the loop may run out of it.
+    assert any("end of its travel" in n for c in out["candidates"] for n in c["notes"])
+
+
+def test_finepos_predict_checks_its_ellipsoid_on_simulated_runs(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert (
+        main(
+            [
+                "finepos",
+                "--target-mm=-500,-200,300",
+                "--predict",
+                "--runs",
+                "1000",
+                "--seed",
+                "2",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    assert out["simulation"]["runs"] == 1000
+    low, high = out["coverage"]["clopper_pearson_95"]
+    assert low <= out["coverage"]["fraction"] <= high
+    assert out["coverage"]["holds"] == (low <= 0.95 <= high)
+    assert np.all(np.array(out["closed_loop"]["std_m"]) < 20e-6)
