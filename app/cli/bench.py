@@ -2,7 +2,8 @@
 
 Targets on a 2-core machine (issue 2 section 4): linear under 0.2 ms, a 1e6-trial Monte
 Carlo with all nine inputs uncertain under 0.3 s, batched forward kinematics at least
-50 times a per-sample pinocchio loop, peak memory under 1 GB. These are reported, never
+50 times a per-sample pinocchio loop, peak memory under 1 GB; the planner's (issue 13) in
+``app.cli.plan.bench_planning``. These are reported, never
 asserted: timings on shared machines are noisy.
 """
 
@@ -124,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
         f"  mc 1e6 trials, peak of arrays allocated     {peak / 2**20:8.1f} MiB   (target < 1 GiB)"
     )
     print(f"  whole process, peak resident (incl. libs)   {rss:8.1f} MiB")
+    from app.cli.plan import bench_planning
+
+    bench_planning()
     if args.dashboard:
         from app.dashboard.bench import bench_dashboard
 

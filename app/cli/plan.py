@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -274,3 +275,87 @@ def main(argv: Sequence[str] | None = None) -> int:
     from app.cli import main as cli_main
 
     return cli_main(["plan", *(argv or [])])
+
+
+def bench_planning() -> None:
+    """Print the planner's speed figures (``augur bench``), with a baseline run alongside.
+
+    Targets (issue 13): batched first order >= 1e5 configurations per second, one plan
+    with default settings within 1 s, a 60 x 60 map within 10 s. Reported, never asserted.
+    """
+    import statistics as pystats
+    import time
+
+    from app.formats.request import AnalysisSettings
+    from app.workflows.workspace import DEFAULT_EXTENT_MM, MapRequest, run_map
+    from kinematics.chain import build_chain, end_jacobian
+    from kinematics.planning import (
+        covariances,
+        end_point_jacobians,
+        make_objective,
+        objective_values,
+    )
+
+    def median(fn: object, repeats: int) -> float:
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn()  # type: ignore[operator]
+            times.append(time.perf_counter() - t)
+        return pystats.median(times)
+
+    settings = AnalysisSettings()
+    robot = settings.to_robot()
+    cov_x = settings.to_inputs(robot).cov()
+    objective = make_objective("max-axis")
+    rng = np.random.default_rng(0)
+    n = 200_000
+    x = np.c_[rng.uniform(-3.0, 3.0, (n, 6)), rng.uniform(0.0, 0.0508, (n, 3))]
+    chain = build_chain(robot)
+    data = chain.new_data()
+
+    def batched() -> object:
+        _, jac = end_point_jacobians(robot, x)
+        return objective_values(objective, covariances(jac, cov_x))
+
+    def loop() -> object:
+        return [
+            objective_values(objective, (j := end_jacobian(chain, data, xi)[:3]) @ cov_x @ j.T)
+            for xi in x[:2000]
+        ]
+
+    batched()
+    t_batch = median(batched, 3) / n
+    t_loop = median(loop, 3) / 2000
+    print("\nplanning (augur plan, augur map)")
+    print(f"  first order, pinocchio loop      {1 / t_loop:12.0f} configurations/s   (baseline)")
+    print(
+        f"  first order, augur batched       {1 / t_batch:12.0f} configurations/s   "
+        f"{t_loop / t_batch:6.1f} x loop   (target >= 100000/s)"
+    )
+    request = PlanRequest(
+        settings=settings,
+        target_mm=(-500.0, -200.0, 300.0),
+        orientation="vertical",
+        objective=make_objective("trace"),
+        seed=1,
+    )
+    run_plan(request)
+    search_only = dataclasses.replace(request, recheck=0)
+    t_search = median(lambda: run_plan(search_only), 3)
+    t_plan = median(lambda: run_plan(request), 3)
+    print(f"  plan, search of every branch     {t_search:9.3f} s")
+    print(
+        f"  plan, default settings           {t_plan:9.3f} s    (search + {request.recheck} "
+        f"Monte Carlo re-checks of {request.mc_samples} trials; target < 1 s)"
+    )
+    map_request = MapRequest(
+        settings=settings,
+        plane="z",
+        plane_mm=300.0,
+        extent_mm=DEFAULT_EXTENT_MM,
+        grid=60,
+        objective=make_objective("trace"),
+    )
+    t_map = median(lambda: run_map(map_request), 1)
+    print(f"  map 60 x 60, one process         {t_map:9.3f} s    (target < 10 s)")
