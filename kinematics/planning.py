@@ -639,11 +639,14 @@ def recheck(
 ) -> Recheck:
     """Return the Monte Carlo re-check of configuration ``x`` (9,) with the inputs' PDFs.
 
-    ``inputs`` is the input model of ``augur analyze`` (distributions, correlations);
-    only its nominal values are replaced by ``x``. The validation tolerance has ``ndig``
-    significant digits (JCGM 101 8.1).
+    ``inputs`` is the input model of ``augur analyze`` (distributions, correlations,
+    budget inputs); only its nine pose values are replaced by ``x``. The validation
+    tolerance has ``ndig`` significant digits (JCGM 101 8.1).
     """
-    at_x = dataclasses.replace(inputs, nominal=np.asarray(x, dtype=np.float64))
+    nominal = inputs.nominal.copy()
+    # The first nine inputs are the pose; further budget inputs keep their nominal values.
+    nominal[:N_INPUTS] = np.asarray(x, dtype=np.float64)
+    at_x = dataclasses.replace(inputs, nominal=nominal)
     result = analyze(
         robot,
         at_x,

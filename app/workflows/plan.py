@@ -337,7 +337,7 @@ def run_plan(
     start_inputs = settings.to_inputs(robot)
     cov_x = _covariance(start_inputs)
     chain = build_chain(robot)
-    rot_start, p_start = end_pose(chain, chain.data(), start_inputs.nominal)
+    rot_start, p_start = end_pose(chain, chain.data(), start_inputs.nominal[:N_INPUTS])
     target = p_start if request.target_mm is None else np.asarray(request.target_mm) * 1e-3
     rot = _stage_rotation(request, rot_start)
     spec = PlanSpec(
@@ -363,9 +363,10 @@ def run_plan(
             f"{settings.robot} (only joint limits and stage travel)"
         )
     seeds = None
+    start_x = start_inputs.nominal[:N_INPUTS]
     reaches = float(np.linalg.norm(p_start - target)) < _SAME_POINT_M
     if request.start_given and reaches and request.orientation != "free-z":
-        seeds = start_inputs.nominal[6:][None]
+        seeds = start_x[6:][None]
     say("searching every branch over the stage travel")
     outcome = search(spec, checker, seeds)
     if not outcome.candidates:
@@ -472,7 +473,7 @@ def _start_planned(
     seed: int | None,
 ) -> Planned:
     """Evaluate the start configuration as a candidate (first order, re-checked with ``seed``)."""
-    x = inputs.nominal
+    x = inputs.nominal[:N_INPUTS]
     _, jac = end_point_jacobians(robot, x[None])
     cov = covariances(jac, _covariance(inputs))[0]
     hits = checker.pairs(x) if checker is not None else ()
@@ -491,7 +492,9 @@ def _with_closed_loop(
     target: NDArray[np.float64],
 ) -> Planned:
     """Return ``planned`` with its open- and closed-loop PDFs (first order)."""
-    at_x = dataclasses.replace(inputs, nominal=planned.x.copy())
+    nominal = inputs.nominal.copy()
+    nominal[:N_INPUTS] = planned.x
+    at_x = dataclasses.replace(inputs, nominal=nominal)
     noise = loop_noise(target, request.readings)
     pred = predict(robot, at_x, noise, tolerance_m=request.tolerance_um * 1e-6)
     notes = list(planned.notes)

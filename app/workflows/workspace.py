@@ -144,7 +144,7 @@ def _spec(request: MapRequest) -> PlanSpec:
     robot = settings.to_robot()
     inputs = settings.to_inputs(robot)
     chain = build_chain(robot)
-    rot_start, _ = end_pose(chain, chain.data(), inputs.nominal)
+    rot_start, _ = end_pose(chain, chain.data(), inputs.nominal[:N_INPUTS])
     if request.orientation == "current":
         rot = rot_start
     elif request.orientation == "vertical":
