@@ -32,6 +32,7 @@ from app.dashboard.figures import budget_figure, pdf_figure, plot_config
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
+from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.report import ReportBundle, save_report
 from app.dashboard.scene import RobotScene
 from app.dashboard.tables import stats_markdown, summary_markdown
@@ -131,6 +132,10 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+        )
+        # The least-uncertain configurations for a target (issue 13) as one more tab.
+        self.plan = PlanPanel(
+            server, lambda: self._current()[0], self.apply_settings, tab_group=self.controls.tabs
         )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
