@@ -70,16 +70,21 @@ def candidates_markdown(result: PlanResult) -> str:
     ]
     for i, c in enumerate(result.candidates):
         source = "" if c.validated is None else (" MC" if not c.validated else " ✓")
+        flags = [] if c.feasible else ["collides"]
+        flags += [n.split(" (")[0] for n in c.notes if "singularity" in n]
         rows.append(
             f"| {i + 1} | {c.branch} | {c.objective * scale:.4g}{source} | "
             f"{', '.join(f'{v * 1e6:.0f}' for v in c.std_m)} | "
-            f"{', '.join(f'{v:.1f}' for v in c.stage_mm)} | {'yes' if c.feasible else 'no'} |"
+            f"{', '.join(f'{v:.1f}' for v in c.stage_mm)} | "
+            f"{'; '.join(flags) if flags else 'yes'} |"
         )
     factor = result.improvement_over(result.worst)
     if factor is not None:
         rows.append(f"\nBest is ×{factor:.2f} better than the worst feasible configuration.")
-    notes = [f"{i + 1}: {n}" for i, c in enumerate(result.candidates) for n in c.notes]
-    rows += [f"- {n}" for n in [*notes, *result.notes]]
+    rows.append("✓: first order validated by Monte Carlo; MC: ranked by Monte Carlo.")
+    if result.candidates:
+        rows += [f"- 1: {n}" for n in result.candidates[0].notes]
+    rows += [f"- {n}" for n in result.notes]
     return "\n".join(rows)
 
 
@@ -131,7 +136,7 @@ class PlanPanel:
                 self.choice = gui.add_dropdown("Candidate", ("—",), disabled=True)
                 self.use = gui.add_button("Use", disabled=True, icon=viser.Icon.PLAYER_PLAY)
                 self.show_ghosts = gui.add_checkbox("Show ghost arms", True)
-            with gui.add_folder("Open- and closed-loop PDFs", expand_by_default=False):
+            with gui.add_folder("Open- and closed-loop PDFs (chosen candidate)"):
                 self.pdf_plot = gui.add_plotly(go.Figure(), aspect=2.2)
             with gui.add_folder("Workspace map", expand_by_default=False):
                 self.map_button = gui.add_button("Map the target's z plane")

@@ -13,12 +13,7 @@ import viser
 from app.dashboard.app import Dashboard
 from app.dashboard.plan_panel import candidates_markdown, rank_color
 from hardware.sim import SimulatedBackend
-from tests.app.browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
-    chromium_missing_reason,
-    wait_for_stable_canvas,
-)
+from tests.app.browser import CHROMIUM, CHROMIUM_ARGS, chromium_missing_reason
 from tests.app.conftest import LINEAR
 
 REASON = chromium_missing_reason()
@@ -56,8 +51,13 @@ def test_find_then_use_sets_the_pose(dashboard: Dashboard) -> None:
     np.testing.assert_allclose(
         shown.settings.joints_deg, result.candidates[1].joints_deg, atol=1e-5
     )
-    # The dashboard's end point is the target.
+    # The dashboard's end point is the target, and the chosen candidate's ghost arm ends
+    # at the end point the scene draws.
     np.testing.assert_allclose(shown.result.nominal_position_m, result.target_m, atol=1e-8)
+    np.testing.assert_allclose(
+        panel._ghosts[1].points[-1, 1], dashboard.scene.end_marker.position, atol=1e-6
+    )
+    assert panel.pdf_plot.figure is not None
 
 
 def test_a_bad_vector_is_one_message(dashboard: Dashboard) -> None:
@@ -85,15 +85,18 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1920, "height": 1080})
+            # Software WebGL on a loaded machine: a screenshot can take most of a minute.
+            page.set_default_timeout(180_000)
             page.goto(f"http://127.0.0.1:{server.get_port()}")
-            wait_for_stable_canvas(page, timeout_s=120.0)
-            # The tab strip scrolls; a click event on the tab does what a user's click does.
-            page.get_by_role("tab", name="Plan").dispatch_event("click")
-            page.get_by_role("button", name="Find configurations").click(timeout=60_000)
+            page.wait_for_selector("canvas[data-engine]")
+            # The tab strip keeps re-laying out while the 3-D view loads: playwright never
+            # finds the tab "stable", so the click is forced (it is still a real click).
+            page.get_by_role("tab", name="Plan").click(force=True)
+            page.get_by_role("button", name="Find configurations").click()
             page.get_by_text("candidates for").first.wait_for(timeout=120_000)
             assert dash.plan.result is not None
             best = dash.plan.result.candidates[0]
-            page.get_by_role("button", name="Use", exact=True).click(timeout=60_000)
+            page.get_by_role("button", name="Use", exact=True).click()
             _wait_until(
                 lambda: (
                     dash.shown is not None
@@ -110,11 +113,10 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
                 after.nominal_position_m, dash.plan.result.target_m, atol=1e-8
             )
             page.get_by_text(f"{after.mean_m[0]:.6f}").first.wait_for(timeout=30_000)
-            wait_for_stable_canvas(page, timeout_s=120.0)
-            page.screenshot(path=str(shots / "plan-1920x1080.png"), timeout=120_000)
+            page.screenshot(path=str(shots / "plan-1920x1080.png"))
             page.set_viewport_size({"width": 1366, "height": 768})
-            wait_for_stable_canvas(page, timeout_s=120.0)
-            page.screenshot(path=str(shots / "plan-1366x768.png"), timeout=120_000)
+            page.wait_for_timeout(2000)
+            page.screenshot(path=str(shots / "plan-1366x768.png"))
             browser.close()
     finally:
         dash.close()
