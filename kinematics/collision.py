@@ -83,6 +83,77 @@ def _link_of(geometry_name: str) -> str:
     return geometry_name.rsplit("_", 1)[0]
 
 
+def _add_stage_joints(model: pin.Model, robot: AugmentedRobot) -> tuple[dict[str, int], pin.SE3]:
+    """Add the three stage joints on tool0; return the carrier joints and the stage placement."""
+    tool0 = model.frames[model.getFrameId("tool0")]
+    mount = pin.SE3(robot.stage.flange2stage[:3, :3], robot.stage.flange2stage[:3, 3])
+    base_placement = tool0.placement * mount
+    axes = robot.stage.axes_stage()
+    carriers = {"stage": int(tool0.parentJoint)}
+    parent = int(tool0.parentJoint)
+    placement = base_placement
+    for k, name in enumerate(("sx", "sy", "sz")):
+        lower, upper = robot.stage.travel_m[k]
+        parent = model.addJoint(
+            parent,
+            pin.JointModelPrismaticUnaligned(axes[:, k]),
+            placement,
+            name,
+            np.array([1e3]),
+            np.array([1.0]),
+            np.array([lower]),
+            np.array([upper]),
+        )
+        carriers[name] = parent
+        placement = pin.SE3.Identity()
+    return carriers, base_placement
+
+
+def _add_boxes(
+    geometry: pin.GeometryModel,
+    boxes: Sequence[StageBox],
+    carriers: dict[str, int],
+    base_placement: pin.SE3,
+) -> list[str]:
+    """Add the stage boxes to ``geometry``; return their geometry names."""
+    names = []
+    for box in boxes:
+        if box.carrier not in CARRIERS:
+            raise ValueError(f"stage box {box.name!r} rides on {box.carrier!r}; valid: {CARRIERS}")
+        # The stage base's boxes sit in the stage frame, which is a fixed placement on
+        # wrist 3; a carriage's boxes in its joint frame (the stage frame at zero travel).
+        local = pin.SE3(np.eye(3), np.asarray(box.center_m, dtype=np.float64))
+        if box.carrier == "stage":
+            local = base_placement * local
+        geometry.addGeometryObject(
+            pin.GeometryObject(
+                f"stage:{box.name}", carriers[box.carrier], local, coal.Box(*box.size_m)
+            )
+        )
+        names.append(f"stage:{box.name}")
+    return names
+
+
+def _pairs(
+    arm_geometry: pin.GeometryModel,
+    box_names: list[str],
+    never_colliding: Sequence[tuple[str, str]],
+) -> list[tuple[str, str]]:
+    """Return the geometry pairs to check (module docstring)."""
+    disabled = {frozenset(p) for p in never_colliding}
+    arm = [o.name for o in arm_geometry.geometryObjects]
+    parent_of = {o.name: o.parentJoint for o in arm_geometry.geometryObjects}
+    pairs = [
+        (a, b)
+        for i, a in enumerate(arm)
+        for b in arm[i + 1 :]
+        if parent_of[a] != parent_of[b] and frozenset((_link_of(a), _link_of(b))) not in disabled
+    ]
+    pairs += [(a, box) for box in box_names for a in arm if _link_of(a) not in _FLANGE_LINKS]
+    pairs += [(a, FLOOR_NAME) for a in arm + box_names if _link_of(a) not in _ON_FLOOR]
+    return pairs
+
+
 def build_collision_model(
     arm: pin.Model,
     arm_geometry: pin.GeometryModel,
@@ -106,75 +177,23 @@ def build_collision_model(
     if not np.isfinite(floor_z_m):
         raise ValueError(f"floor height is {floor_z_m}; it must be a finite number")
     model = pin.Model(arm)
-    tool0 = model.frames[model.getFrameId("tool0")]
-    mount = pin.SE3(robot.stage.flange2stage[:3, :3], robot.stage.flange2stage[:3, 3])
-    base_placement = tool0.placement * mount
-    axes = robot.stage.axes_stage()
-    carriers = {"stage": int(tool0.parentJoint)}
-    parent = int(tool0.parentJoint)
-    placement = base_placement
-    for k, name in enumerate(("sx", "sy", "sz")):
-        lower, upper = robot.stage.travel_m[k]
-        parent = model.addJoint(
-            parent,
-            pin.JointModelPrismaticUnaligned(axes[:, k]),
-            placement,
-            name,
-            np.array([1e3]),
-            np.array([1.0]),
-            np.array([lower]),
-            np.array([upper]),
-        )
-        carriers[name] = parent
-        placement = pin.SE3.Identity()
+    carriers, base_placement = _add_stage_joints(model, robot)
     geometry = pin.GeometryModel()
-    arm_names = []
     for obj in arm_geometry.geometryObjects:
         geometry.addGeometryObject(
             pin.GeometryObject(
                 obj.name, obj.parentJoint, obj.parentFrame, obj.placement, _hull(obj.geometry)
             )
         )
-        arm_names.append(obj.name)
-    box_names = []
-    for box in boxes:
-        if box.carrier not in CARRIERS:
-            raise ValueError(f"stage box {box.name!r} rides on {box.carrier!r}; valid: {CARRIERS}")
-        # The stage base's boxes sit in the stage frame, which is a fixed placement on
-        # wrist 3; a carriage's boxes in its joint frame (the stage frame at zero travel).
-        local = pin.SE3(np.eye(3), np.asarray(box.center_m, dtype=np.float64))
-        if box.carrier == "stage":
-            local = base_placement * local
-        geometry.addGeometryObject(
-            pin.GeometryObject(
-                f"stage:{box.name}", carriers[box.carrier], local, coal.Box(*box.size_m)
-            )
-        )
-        box_names.append(f"stage:{box.name}")
+    box_names = _add_boxes(geometry, boxes, carriers, base_placement)
     floor = coal.Halfspace(np.array([0.0, 0.0, 1.0]), float(floor_z_m))
     geometry.addGeometryObject(pin.GeometryObject(FLOOR_NAME, 0, pin.SE3.Identity(), floor))
-    disabled = {frozenset(p) for p in never_colliding}
-    names: list[str] = []
-
-    def add(a: str, b: str) -> None:
+    names = []
+    for a, b in _pairs(arm_geometry, box_names, never_colliding):
         geometry.addCollisionPair(
             pin.CollisionPair(geometry.getGeometryId(a), geometry.getGeometryId(b))
         )
         names.append(f"{_label(a)} / {_label(b)}")
-
-    parent_of = {o.name: o.parentJoint for o in arm_geometry.geometryObjects}
-    for i, a in enumerate(arm_names):
-        for b in arm_names[i + 1 :]:
-            rigid = parent_of[a] == parent_of[b]
-            if not rigid and frozenset((_link_of(a), _link_of(b))) not in disabled:
-                add(a, b)
-    for box_name in box_names:
-        for a in arm_names:
-            if _link_of(a) not in _FLANGE_LINKS:
-                add(a, box_name)
-    for a in arm_names + box_names:
-        if _link_of(a) not in _ON_FLOOR:
-            add(a, FLOOR_NAME)
     return CollisionModel(
         model=model, geometry=geometry, pair_names=tuple(names), floor_z_m=float(floor_z_m)
     )

@@ -542,6 +542,27 @@ def _worst_clear(
     return None
 
 
+def _refined_best(
+    spec: PlanSpec,
+    branch: int,
+    starts: list[NDArray[np.float64]],
+    check: CollisionChecker | None,
+) -> tuple[Candidate | None, int]:
+    """Return the best clear refined point of a branch over the starts, and the evaluations."""
+    best: Candidate | None = None
+    evaluated = 0
+    for s0 in starts:
+        point, count = _refine(spec, branch, s0)
+        evaluated += count
+        ev_p = evaluate(spec, point[None])
+        value = ev_p.objective[0, branch]
+        if not np.isfinite(value) or (check is not None and not check.clear(ev_p.x[0, branch])):
+            continue
+        if best is None or value < best.objective:
+            best = _candidate(spec, branch, point, ev_p, 0, None)
+    return best, evaluated
+
+
 def search(
     spec: PlanSpec,
     check: CollisionChecker | None = None,
@@ -570,17 +591,8 @@ def search(
             starts += [
                 extra[i] for i in range(extra.shape[0]) if np.isfinite(ev_seeds.objective[i, b])
             ]
-        best: Candidate | None = None
-        for s0 in starts:
-            point, count = _refine(spec, b, s0)
-            evaluated += count
-            ev_p = evaluate(spec, point[None])
-            if not np.isfinite(ev_p.objective[0, b]):
-                continue
-            if check is not None and not check.clear(ev_p.x[0, b]):
-                continue
-            if best is None or ev_p.objective[0, b] < best.objective:
-                best = _candidate(spec, b, point, ev_p, 0, None)
+        best, count = _refined_best(spec, b, starts, check)
+        evaluated += count
         if best is None:
             # The refined points collide: fall back on the best clear grid point.
             best = _first_clear(spec, grid, ev, b, check)

@@ -211,6 +211,48 @@ def _um(values: np.ndarray) -> str:
     return ",".join(f"{v * 1e6:.1f}" for v in values)
 
 
+def _improvement_lines(result: PlanResult) -> list[str]:
+    lines = []
+    others = (("the start configuration", result.start), ("the worst feasible one", result.worst))
+    for label, other in others:
+        factor = result.improvement_over(other)
+        if factor is not None:
+            lines.append(f"Improvement of the best over {label}: x{factor:.3g}")
+    return lines
+
+
+def _note_lines(result: PlanResult) -> list[str]:
+    lines = [
+        f"  {i + 1} ({cand.branch}): {note}"
+        for i, cand in enumerate(result.candidates)
+        for note in cand.notes
+    ]
+    if result.start is not None:
+        lines += [f"  start: {note}" for note in result.start.notes]
+    return lines + [f"note: {n}" for n in result.notes]
+
+
+def _closed_loop_lines(result: PlanResult) -> list[str]:
+    closed = [(i, c) for i, c in enumerate(result.candidates) if c.closed_loop is not None]
+    if not closed:
+        return []
+    req = result.request
+    lines = [
+        "",
+        f"After the fine-positioning loop ({req.readings} tracker readings averaged, "
+        f"tolerance {req.tolerance_um:g} um), first order: std x,y,z and 95 % semi-axes",
+    ]
+    for i, cand in closed:
+        assert cand.closed_loop is not None
+        _, ell = cand.closed_loop.ellipsoids()
+        std = np.sqrt(np.diag(cand.closed_loop.closed_cov_m2))
+        lines.append(
+            f"  {i + 1} ({cand.branch}): open loop {_um(cand.std_m)} um -> closed loop "
+            f"{_um(std)} um; semi-axes {_um(ell.semi_axes_m)} um"
+        )
+    return lines
+
+
 def format_plan(result: PlanResult) -> str:
     """Return the ranked table, improvement factors, notes and analyze lines."""
     req = result.request
@@ -233,36 +275,9 @@ def format_plan(result: PlanResult) -> str:
     if result.worst is not None:
         lines.append(_row("worst", result.worst, obj))
     lines.append("")
-    for label, other in (
-        ("the start configuration", result.start),
-        ("the worst feasible one", result.worst),
-    ):
-        factor = result.improvement_over(other)
-        if factor is not None:
-            lines.append(f"Improvement of the best over {label}: x{factor:.3g}")
-    for i, cand in enumerate(result.candidates):
-        for note in cand.notes:
-            lines.append(f"  {i + 1} ({cand.branch}): {note}")
-    if result.start is not None:
-        for note in result.start.notes:
-            lines.append(f"  start: {note}")
-    lines.extend(f"note: {n}" for n in result.notes)
-    closed = [(i, c) for i, c in enumerate(result.candidates) if c.closed_loop is not None]
-    if closed:
-        req_cl = result.request
-        lines.append("")
-        lines.append(
-            f"After the fine-positioning loop ({req_cl.readings} tracker readings averaged, "
-            f"tolerance {req_cl.tolerance_um:g} um), first order: std x,y,z and 95 % semi-axes"
-        )
-        for i, cand in closed:
-            assert cand.closed_loop is not None
-            _, ell = cand.closed_loop.ellipsoids()
-            std = np.sqrt(np.diag(cand.closed_loop.closed_cov_m2))
-            lines.append(
-                f"  {i + 1} ({cand.branch}): open loop {_um(cand.std_m)} um -> closed loop "
-                f"{_um(std)} um; semi-axes {_um(ell.semi_axes_m)} um"
-            )
+    lines += _improvement_lines(result)
+    lines += _note_lines(result)
+    lines += _closed_loop_lines(result)
     lines.append("")
     lines.append("Reproduce a candidate with augur analyze:")
     for i, cand in enumerate(result.candidates):

@@ -107,6 +107,10 @@ class PlanRequest:
             )
         if self.orientation == "current" and not self.start_given:
             raise ValueError("orientation current needs the start configuration: --joints-deg")
+        self._check_target()
+        self._check_search()
+
+    def _check_target(self) -> None:
         if self.target_mm is None and not self.start_given:
             raise ValueError("give the target (--target-mm X,Y,Z) or a start configuration")
         if self.target_mm is not None and (
@@ -115,6 +119,8 @@ class PlanRequest:
             raise ValueError(f"target {self.target_mm} must be three finite numbers in mm")
         if not np.isfinite(self.floor_mm):
             raise ValueError(f"floor height {self.floor_mm} mm must be a finite number")
+
+    def _check_search(self) -> None:
         if self.recheck < 0:
             raise ValueError(f"recheck is {self.recheck}; it must be >= 0")
         if self.recheck and self.mc_samples < 2000:
