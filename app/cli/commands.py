@@ -41,6 +41,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "app.cli.map",
         "map the least uncertainty reachable over a plane of target points",
     ),
+    "calibrate": (
+        "app.cli.calibrate",
+        "calibrate the arm from laser-tracker pairs: plan, collect, fit, validate",
+    ),
     "finepos": (
         "app.cli.finepos",
         "closed-loop fine positioning: arm near the target, stage corrects on tracker feedback",

@@ -15,7 +15,7 @@ Three folders on one tab:
 
 Usage (the dashboard wires it)::
 
-    panel = NextStepsPanel(server, backend, lambda: (shown.settings, shown.result),
+    panel = NextStepsPanel(server, backend, lambda: (shown.request, shown.result),
                            apply_settings=dashboard.apply_settings)
 
 Long jobs run on their own thread; callbacks only start them or assign handle values.
@@ -24,7 +24,6 @@ The maths is in ``kinematics``; the figures in ``app.formats.figures_nextsteps``
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -33,12 +32,20 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard.files import ReportsFolder, send_download
+from app.dashboard.safety import on_stop
+from app.formats.encoders import (
+    ENCODER_COLUMNS,
+    encoder_notes,
+    encoder_summary,
+    encoder_table,
+)
 from app.formats.figures_nextsteps import (
     convergence_figure,
     encoder_histogram_figure,
     tracker_overlay_figure,
 )
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisRequest, AnalysisSettings
 from app.formats.tracker import (
     FileFormatError,
     Measurements,
@@ -48,6 +55,7 @@ from app.formats.tracker import (
     read_transform,
     write_recording,
 )
+from app.formats.units import DEG_TO_RAD, M_TO_UM, MM_TO_M, RAD_TO_DEG, UM_TO_M
 from app.workflows.encoders import record_joints
 from app.workflows.finepos import FinePositioningRun, run_fine_positioning
 from hardware.base import Backend, BackendError, MotionNotAllowedError
@@ -69,8 +77,9 @@ from kinematics.tracker_compare import (
     tracker_standard_uncertainty_m,
 )
 
-CurrentState = Callable[[], tuple[AnalysisSettings, UncertaintyResult | None]]
-"""Returns the dashboard's current settings and its last result (None while computing)."""
+CurrentState = Callable[[], tuple[AnalysisRequest, UncertaintyResult | None]]
+"""Returns the dashboard's current request (the robot model in use included) and its
+result (None while computing)."""
 
 MEASURED_RGB = (31, 119, 180)
 PREDICTED_RGB = (214, 39, 40)
@@ -81,29 +90,25 @@ SIMULATED_READINGS = 200
 SIM_ARM_ERROR_DEG = 0.05
 
 
+ENCODER_MARKDOWN_COLUMNS = (0, 2, 3, 4, 5, 6, 7, 8)
+"""The columns of ``app.formats.encoders.encoder_table`` the side panel has room for."""
+
+
 def encoder_markdown(stats: EncoderStatistics) -> str:
     """Return the statistics of a recording as a markdown table (urad, deg)."""
 
-    def opt(value: float | None, fmt: str) -> str:
-        return "—" if value is None else format(value, fmt)
+    def cells(row: tuple[str, ...]) -> str:
+        return "| " + " | ".join(row[c] for c in ENCODER_MARKDOWN_COLUMNS) + " |"
 
     rows = [
-        f"**{stats.samples} readings, {stats.duration_s:.3g} s, {stats.rate_hz:.4g} Hz**",
+        f"**{encoder_summary(stats)}**",
         "",
-        "| joint | σ (µrad) | skew | ex. kurt | step (µrad) | normal p | drift (µrad/s) | r₁ |",
-        "|---|---|---|---|---|---|---|---|",
+        cells(ENCODER_COLUMNS),
+        "|" + "---|" * len(ENCODER_MARKDOWN_COLUMNS),
+        *(cells(row) for row in encoder_table(stats)),
+        "",
+        *(f"- {n}" for n in encoder_notes(stats)),
     ]
-    for j in stats.joints:
-        step = None if j.quantisation_step_rad is None else j.quantisation_step_rad * 1e6
-        rows.append(
-            f"| {j.joint} | {j.std_rad * 1e6:.3g} ± {j.std_standard_error_rad * 1e6:.1g} "
-            f"| {opt(j.skewness, '.2f')} | {opt(j.excess_kurtosis, '.2f')} "
-            f"| {opt(step, '.3g')} | {opt(j.normality_p, '.2g')} "
-            f"| {j.drift_rad_per_s * 1e6:.2g} ± {j.drift_standard_error_rad_per_s * 1e6:.1g} "
-            f"| {opt(j.lag1_autocorrelation, '.2f')} |"
-        )
-    notes = [n for j in stats.joints for n in j.notes]
-    rows += ["", *(f"- {n}" for n in notes)]
     return "\n".join(rows)
 
 
@@ -114,17 +119,17 @@ def comparison_markdown(comparison: TrackerComparison, u_m: float) -> str:
     rows = [
         f"**{comparison.fraction_inside_95:.1%}** of {comparison.measurements} readings inside "
         f"the predicted 95 % ellipsoid (interval {low:.1%}–{high:.1%}: {verdict} 95 %).",
-        f"Tracker u = {u_m * 1e6:.1f} µm per coordinate (MPE/√3).",
+        f"Tracker u = {u_m * M_TO_UM:.1f} µm per coordinate (MPE/√3).",
         "",
         "| axis | offset (µm) | measured σ | model σ | model + tracker σ |",
         "|---|---|---|---|---|",
     ]
     for k, axis in enumerate("xyz"):
         rows.append(
-            f"| {axis} | {comparison.mean_offset_m[k] * 1e6:+.1f} "
-            f"| {comparison.measured_std_m[k] * 1e6:.3g} "
-            f"| {comparison.predicted_std_m[k] * 1e6:.3g} "
-            f"| {comparison.combined_std_m[k] * 1e6:.3g} |"
+            f"| {axis} | {comparison.mean_offset_m[k] * M_TO_UM:+.1f} "
+            f"| {comparison.measured_std_m[k] * M_TO_UM:.3g} "
+            f"| {comparison.predicted_std_m[k] * M_TO_UM:.3g} "
+            f"| {comparison.combined_std_m[k] * M_TO_UM:.3g} |"
         )
     return "\n".join(rows)
 
@@ -135,7 +140,7 @@ class NextStepsPanel:
     Args:
         server: The viser server (its GUI and scene are shared by every browser).
         backend: The machine: read for recordings, moved by the closed loop.
-        current: Returns the current analysis settings and result.
+        current: Returns the current analysis request and result.
         tab_group: Where to add the tab; None makes a tab group of its own.
         apply_settings: Called with new settings when the user takes the fitted encoder
             sigmas into the analysis; None hides that button.
@@ -154,14 +159,16 @@ class NextStepsPanel:
         apply_settings: Callable[[AnalysisSettings], object] | None = None,
         tracker2base: RigidTransform = DEFAULT_TRACKER2BASE,
         seed: int | None = None,
+        files: ReportsFolder | None = None,
     ) -> None:
         self.server = server
+        self.files = files if files is not None else ReportsFolder(Path("augur-reports"))
         self.backend = backend
         self.current = current
         self.apply_settings = apply_settings
         self.tracker2base = tracker2base
         self.rng = np.random.default_rng(seed)
-        self.arm_error_rad = self.rng.normal(0.0, math.radians(SIM_ARM_ERROR_DEG), 6)
+        self.arm_error_rad = self.rng.normal(0.0, SIM_ARM_ERROR_DEG * DEG_TO_RAD, 6)
         self.recording: Recording | None = None
         self.stats: EncoderStatistics | None = None
         self.measurements: Measurements | None = None
@@ -191,7 +198,9 @@ class NextStepsPanel:
                 self.use_sigmas = gui.add_button(
                     "Use the fitted sigmas", disabled=True, visible=apply_settings is not None
                 )
-                self.save_path = gui.add_text("Save as", "encoders.csv")
+                self.save_path = gui.add_text(
+                    "Save as", "encoders", hint="a file name; saved in the reports folder"
+                )
                 self.save_button = gui.add_button("Save recording", disabled=True)
             with gui.add_folder("Laser tracker"):
                 self.upload_transform = gui.add_upload_button(
@@ -252,13 +261,13 @@ class NextStepsPanel:
         self.record_stop.on_click(lambda _e: self._record_stop.set())
         self.upload_recording.on_upload(lambda _e: self._upload_recording())
         self.use_sigmas.on_click(lambda _e: self.take_fitted_sigmas())
-        self.save_button.on_click(lambda _e: self.save_recording(Path(self.save_path.value)))
+        self.save_button.on_click(self._on_save)
         self.upload_transform.on_upload(lambda _e: self._upload_transform())
         self.upload_measurements.on_upload(lambda _e: self._upload_measurements())
         self.simulate_button.on_click(lambda _e: self._start("tracker", self.simulate))
         self.magnification.on_update(lambda _e: self.draw_tracker())
         self.run_button.on_click(lambda _e: self._start("loop", self.run_closed_loop))
-        self.stop_button.on_click(lambda _e: self.stop_loop())
+        on_stop(self.stop_button, self.stop_loop)  # never queued behind other callbacks
 
     # --- jobs -----------------------------------------------------------------------------
 
@@ -277,11 +286,6 @@ class NextStepsPanel:
                     self._busy.discard(name)
 
         threading.Thread(target=work, name=f"augur-next-{name}", daemon=True).start()
-
-    def busy(self) -> bool:
-        """Return True while a recording, a tracker job or the closed loop runs."""
-        with self._busy_lock:
-            return bool(self._busy)
 
     # --- encoders -------------------------------------------------------------------------
 
@@ -335,20 +339,35 @@ class NextStepsPanel:
         """Put the recording's fitted joint sigmas (deg) into the analysis."""
         if self.stats is None or self.apply_settings is None:
             return
-        settings, _ = self.current()
-        sigma_deg = tuple(float(s) for s in np.degrees(self.stats.std_rad))
-        self.apply_settings(settings.replace(joint_sigma_deg=sigma_deg))
+        request, _ = self.current()
+        sigma_deg = tuple(float(s) for s in self.stats.std_rad * RAD_TO_DEG)
+        self.apply_settings(request.settings.replace(joint_sigma_deg=sigma_deg))
 
-    def save_recording(self, path: Path) -> None:
-        """Write the last recording on the server's disk (never over an existing file)."""
+    def _on_save(self, event: viser.GuiEvent) -> None:
+        self.save_recording_for(event.client)
+
+    def save_recording_for(self, client: viser.ClientHandle | None) -> Path | None:
+        """Save the last recording in the reports folder under a server-made name (the
+        box gives at most the stem) and send it to ``client`` as a download."""
+        path = self.files.new_path(self.save_path.value, ".csv", default="encoders")
+        if not self.save_recording(path):
+            return None
+        send_download(client, path.name, path.read_bytes())
+        return path
+
+    def save_recording(self, path: Path) -> bool:
+        """Write the last recording to ``path`` (never over an existing file)."""
         if self.recording is None:
-            return
+            return False
         try:
             write_recording(path, self.recording.t_s, self.recording.q_rad)
         except ValueError as exc:
             self.encoder_status.content = f"**Not saved:** {exc}"
-            return
-        self.encoder_status.content = f"Saved {self.recording.t_s.size} readings to `{path}`."
+            return False
+        self.encoder_status.content = (
+            f"Saved {self.recording.t_s.size} readings as `{path.name}` in the reports folder."
+        )
+        return True
 
     # --- tracker --------------------------------------------------------------------------
 
@@ -375,10 +394,9 @@ class NextStepsPanel:
 
     def simulate(self) -> None:
         """Simulate AT960 readings of repeated approaches to the current pose, and compare."""
-        settings, _ = self.current()
-        robot = settings.to_robot()
+        request, _ = self.current()
         readings = simulate_measurements(
-            robot, settings.to_inputs(robot), SIMULATED_READINGS, self.rng, self.tracker2base
+            request.robot, request.inputs, SIMULATED_READINGS, self.rng, self.tracker2base
         )
         self.measurements = Measurements(readings.points_tracker_m, None, readings.t_s)
         self.compare()
@@ -438,18 +456,19 @@ class NextStepsPanel:
 
     def run_closed_loop(self) -> None:
         """Run the closed loop to the target (blocks; run in a thread)."""
+        if not self.backend.motion_allowed:
+            self.loop_status.content = "**Closed loop refused:** motion was not allowed"
+            return
         self._loop_stop.clear()
         self._steps = []
         self.run_button.disabled = True
-        target = np.asarray(self.target.value, dtype=np.float64) * 1e-3
-        tolerance = float(self.tolerance.value) * 1e-6
+        target = np.asarray(self.target.value, dtype=np.float64) * MM_TO_M
+        tolerance = float(self.tolerance.value) * UM_TO_M
         readings = int(self.readings.value)
         try:
-            settings, _ = self.current()
-            robot = settings.to_robot()
-            joints = approach_joints(
-                robot, np.radians(np.asarray(settings.joints_deg)), MID_TRAVEL_M, target
-            )
+            request, _ = self.current()
+            robot = request.robot
+            joints = approach_joints(robot, request.joints_rad, MID_TRAVEL_M, target)
             tracker = SimulatedTracker(
                 robot,
                 backend_pose_source(self.backend),
@@ -469,7 +488,7 @@ class NextStepsPanel:
             def on_step(step: FineStep) -> None:
                 self._steps.append(step)
                 self.loop_status.content = (
-                    f"step {step.iteration}: |error| {step.error_norm_m * 1e6:.1f} µm"
+                    f"step {step.iteration}: |error| {step.error_norm_m * M_TO_UM:.1f} µm"
                 )
                 self.loop_plot.figure = convergence_figure(self._steps, tolerance, floor_guess)
 
@@ -494,8 +513,8 @@ class NextStepsPanel:
             self.run_button.disabled = not self.backend.motion_allowed
         self.run = run
         self.loop_status.content = (
-            f"**{run.reason}**: {run.message} (final {run.final_error_m * 1e6:.1f} µm, "
-            f"noise floor {run.noise_floor_m * 1e6:.1f} µm)"
+            f"**{run.reason}**: {run.message} (final {run.final_error_m * M_TO_UM:.1f} µm, "
+            f"noise floor {run.noise_floor_m * M_TO_UM:.1f} µm)"
         )
         self.loop_plot.figure = convergence_figure(
             run.steps, run.tolerance_m, run.noise_floor_m, run.reason

@@ -25,7 +25,7 @@ import plotly.graph_objects as go
 import viser
 
 from app.formats.figures_plan import pdf_comparison_figure
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisRequest, AnalysisSettings
 from app.workflows.closed_loop import pdf_curves
 from app.workflows.plan import ORIENTATIONS, Planned, PlanRequest, PlanResult, run_plan
 from app.workflows.workspace import MapRequest, figure_of, run_map
@@ -33,7 +33,8 @@ from kinematics.chain import build_chain, end_pose
 from kinematics.frames import dh_base_to_urdf_base, matrix_to_wxyz, rotation_dh_to_urdf
 from kinematics.planning import OBJECTIVES, Objective, make_objective
 
-CurrentSettings = Callable[[], AnalysisSettings]
+CurrentRequest = Callable[[], AnalysisRequest]
+"""Returns the dashboard's current analysis request (settings, robot model, inputs)."""
 GHOSTS = 8
 MAP_GRID = 30
 MAP_HALF_MM = 900.0
@@ -93,7 +94,8 @@ class PlanPanel:
 
     Args:
         server: The viser server (GUI and scene shared by every browser).
-        current: Returns the dashboard's current analysis settings.
+        current: Returns the dashboard's current analysis request; its robot (a
+            controller's calibrated table, if chosen) is the one planned for.
         apply_settings: Puts new settings on the sliders (the "Use" button).
         tab_group: Where to add the tab; None makes a tab group of its own.
     """
@@ -101,7 +103,7 @@ class PlanPanel:
     def __init__(
         self,
         server: viser.ViserServer,
-        current: CurrentSettings,
+        current: CurrentRequest,
         apply_settings: Callable[[AnalysisSettings], object],
         *,
         tab_group: viser.GuiTabGroupHandle | None = None,
@@ -186,7 +188,7 @@ class PlanPanel:
 
     def request(self) -> PlanRequest:
         """Return the plan request of the controls (raises ValueError naming a bad value)."""
-        settings = self.current()
+        settings = self.current().settings
         return PlanRequest(
             settings=settings,
             target_mm=(
@@ -204,10 +206,9 @@ class PlanPanel:
         )
 
     def _take_end_point(self) -> None:
-        settings = self.current()
-        robot = settings.to_robot()
-        chain = build_chain(robot)
-        p = end_pose(chain, chain.data(), settings.to_inputs(robot).nominal[:9])[1]
+        current = self.current()
+        chain = build_chain(current.robot)
+        p = end_pose(chain, chain.data(), current.inputs.nominal[:9])[1]
         for box, v in zip(self.target, p * 1e3, strict=True):
             box.value = round(float(v), 3)  # type: ignore[misc]
 
@@ -244,7 +245,7 @@ class PlanPanel:
             self.status.content = f"*{message}…*"
             self.progress.value = next((v for k, v in steps.items() if k in message), 50.0)  # type: ignore[misc]
 
-        result = run_plan(request, progress=progress)
+        result = run_plan(request, robot=self.current().robot, progress=progress)
         self.result = result
         self.table.content = candidates_markdown(result)
         labels = tuple(f"{i + 1} · {c.branch}" for i, c in enumerate(result.candidates))
@@ -258,7 +259,7 @@ class PlanPanel:
     def _map_job(self) -> None:
         z = float(self.target[2].value)
         request = MapRequest(
-            settings=self.current(),
+            settings=self.current().settings,
             plane="z",
             plane_mm=z,
             extent_mm=(-MAP_HALF_MM, MAP_HALF_MM, -MAP_HALF_MM, MAP_HALF_MM),
@@ -290,7 +291,7 @@ class PlanPanel:
         cand = self.selected()
         if cand is None:
             return
-        settings = self.current().replace(
+        settings = self.current().settings.replace(
             joints_deg=tuple(round(float(v), 6) for v in cand.joints_deg),
             stage_mm=tuple(round(float(v), 6) for v in cand.stage_mm),
         )
@@ -311,7 +312,7 @@ class PlanPanel:
         result = self.result
         shown = self.show_ghosts.value and result is not None
         count = 0 if result is None else min(GHOSTS, len(result.candidates))
-        robot = self.current().to_robot()
+        robot = self.current().robot
         chain = build_chain(robot)
         with self.server.atomic():
             for i in range(GHOSTS):

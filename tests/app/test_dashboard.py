@@ -20,7 +20,7 @@ from kinematics.frames import dh_base_to_urdf_base
 from tests.app.conftest import LINEAR, settle
 
 # float64 forward kinematics through two different chains (pinocchio DH model vs the
-# URDF through yourdfpy) agree to ~1e-11 m (metrology.md section 1); 1e-9 m leaves margin.
+# URDF through yourdfpy) agree to ~1e-11 m (docs/model.md); 1e-9 m leaves margin.
 FK_TOL_M = 1e-9
 
 
@@ -94,7 +94,7 @@ def test_lotus_is_refused_with_the_reason_when_more_than_two_inputs_are_uncertai
     assert dashboard.wait_idle(30.0)
     assert dashboard.shown is shown
     assert "at most 2 uncertain inputs" in dashboard.message.content
-    assert "lotus takes at most 2" in dashboard.controls.method_note.content
+    assert "lotus handles at most 2" in dashboard.controls.method_note.content
     # Once another method is chosen, lotus leaves the list until it could run again.
     settle(dashboard, LINEAR)
     assert not any("lotus" in o for o in dashboard.controls.method.options)
@@ -158,7 +158,6 @@ def test_report_bundle_holds_inputs_stats_and_figures_and_never_overwrites(
     assert {
         "pdfs.html",
         "budget.html",
-        "plotly.min.js",
         "stats.csv",
         "stats.json",
         "inputs.json",
@@ -166,17 +165,20 @@ def test_report_bundle_holds_inputs_stats_and_figures_and_never_overwrites(
         "NOTES.txt",
     } <= names
     assert "view.png" not in names  # no browser asked: recorded in NOTES.txt instead
+    # One plotly.js for the whole reports folder, which the figures load from beside them.
+    assert "plotly.min.js" not in names and (first.folder.parent / "plotly.min.js").is_file()
+    assert 'src="../plotly.min.js"' in (first.folder / "pdfs.html").read_text()
     rows = list(csv.DictReader(io.StringIO((first.folder / "stats.csv").read_text())))
     assert [r["axis"] for r in rows] == ["x", "y", "z"]
     shown = dashboard.shown
     assert shown is not None
     np.testing.assert_allclose([float(r["std_m"]) for r in rows], shown.computed.result.std_m)
     inputs = json.loads((first.folder / "inputs.json").read_text())
-    assert inputs["command"] == shown.computed.settings.to_command()
+    assert inputs["command"] == shown.computed.request.to_command()
     assert inputs["settings"]["joints_deg"] == list(LINEAR.joints_deg)
     assert (first.folder / "command.txt").read_text().startswith("augur analyze --robot ur5")
     stats = json.loads((first.folder / "stats.json").read_text())
-    assert stats["result"]["method"] == "linear" and "budget" in stats["first_order"]
+    assert stats["result"]["method"] == "linear" and "budget" in stats["result"]["first_order"]
 
 
 def test_an_arm_without_meshes_is_drawn_as_its_dh_skeleton(dashboard: Dashboard) -> None:

@@ -1,0 +1,144 @@
+"""The report bundle: everything needed to put the current view in a report and redo it.
+
+One new folder per bundle, named by UTC time stamp (a suffix is added rather than ever
+overwriting), holding:
+
+- ``view.png``: the 3-D view as rendered by the requesting browser (when it could render);
+- ``pdfs.html``, ``budget.html``: the interactive figures (loading the one
+  ``plotly.min.js`` of the reports folder, beside the bundle folders: 4.8 MB once, not per
+  bundle), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
+  Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
+- ``stats.csv``, ``stats.json``: the statistics table and the full result document of
+  ``app.formats.results`` (SI), the one ``augur analyze --json`` prints;
+- ``inputs.json``: the request in user units (robot, pose, sigmas, distributions,
+  method, samples, the seed drawn from, the DH table's source), and ``command.txt``: the
+  ``augur analyze`` line that reproduces the numbers (``--seed N`` for a fresh seed,
+  ``--controller-dh`` on the controller's table).
+
+The dashboard renders the figures and the 3-D view and hands them in; what goes into the
+folder is decided here.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import plotly.graph_objects as go
+from numpy.typing import NDArray
+
+from app.formats.request import AnalysisRequest
+from app.formats.results import result_to_dict, stats_csv, stats_rows
+from kinematics.results import UncertaintyResult
+
+PLOTLY_JS = "plotly.min.js"
+"""The one copy of plotly.js per reports folder, beside the bundle folders."""
+
+
+@dataclass(frozen=True)
+class ReportBundle:
+    """What was written.
+
+    Attributes:
+        folder: The new folder.
+        files: The file names written, in order.
+        notes: Anything skipped and why.
+    """
+
+    folder: Path
+    files: tuple[str, ...]
+    notes: tuple[str, ...]
+
+
+def new_report_folder(reports_dir: Path, now: dt.datetime | None = None) -> Path:
+    """Create and return a fresh ``augur-report-YYYYmmdd-HHMMSS[-n]`` folder; never reuse one."""
+    stamp = (now or dt.datetime.now(dt.timezone.utc)).strftime("%Y%m%d-%H%M%S")
+    reports_dir.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        folder = reports_dir / (f"augur-report-{stamp}" + ("" if n == 1 else f"-{n}"))
+        try:
+            folder.mkdir()
+        except FileExistsError:
+            continue
+        return folder
+    raise RuntimeError(f"could not create a new report folder in {reports_dir}")
+
+
+def shared_plotly_js(reports_dir: Path) -> Path:
+    """Write ``plotly.min.js`` into the reports folder once; return its path.
+
+    Written to a partial file first and renamed, so a reader never sees half a file. Two
+    writers racing write the same bytes; the rename is atomic.
+    """
+    path = Path(reports_dir) / PLOTLY_JS
+    if not path.exists():
+        from plotly.offline import get_plotlyjs
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(".js.partial")
+        partial.write_text(get_plotlyjs(), encoding="utf-8")
+        partial.replace(path)
+    return path
+
+
+def save_report(
+    reports_dir: Path,
+    request: AnalysisRequest,
+    result: UncertaintyResult,
+    figures: dict[str, go.Figure],
+    view_rgb: NDArray[np.uint8] | None,
+    view_note: str | None = None,
+    png_figures: bool = True,
+) -> ReportBundle:
+    """Write a report bundle of ``result`` into a new folder under ``reports_dir``.
+
+    Args:
+        reports_dir: Parent folder (created if missing).
+        request: The request analysed.
+        result: Its result.
+        figures: Name (file stem) to figure, e.g. ``{"pdfs": ..., "budget": ...}``.
+        view_rgb: Shape (H, W, 3) or (H, W, 4), the browser's render of the 3-D view, or
+            None when it could not be had (``view_note`` says why).
+        view_note: Why there is no view, recorded in the notes.
+        png_figures: Try the static PNG export of the figures (needs kaleido + Chrome).
+    """
+    from PIL import Image
+
+    folder = new_report_folder(reports_dir)
+    files: list[str] = []
+    notes: list[str] = []
+    if view_rgb is not None:
+        Image.fromarray(np.asarray(view_rgb, dtype=np.uint8)).save(folder / "view.png")
+        files.append("view.png")
+    else:
+        notes.append(f"3-D view not saved: {view_note or 'no browser render'}")
+    shared_plotly_js(reports_dir)
+    for stem, fig in figures.items():
+        fig.write_html(folder / f"{stem}.html", include_plotlyjs=f"../{PLOTLY_JS}", full_html=True)
+        files.append(f"{stem}.html")
+    if png_figures:
+        for stem, fig in figures.items():
+            try:
+                fig.write_image(folder / f"{stem}.png", format="png", scale=2)
+            except Exception as exc:  # kaleido raises its own types when Chrome is missing
+                notes.append(f"{stem}.png not written (static export unavailable: {exc})")
+                break
+            files.append(f"{stem}.png")
+    documents = {
+        "stats.csv": stats_csv(result),
+        "stats.json": json.dumps(
+            {"rows": stats_rows(result), "result": result_to_dict(result, request)}, indent=2
+        ),
+        "inputs.json": json.dumps(request.to_dict(), indent=2),
+        "command.txt": request.to_command() + "\n",
+    }
+    for name, text in documents.items():
+        (folder / name).write_text(text, encoding="utf-8")
+        files.append(name)
+    if notes:
+        (folder / "NOTES.txt").write_text("\n".join(notes) + "\n", encoding="utf-8")
+        files.append("NOTES.txt")
+    return ReportBundle(folder=folder, files=tuple(files), notes=tuple(notes))
