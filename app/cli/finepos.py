@@ -182,12 +182,16 @@ def predict_only(
         from app.formats.figures_plan import pdf_comparison_figure
         from app.workflows.closed_loop import histogram, pdf_curves
 
-        grids, open_pdf, closed_pdf = pdf_curves(pred)
+        curves = pdf_curves(pred)
         assert pred.simulation is not None
         ok = pred.simulation.final_m[pred.simulation.converged]
-        pdf_comparison_figure(grids, open_pdf, closed_pdf, histogram(ok, grids)).write_html(
-            args.html, include_plotlyjs="cdn"
-        )
+        pdf_comparison_figure(
+            curves.open_grid_m,
+            curves.open_pdf,
+            curves.closed_grid_m,
+            curves.closed_pdf,
+            histogram(ok, curves.closed_grid_m),
+        ).write_html(args.html, include_plotlyjs="cdn")
     doc = prediction_document(pred)
     if args.json:
         print(json.dumps(doc, indent=2))

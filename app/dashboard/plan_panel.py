@@ -139,7 +139,7 @@ class PlanPanel:
                 self.use = gui.add_button("Use", disabled=True, icon=viser.Icon.PLAYER_PLAY)
                 self.show_ghosts = gui.add_checkbox("Show ghost arms", True)
             with gui.add_folder("Open- and closed-loop PDFs (chosen candidate)"):
-                self.pdf_plot = gui.add_plotly(go.Figure(), aspect=2.2)
+                self.pdf_plot = gui.add_plotly(go.Figure(), aspect=1.4)
             with gui.add_folder("Workspace map", expand_by_default=False):
                 self.map_button = gui.add_button("Map the target's z plane")
                 self.map_plot = gui.add_plotly(go.Figure(), aspect=1.7)
@@ -302,8 +302,10 @@ class PlanPanel:
         cand = self.selected()
         if cand is None or cand.closed_loop is None:
             return
-        grids, open_pdf, closed_pdf = pdf_curves(cand.closed_loop)
-        self.pdf_plot.figure = pdf_comparison_figure(grids, open_pdf, closed_pdf)
+        c = pdf_curves(cand.closed_loop)
+        self.pdf_plot.figure = pdf_comparison_figure(
+            c.open_grid_m, c.open_pdf, c.closed_grid_m, c.closed_pdf
+        )
 
     def _draw(self) -> None:
         """Draw the candidates as ghost arms and magnified ellipsoids, coloured by rank."""

@@ -109,42 +109,58 @@ def map_figure(
 
 
 def pdf_comparison_figure(
-    grids_m: NDArray[np.float64],
+    open_grid_m: NDArray[np.float64],
     open_pdf: NDArray[np.float64],
+    closed_grid_m: NDArray[np.float64],
     closed_pdf: NDArray[np.float64],
     closed_hist: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> go.Figure:
-    """Return per-axis PDFs of the end point about its target: open loop and closed loop.
+    """Return per-axis PDFs of the end point about its target: open loop above, closed below.
 
     Args:
-        grids_m: Shape (3, K), deviations from the target per axis, m.
+        open_grid_m: Shape (3, K), deviations from the target per axis, m.
         open_pdf: Shape (3, K), the open-loop (arm) PDF, 1/m.
+        closed_grid_m: Shape (3, K), deviations on the closed loop's scale, m.
         closed_pdf: Shape (3, K), the predicted closed-loop PDF, 1/m.
         closed_hist: (centres (3, B) m, densities (3, B) 1/m) of simulated loop outcomes.
+
+    The two rows have their own scales (the closed loop is ~100 times narrower); the
+    closed loop's +/-2 sigma band is shaded on the open-loop row to show the ratio.
     """
-    fig = make_subplots(rows=1, cols=3, subplot_titles=[f"{a}" for a in AXIS_NAMES])
+    fig = make_subplots(
+        rows=2,
+        cols=3,
+        subplot_titles=[f"{a}: open loop (arm and stage)" for a in AXIS_NAMES]
+        + [f"{a}: after the fine-positioning loop" for a in AXIS_NAMES],
+        vertical_spacing=0.2,
+    )
     for a in range(3):
+        col = a + 1
         fig.add_trace(
             go.Scatter(
-                x=grids_m[a] * 1e6,
+                x=open_grid_m[a] * 1e6,
                 y=open_pdf[a] * 1e-6,
                 name="open loop (arm)",
                 line={"color": OPEN_COLOR},
                 showlegend=a == 0,
             ),
             row=1,
-            col=a + 1,
+            col=col,
+        )
+        half = float(np.abs(closed_grid_m[a]).max()) / 2.0 * 1e6
+        fig.add_vrect(
+            x0=-half, x1=half, fillcolor=CLOSED_COLOR, opacity=0.25, line_width=0, row=1, col=col
         )
         fig.add_trace(
             go.Scatter(
-                x=grids_m[a] * 1e6,
+                x=closed_grid_m[a] * 1e6,
                 y=closed_pdf[a] * 1e-6,
                 name="closed loop, predicted",
                 line={"color": CLOSED_COLOR},
                 showlegend=a == 0,
             ),
-            row=1,
-            col=a + 1,
+            row=2,
+            col=col,
         )
         if closed_hist is not None:
             centres, dens = closed_hist
@@ -156,18 +172,18 @@ def pdf_comparison_figure(
                     marker={"color": CLOSED_COLOR, "opacity": 0.3},
                     showlegend=a == 0,
                 ),
-                row=1,
-                col=a + 1,
+                row=2,
+                col=col,
             )
-        fig.update_xaxes(title_text="deviation from target [um]", row=1, col=a + 1)
-        # Log density: the closed-loop PDF is about 100 times narrower and taller.
-        fig.update_yaxes(type="log", row=1, col=a + 1)
-    fig.update_yaxes(title_text="density [1/um]", row=1, col=1)
+        for row in (1, 2):
+            fig.update_xaxes(title_text="deviation from target [um]", row=row, col=col)
+    fig.update_yaxes(title_text="density [1/um]", col=1)
     fig.update_layout(
-        title="End-point PDF: open loop (the arm alone) and after the fine-positioning loop",
+        title="End-point PDF before and after the loop (shaded: the closed loop's +/-2 sigma)",
         font=_FONT,
         template="plotly_white",
         barmode="overlay",
         bargap=0.0,
+        margin={"l": 60, "r": 20, "t": 80, "b": 50},
     )
     return fig

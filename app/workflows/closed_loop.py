@@ -138,24 +138,38 @@ def predict(
     return ClosedLoopPrediction(x.copy(), open_cov, closed, noise, sim, check)
 
 
-def pdf_curves(
-    prediction: ClosedLoopPrediction, points: int = 4001
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Return (grids (3, K) m, open-loop PDFs (3, K), closed-loop PDFs (3, K)) per axis.
+@dataclass(frozen=True)
+class PdfCurves:
+    """Per-axis Gaussian PDFs to draw, each on its own grid (m, 1/m).
 
-    The grid spans 4 standard deviations of the wider PDF with enough points to resolve
-    the narrow closed-loop one (two orders of magnitude narrower for the UR5).
+    Attributes:
+        open_grid_m: Shape (3, K), +/-4 open-loop standard deviations.
+        open_pdf: Shape (3, K), the open-loop PDF there.
+        closed_grid_m: Shape (3, K), +/-4 closed-loop standard deviations.
+        closed_pdf: Shape (3, K), the closed-loop PDF there.
     """
-    s_open = np.sqrt(np.diag(prediction.open_cov_m2))
-    s_closed = np.sqrt(np.diag(prediction.closed_cov_m2))
-    half = 4.0 * np.maximum(np.maximum(s_open, s_closed), 1e-12)
-    grids = np.linspace(-half, half, points, axis=-1)
 
-    def gauss(s: NDArray[np.float64]) -> NDArray[np.float64]:
-        s = np.maximum(s, 1e-15)[:, None]
-        return np.exp(-0.5 * (grids / s) ** 2) / (s * math.sqrt(2 * math.pi))
+    open_grid_m: NDArray[np.float64]
+    open_pdf: NDArray[np.float64]
+    closed_grid_m: NDArray[np.float64]
+    closed_pdf: NDArray[np.float64]
 
-    return grids, gauss(s_open), gauss(s_closed)
+
+def pdf_curves(prediction: ClosedLoopPrediction, points: int = 201) -> PdfCurves:
+    """Return the open- and closed-loop PDFs per axis, each over its own +/-4 sigma.
+
+    The closed-loop PDF is about a hundred times narrower than the open-loop one for the
+    UR5: on one axis it would be a spike, so each gets its grid.
+    """
+
+    def curve(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        s = np.maximum(np.sqrt(np.diag(cov)), 1e-12)
+        grid = np.linspace(-4.0 * s, 4.0 * s, points, axis=-1)
+        return grid, np.exp(-0.5 * (grid / s[:, None]) ** 2) / (s[:, None] * math.sqrt(2 * math.pi))
+
+    open_grid, open_pdf = curve(prediction.open_cov_m2)
+    closed_grid, closed_pdf = curve(prediction.closed_cov_m2)
+    return PdfCurves(open_grid, open_pdf, closed_grid, closed_pdf)
 
 
 def histogram(
