@@ -166,8 +166,12 @@ class Dashboard:
         )
         # The least-uncertain configurations for a target (issue 13) as one more tab.
         self.plan = PlanPanel(
-            server, lambda: self._current()[0], self.apply_settings, tab_group=self.controls.tabs
-        )  # _current()[0] is the AnalysisRequest on screen
+            server,
+            lambda: self._current()[0],  # the AnalysisRequest on screen
+            self.apply_settings,
+            tab_group=self.controls.tabs,
+            machine=self.machine,
+        )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
                 lambda _e: self.controls.set_pose_editable(not self.machine.mirroring)

@@ -24,6 +24,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard.machine import MachinePanel
 from app.formats.figures_plan import pdf_comparison_figure
 from app.formats.request import AnalysisRequest, AnalysisSettings
 from app.workflows.closed_loop import pdf_curves
@@ -98,6 +99,8 @@ class PlanPanel:
             controller's calibrated table, if chosen) is the one planned for.
         apply_settings: Puts new settings on the sliders (the "Use" button).
         tab_group: Where to add the tab; None makes a tab group of its own.
+        machine: The machine panel: on a live backend "Use" hands the pose to its bounded
+            "Move machine to slider pose" instead of the mirrored sliders.
     """
 
     def __init__(
@@ -107,8 +110,10 @@ class PlanPanel:
         apply_settings: Callable[[AnalysisSettings], object],
         *,
         tab_group: viser.GuiTabGroupHandle | None = None,
+        machine: MachinePanel | None = None,
     ) -> None:
         self.server = server
+        self.machine = machine
         self.current = current
         self.apply_settings = apply_settings
         self.result: PlanResult | None = None
@@ -287,16 +292,34 @@ class PlanPanel:
         return self.result.candidates[labels.index(value)] if value in labels else None
 
     def use_selected(self) -> None:
-        """Put the chosen candidate's joints and stage on the sliders."""
+        """Put the chosen candidate's joints and stage on the sliders.
+
+        On a live backend the sliders mirror the machine: with motion allowed they are
+        switched to editing the target and the machine panel's bounded move (STOP as
+        always) is offered; without, nothing moves and the user is told so.
+        """
         cand = self.selected()
         if cand is None:
             return
+        live = self.machine is not None and self.machine.live
+        if live and (self.machine is None or self.machine.edit_target is None):
+            self.status.content = (
+                "The live machine is only watched (no --allow-motion): the candidate is "
+                "shown as a ghost arm; nothing moves."
+            )
+            return
+        if live and self.machine is not None:
+            self.machine.edit_target.value = True
         settings = self.current().settings.replace(
             joints_deg=tuple(round(float(v), 6) for v in cand.joints_deg),
             stage_mm=tuple(round(float(v), 6) for v in cand.stage_mm),
         )
         self.apply_settings(settings)
-        self.status.content = f"Using candidate {cand.branch}: the sliders show its pose."
+        self.status.content = f"Using candidate {cand.branch}: the sliders show its pose." + (
+            " Press **Move machine to slider pose** to move there (bounded; STOP stops it)."
+            if live
+            else ""
+        )
 
     def _show_selected(self) -> None:
         cand = self.selected()

@@ -122,3 +122,26 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
         dash.close()
         server.stop()
         backend.close()
+
+
+def test_use_on_a_watched_live_machine_moves_nothing(dashboard: Dashboard) -> None:
+    """Live without --allow-motion: no edit switch, the pose stays; with it: the switch."""
+    from types import SimpleNamespace
+
+    panel = dashboard.plan
+    if panel.result is None:
+        panel._plan_job()
+    saved = panel.machine
+    try:
+        before = dashboard.shown.computed.settings
+        panel.machine = SimpleNamespace(live=True, edit_target=None)  # type: ignore[assignment]
+        panel.use_selected()
+        assert "nothing moves" in panel.status.content
+        assert dashboard.wait_idle(30.0)
+        assert dashboard.shown.computed.settings == before
+        switch = SimpleNamespace(value=False)
+        panel.machine = SimpleNamespace(live=True, edit_target=switch)  # type: ignore[assignment]
+        panel.use_selected()
+        assert switch.value is True and "Move machine to slider pose" in panel.status.content
+    finally:
+        panel.machine = saved
