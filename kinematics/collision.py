@@ -84,11 +84,7 @@ def _link_of(geometry_name: str) -> str:
 
 
 def _add_stage_joints(model: pin.Model, robot: AugmentedRobot) -> tuple[dict[str, int], pin.SE3]:
-    """Add the three prismatic stage joints after ``tool0``; return (carrier joints, mount).
-
-    The carriers map ``stage`` (wrist 3, the fixed stage base) and ``sx``, ``sy``, ``sz``
-    to the joint each box rides on; the mount is the stage frame's placement on wrist 3.
-    """
+    """Add the three stage joints on tool0; return the carrier joints and the stage placement."""
     tool0 = model.frames[model.getFrameId("tool0")]
     mount = pin.SE3(robot.stage.flange2stage[:3, :3], robot.stage.flange2stage[:3, 3])
     base_placement = tool0.placement * mount
@@ -119,7 +115,7 @@ def _add_boxes(
     carriers: dict[str, int],
     base_placement: pin.SE3,
 ) -> list[str]:
-    """Add the stage boxes on their carriers; return their geometry names."""
+    """Add the stage boxes to ``geometry``; return their geometry names."""
     names = []
     for box in boxes:
         if box.carrier not in CARRIERS:
@@ -138,24 +134,23 @@ def _add_boxes(
     return names
 
 
-def _candidate_pairs(
+def _pairs(
     arm_geometry: pin.GeometryModel,
-    box_names: Sequence[str],
+    box_names: list[str],
     never_colliding: Sequence[tuple[str, str]],
 ) -> list[tuple[str, str]]:
-    """Return the geometry pairs worth testing: arm-arm (not rigid, not SRDF-disabled),
-    arm-stage (beyond the flange links), and everything but the base against the floor."""
-    arm_names = [obj.name for obj in arm_geometry.geometryObjects]
-    parent_of = {o.name: o.parentJoint for o in arm_geometry.geometryObjects}
+    """Return the geometry pairs to check (module docstring)."""
     disabled = {frozenset(p) for p in never_colliding}
+    arm = [o.name for o in arm_geometry.geometryObjects]
+    parent_of = {o.name: o.parentJoint for o in arm_geometry.geometryObjects}
     pairs = [
         (a, b)
-        for i, a in enumerate(arm_names)
-        for b in arm_names[i + 1 :]
+        for i, a in enumerate(arm)
+        for b in arm[i + 1 :]
         if parent_of[a] != parent_of[b] and frozenset((_link_of(a), _link_of(b))) not in disabled
     ]
-    pairs += [(a, box) for box in box_names for a in arm_names if _link_of(a) not in _FLANGE_LINKS]
-    pairs += [(a, FLOOR_NAME) for a in [*arm_names, *box_names] if _link_of(a) not in _ON_FLOOR]
+    pairs += [(a, box) for box in box_names for a in arm if _link_of(a) not in _FLANGE_LINKS]
+    pairs += [(a, FLOOR_NAME) for a in arm + box_names if _link_of(a) not in _ON_FLOOR]
     return pairs
 
 
@@ -194,7 +189,7 @@ def build_collision_model(
     floor = coal.Halfspace(np.array([0.0, 0.0, 1.0]), float(floor_z_m))
     geometry.addGeometryObject(pin.GeometryObject(FLOOR_NAME, 0, pin.SE3.Identity(), floor))
     names = []
-    for a, b in _candidate_pairs(arm_geometry, box_names, never_colliding):
+    for a, b in _pairs(arm_geometry, box_names, never_colliding):
         geometry.addCollisionPair(
             pin.CollisionPair(geometry.getGeometryId(a), geometry.getGeometryId(b))
         )

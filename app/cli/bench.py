@@ -7,7 +7,8 @@ a warm one, batched forward kinematics at least 50 times a per-sample pinocchio 
 ``augur analyze --method linear`` at most 1.5 times ``python -c "import numpy,
 scipy.linalg"``, ``augur --help`` under 0.5 s, peak memory under 1 GB. These are
 reported, never asserted: timings on shared machines are noisy, so each figure comes
-with its baseline measured alongside and the machine's load.
+with its baseline measured alongside and the machine's load. The planner's figures
+(issue 13) are in ``app.cli.plan.bench_planning``.
 """
 
 from __future__ import annotations
@@ -210,6 +211,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"  whole process, peak resident (incl. libs)   {rss:8.1f} MiB")
     print_startup(settings)
     print_monte_carlo_process(settings, reference)
+    from app.cli.plan import bench_planning
+
+    bench_planning()
     if args.dashboard:
         from app.dashboard.bench import bench_dashboard
 

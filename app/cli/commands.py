@@ -33,6 +33,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "app.cli.tracker",
         "laser-tracker registration and validation of the predicted PDF",
     ),
+    "plan": (
+        "app.cli.plan",
+        "find the least-uncertain configurations that reach a target point",
+    ),
+    "map": (
+        "app.cli.map",
+        "map the least uncertainty reachable over a plane of target points",
+    ),
     "calibrate": (
         "app.cli.calibrate",
         "calibrate the arm from laser-tracker pairs: plan, collect, fit, validate",

@@ -43,6 +43,7 @@ from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_do
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
+from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
@@ -162,6 +163,14 @@ class Dashboard:
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
             files=self.files,
+        )
+        # The least-uncertain configurations for a target (issue 13) as one more tab.
+        self.plan = PlanPanel(
+            server,
+            lambda: self._current()[0],  # the AnalysisRequest on screen
+            self.apply_settings,
+            tab_group=self.controls.tabs,
+            machine=self.machine,
         )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
