@@ -28,6 +28,7 @@ half their separation).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -36,16 +37,24 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 
+from kinematics.analysis import analyze
 from kinematics.batch import chain_constants
+from kinematics.chain import Chain
 from kinematics.collision import CollisionChecker
 from kinematics.ik import BRANCHES, Branch, dh_frames, flange_for_end_point, solve_batch
+from kinematics.inputs import InputModel
 from kinematics.model import N_INPUTS, N_JOINTS, AugmentedRobot
+from kinematics.results import UncertaintyResult
 from kinematics.statistics import COVERAGE, chi2_k
 
 OBJECTIVES: tuple[str, ...] = ("trace", "max-axis", "volume", "direction", "target")
 K95_3D = chi2_k(COVERAGE, 3)
 SINGULAR_DEG = 1.0
 """A candidate this close (deg) to a singularity is flagged."""
+# Significant digits of the re-check's validation tolerance (JCGM 101 8.1). With 1e5
+# trials the ends of a Monte Carlo 95 % interval scatter by about 0.008 u, as large as a
+# two-digit tolerance (0.005 u to 0.05 u): two digits would fail first order at random.
+RECHECK_NDIG = 1
 # Objective of a configuration that is not reachable (outside the limits): never chosen.
 _UNREACHABLE = math.inf
 
@@ -533,6 +542,27 @@ def _worst_clear(
     return None
 
 
+def _refined_best(
+    spec: PlanSpec,
+    branch: int,
+    starts: list[NDArray[np.float64]],
+    check: CollisionChecker | None,
+) -> tuple[Candidate | None, int]:
+    """Return the best clear refined point of a branch over the starts, and the evaluations."""
+    best: Candidate | None = None
+    evaluated = 0
+    for s0 in starts:
+        point, count = _refine(spec, branch, s0)
+        evaluated += count
+        ev_p = evaluate(spec, point[None])
+        value = ev_p.objective[0, branch]
+        if not np.isfinite(value) or (check is not None and not check.clear(ev_p.x[0, branch])):
+            continue
+        if best is None or value < best.objective:
+            best = _candidate(spec, branch, point, ev_p, 0, None)
+    return best, evaluated
+
+
 def search(
     spec: PlanSpec,
     check: CollisionChecker | None = None,
@@ -561,17 +591,8 @@ def search(
             starts += [
                 extra[i] for i in range(extra.shape[0]) if np.isfinite(ev_seeds.objective[i, b])
             ]
-        best: Candidate | None = None
-        for s0 in starts:
-            point, count = _refine(spec, b, s0)
-            evaluated += count
-            ev_p = evaluate(spec, point[None])
-            if not np.isfinite(ev_p.objective[0, b]):
-                continue
-            if check is not None and not check.clear(ev_p.x[0, b]):
-                continue
-            if best is None or ev_p.objective[0, b] < best.objective:
-                best = _candidate(spec, b, point, ev_p, 0, None)
+        best, count = _refined_best(spec, b, starts, check)
+        evaluated += count
         if best is None:
             # The refined points collide: fall back on the best clear grid point.
             best = _first_clear(spec, grid, ev, b, check)
@@ -596,3 +617,58 @@ def check_inputs_batch(robot: AugmentedRobot, x: ArrayLike) -> NDArray[np.bool_]
         raise ValueError(f"expected inputs of shape (N, 9), got {xv.shape}")
     lim = robot.limits
     return np.all((xv >= lim[:, 0] - 1e-12) & (xv <= lim[:, 1] + 1e-12), axis=-1)
+
+
+@dataclass(frozen=True)
+class Recheck:
+    """A candidate re-checked by Monte Carlo, with validation of first order.
+
+    Attributes:
+        result: The Monte Carlo analysis (``kinematics.analysis.analyze``, method mc,
+            ``validate=True``: JCGM 101 section 8).
+        objective: The objective of the Monte Carlo covariance, with the ellipsoid's
+            sample coverage factor (JCGM 102 7.7.4).
+    """
+
+    result: UncertaintyResult
+    objective: float
+
+    @property
+    def validated(self) -> bool:
+        """Return True when Monte Carlo validates the first-order result."""
+        return self.result.validation is not None and self.result.validation.passed
+
+
+def recheck(
+    robot: AugmentedRobot,
+    inputs: InputModel,
+    x: ArrayLike,
+    objective: Objective,
+    samples: int,
+    seed: int | None,
+    chain: Chain | None = None,
+    ndig: int = RECHECK_NDIG,
+) -> Recheck:
+    """Return the Monte Carlo re-check of configuration ``x`` (9,) with the inputs' PDFs.
+
+    ``inputs`` is the input model of ``augur analyze`` (distributions, correlations,
+    budget inputs); only its nine pose values are replaced by ``x``. The validation
+    tolerance has ``ndig`` significant digits (JCGM 101 8.1).
+    """
+    nominal = inputs.nominal.copy()
+    # The first nine inputs are the pose; further budget inputs keep their nominal values.
+    nominal[:N_INPUTS] = np.asarray(x, dtype=np.float64)
+    at_x = dataclasses.replace(inputs, nominal=nominal)
+    result = analyze(
+        robot,
+        at_x,
+        "mc",
+        samples=samples,
+        seed=seed,
+        validate=True,
+        ndig=ndig,
+        cloud_points=0,
+        chain=chain,
+    )
+    value = objective_values(objective, result.covariance_m2, result.ellipsoid_95.k)
+    return Recheck(result=result, objective=float(value))

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -56,6 +56,12 @@ def parse_numbers(text: str, count: int, flag: str) -> tuple[float, ...]:
 
 def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the pose, uncertainty and method flags shared by analysis commands."""
+    add_uncertainty_arguments(parser)
+    add_method_arguments(parser)
+
+
+def add_uncertainty_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the robot, pose, sigma and distribution flags (``augur analyze``, ``augur plan``)."""
     g = parser.add_argument_group("pose and uncertainty")
     g.add_argument("--robot", choices=ROBOT_NAMES, default="ur5", help="arm model [ur5]")
     g.add_argument(
@@ -95,6 +101,10 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
         help="stage error distribution [normal]",
     )
     add_budget_arguments(parser)
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the propagation method flags of ``augur analyze``."""
     m = parser.add_argument_group("method")
     m.add_argument("--method", choices=METHODS, default="mc", help="propagation method [mc]")
     m.add_argument(
@@ -366,7 +376,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shares(values: Sequence[float]) -> str:
+def _shares(values: Iterable[float]) -> str:
     return "".join(f"{100 * v:>8.2f}" for v in values)
 
 
@@ -402,7 +412,8 @@ def budget_lines(
     corr = budget.correlation_shares
     if np.any(corr != 0.0):
         trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
-        corr_total = float(np.sum(budget.correlation_m2) / trace) if trace > 0 else 0.0
+        corr_m2 = budget.correlation_m2 if budget.correlation_m2 is not None else np.zeros(3)
+        corr_total = float(np.sum(corr_m2) / trace) if trace > 0 else 0.0
         lines.append(f"{'correlation terms':<34}" + _shares([*corr, corr_total]))
     if exact:
         lines.append(f"  exact (u = 0): {', '.join(exact)}")

@@ -43,6 +43,7 @@ from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_do
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
+from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
@@ -165,6 +166,14 @@ class Dashboard:
             apply_settings=self.apply_settings,
             files=self.files,
         )
+        # The least-uncertain configurations for a target (issue 13) as one more tab.
+        self.plan = PlanPanel(
+            server,
+            lambda: self._current()[0],  # the AnalysisRequest on screen
+            self.apply_settings,
+            tab_group=self.controls.tabs,
+            machine=self.machine,
+        )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
                 lambda _e: self.controls.set_pose_editable(not self.machine.mirroring)
@@ -252,8 +261,9 @@ class Dashboard:
             self._update_method_note(settings)
             try:
                 request = self.build(settings)
-            except FieldError as exc:
-                self._set_message(f"{box_label(exc)}. Showing the last good state.")
+            except ValueError as exc:  # FieldError names its box; a budget error is its own
+                text = box_label(exc) if isinstance(exc, FieldError) else str(exc)
+                self._set_message(f"{text}. Showing the last good state.")
                 return None
             self._set_message(None)
             self.request = request
@@ -333,7 +343,8 @@ class Dashboard:
                 self.machine.message = f"**controller DH table not read**: {exc}"
                 self.machine.dh.value = DH_LABELS["nominal"]
                 return
-            host = self.backend.config.ur_host if isinstance(self.backend, LiveBackend) else None
+            # The host goes into the reproducing command line (--ur-host H --controller-dh).
+            host = backend.config.ur_host if isinstance(backend, LiveBackend) else None
             self._use_calibration(cal, host)
             robot, _, _ = self._model_in_use(self.request.settings.robot)
             self.machine.message = f"DH model: {robot.dh.name}"
@@ -433,12 +444,12 @@ class Dashboard:
         if for_report:
             pdfs = pdf_figure(computed.result, index, columns=2, height=REPORT_PDF_SIZE[1])
             pdfs.update_layout(width=REPORT_PDF_SIZE[0])
-            budget = budget_figure(computed.budget, height=REPORT_BUDGET_SIZE[1])
+            budget = budget_figure(computed.result.budget, height=REPORT_BUDGET_SIZE[1])
             budget.update_layout(width=REPORT_BUDGET_SIZE[0])
             return {"pdfs": pdfs, "budget": budget}
         return {
             "pdfs": pdf_figure(computed.result, index, columns=1),
-            "budget": budget_figure(computed.budget),
+            "budget": budget_figure(computed.result.budget),
         }
 
     def _draw(self, computed: Computed, figures: bool = True) -> None:
