@@ -151,13 +151,18 @@ def draw(
     nominal = np.ascontiguousarray(inputs.nominal[:N_INPUTS], np.float64)
     origin = _nominal_position(inputs, nominal, consts, push)
 
+    def buffer(name: str, shape: tuple[int, int]) -> NDArray[np.float64]:
+        """Return this thread's scratch array ``name`` of ``shape`` (kept between chunks)."""
+        buf = getattr(local, name, None)
+        if buf is None or buf.shape != shape:
+            buf = np.zeros(shape)
+            setattr(local, name, buf)
+        return buf
+
     def run(k: int) -> None:
         start = k * CHUNK
         stop = min(trials, start + CHUNK)
-        buf = getattr(local, "buf", None)
-        if buf is None or buf.shape[1] != stop - start:
-            buf = np.zeros((inputs.size, stop - start))
-            local.buf = buf
+        buf = buffer("buf", (inputs.size, stop - start))
         fill_deviations(inputs, np.random.Generator(np.random.SFC64(children[k])), buf)
         rows = rotvec[start:stop] if rotvec.shape[0] else rotvec
         out = positions[start:stop]
@@ -166,20 +171,11 @@ def draw(
             return
         # The full model: positions (and orientations) first, then their sums.
         if rot_ref is not None and not rows.shape[0]:
-            rot = getattr(local, "rot", None)
-            if rot is None or rot.shape[0] != stop - start:
-                rot = local.rot = np.empty((stop - start, 3))
-            rows = rot
+            rows = buffer("rot", (stop - start, 3))
         push(buf, out, rows if rot_ref is not None else None)
         add_sums(out, rows, origin, chunk_sums[k])
 
-    workers = max(1, min(threads or os.cpu_count() or 1, n_chunks))
-    if workers == 1:
-        for k in range(n_chunks):
-            run(k)
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            list(pool.map(run, range(n_chunks)))
+    _run_chunks(run, n_chunks, threads)
     orientation = None
     if rot_ref is not None:
         orientation = np.stack(
@@ -195,6 +191,17 @@ def draw(
         sums=_power_sums(chunk_sums, trials, origin),
         orientation_sums=orientation,
     )
+
+
+def _run_chunks(run: Callable[[int], None], n_chunks: int, threads: int | None) -> None:
+    """Run ``run(k)`` for every chunk k, on one worker thread per core (or ``threads``)."""
+    workers = max(1, min(threads or os.cpu_count() or 1, n_chunks))
+    if workers == 1:
+        for k in range(n_chunks):
+            run(k)
+        return
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(run, range(n_chunks)))
 
 
 def _nominal_position(

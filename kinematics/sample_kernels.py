@@ -201,6 +201,33 @@ _TAIL_BINS = 4096
 
 
 @numba.njit(cache=True, nogil=True)
+def _tail_cuts(counts, count):  # type: ignore[no-untyped-def]
+    """Return (cut_low, ends_low, cut_high, ends_high) of per-column bin counts (d, bins).
+
+    cut_low[a] is the first bin where at least ``count`` values of column a lie at or
+    below it, cut_high[a] the last one with ``count`` at or above it; ``ends`` (d + 1,)
+    are where each column's pool ends when the pools are laid one after the other.
+    """
+    d, bins = counts.shape
+    cut_low = np.zeros(d, dtype=np.int64)
+    cut_high = np.full(d, bins - 1, dtype=np.int64)
+    ends_low = np.zeros(d + 1, dtype=np.int64)
+    ends_high = np.zeros(d + 1, dtype=np.int64)
+    for a in range(d):
+        total = counts[a, 0]
+        while total < count:
+            cut_low[a] += 1
+            total += counts[a, cut_low[a]]
+        ends_low[a + 1] = ends_low[a] + total
+        total = counts[a, bins - 1]
+        while total < count:
+            cut_high[a] -= 1
+            total += counts[a, cut_high[a]]
+        ends_high[a + 1] = ends_high[a] + total
+    return cut_low, ends_low, cut_high, ends_high
+
+
+@numba.njit(cache=True, nogil=True)
 def _tail_pools(values, count, lows, highs):  # type: ignore[no-untyped-def]
     """Return (pool_low, ends_low, pool_high, ends_high): candidates for each column's tails.
 
@@ -220,21 +247,7 @@ def _tail_pools(values, count, lows, highs):  # type: ignore[no-untyped-def]
     for s in range(n):
         for a in range(d):
             counts[a, max(0, min(bins - 1, int((values[s, a] - lows[a]) * scale[a])))] += 1
-    cut_low = np.zeros(d, dtype=np.int64)
-    cut_high = np.full(d, bins - 1, dtype=np.int64)
-    ends_low = np.zeros(d + 1, dtype=np.int64)
-    ends_high = np.zeros(d + 1, dtype=np.int64)
-    for a in range(d):
-        total = counts[a, 0]
-        while total < count:
-            cut_low[a] += 1
-            total += counts[a, cut_low[a]]
-        ends_low[a + 1] = ends_low[a] + total
-        total = counts[a, bins - 1]
-        while total < count:
-            cut_high[a] -= 1
-            total += counts[a, cut_high[a]]
-        ends_high[a + 1] = ends_high[a] + total
+    cut_low, ends_low, cut_high, ends_high = _tail_cuts(counts, count)
     pool_low = np.empty(ends_low[d])
     pool_high = np.empty(ends_high[d])
     fill_low = ends_low[:d].copy()
@@ -298,33 +311,46 @@ def _summary_kernel(  # type: ignore[no-untyped-def]
     pool is incomplete and the caller falls back to an exact selection).
     """
     n = values.shape[0]
-    bins = counts.shape[1]
     cap = pools.shape[1]
-    r = whiten.shape[0]
     for s in range(n):
         for a in range(3):
             v = values[s, a]
-            if width[a] > 0.0:
-                k = int((v - low[a]) / width[a])
-                counts[a, min(bins - 1, max(0, k))] += 1.0
+            _count_bin(counts, a, v, low[a], width[a])
             if v <= cut_low[a]:
-                if sizes[a] < cap:
-                    pools[a, sizes[a]] = v
-                sizes[a] += 1
+                _pool(pools, sizes, a, v, cap)
             if v >= cut_high[a]:
-                if sizes[3 + a] < cap:
-                    pools[3 + a, sizes[3 + a]] = v
-                sizes[3 + a] += 1
-        total = 0.0
-        for i in range(r):
-            acc = 0.0
-            for a in range(3):
-                acc += whiten[i, a] * (values[s, a] - center[a])
-            total += acc * acc
+                _pool(pools, sizes, 3 + a, v, cap)
+        total = _squared_distance(values, s, center, whiten)
         if total >= cut_d2:
-            if sizes[6] < cap:
-                pools[6, sizes[6]] = total
-            sizes[6] += 1
+            _pool(pools, sizes, 6, total, cap)
+
+
+@numba.njit(cache=True, inline="always")
+def _count_bin(counts, a, v, low, width):  # type: ignore[no-untyped-def]
+    """Add v to bin ``int((v - low) / width)`` of row a of ``counts`` (as ``_histogram_kernel``)."""
+    if width > 0.0:
+        bins = counts.shape[1]
+        counts[a, min(bins - 1, max(0, int((v - low) / width)))] += 1.0
+
+
+@numba.njit(cache=True, inline="always")
+def _pool(pools, sizes, row, v, cap):  # type: ignore[no-untyped-def]
+    """Put v into pool ``row`` if there is room; count it either way."""
+    if sizes[row] < cap:
+        pools[row, sizes[row]] = v
+    sizes[row] += 1
+
+
+@numba.njit(cache=True, inline="always")
+def _squared_distance(values, s, center, whiten):  # type: ignore[no-untyped-def]
+    """Return ``|whiten (values[s] - center)|^2``."""
+    total = 0.0
+    for i in range(whiten.shape[0]):
+        acc = 0.0
+        for a in range(3):
+            acc += whiten[i, a] * (values[s, a] - center[a])
+        total += acc * acc
+    return total
 
 
 @dataclass(frozen=True)
