@@ -70,6 +70,7 @@ def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert rows[0].startswith("x_mm,y_mm,z_mm,best_m") and len(rows) == 1 + 36
 
 
+@pytest.mark.slow
 def test_a_local_dask_cluster_on_loopback_gives_the_same_map() -> None:
     distributed = pytest.importorskip("distributed")
     request = MapRequest(

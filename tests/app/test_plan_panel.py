@@ -69,6 +69,8 @@ def test_a_bad_vector_is_one_message(dashboard: Dashboard) -> None:
     panel.objective.value = "trace"
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 @pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}")
 def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_pose(
     tmp_path: Path,

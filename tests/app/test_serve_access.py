@@ -71,6 +71,8 @@ def test_motion_on_a_lab_address_without_a_token_is_refused(
     assert access_lines(access, "0.0.0.0", 8080)[-1].startswith("WARNING: access: anyone")
 
 
+@pytest.mark.slow
+@pytest.mark.emulator
 @pytest.mark.parametrize(
     ("sig", "motion"),
     [(signal.SIGTERM, True), (signal.SIGINT, True), (signal.SIGTERM, False)],

@@ -140,6 +140,7 @@ def test_noise_free_points_give_the_truth_to_rounding() -> None:
     assert fit.rms_before_m > 1e-4
 
 
+@pytest.mark.slow
 def test_true_values_lie_in_the_95_region_in_at_least_90_of_100_trials() -> None:
     rng = np.random.default_rng(9)
     free = _free_names(rng)
@@ -183,6 +184,7 @@ def test_a_blunder_is_named_as_an_outlier() -> None:
     assert np.abs(fit.normalised_residuals[17]).max() > cal.OUTLIER_THRESHOLD
 
 
+@pytest.mark.slow
 def test_held_out_coverage_is_95_percent_after_calibration_and_far_below_before() -> None:
     rng = np.random.default_rng(12)
     free = _free_names(rng)
