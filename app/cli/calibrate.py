@@ -30,6 +30,7 @@ import numpy as np
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.calibration import coverage_document, fit_document
+from app.formats.units import M_TO_UM
 from app.workflows.calibrate import PosePlan, TrackerSpec, Validation
 from hardware.base import Backend, BackendError
 from hardware.tracker import Tracker
@@ -44,8 +45,6 @@ from kinematics.model import AugmentedRobot
 from kinematics.parameters import SI_UNITS
 from kinematics.robots import ROBOT_NAMES
 from kinematics.tracker_compare import AT960_MPE_CONSTANT_M, AT960_MPE_PER_M, MPE_READINGS
-
-M_TO_UM = 1e6
 
 
 def _check_outputs(force: bool, *paths: str | None) -> None:
