@@ -57,7 +57,6 @@ from app.formats.request import (
 )
 from app.formats.units import M_TO_MM, RAD_TO_DEG
 from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
-from hardware.live import LiveBackend
 from hardware.ur_calibration import UrCalibration
 from kinematics.chain import Chain, build_chain
 from kinematics.model import INPUT_NAMES, AugmentedRobot
@@ -333,6 +332,10 @@ class Dashboard:
                 self.machine.dh.value = DH_LABELS["nominal"]
                 return
             # The host goes into the reproducing command line (--ur-host H --controller-dh).
+            # Imported here: a calibration source is live, so ur_rtde is loaded already,
+            # and the simulated dashboard never loads it.
+            from hardware.live import LiveBackend
+
             host = backend.config.ur_host if isinstance(backend, LiveBackend) else None
             self._use_calibration(cal, host)
             robot, _, _ = self._model_in_use(self.request.settings.robot)
