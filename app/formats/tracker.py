@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from app.formats.units import DEG_TO_RAD, M_TO_MM, MM_TO_M, RAD_TO_DEG
 from kinematics.registration import Registration, RigidTransform
 
 RECORDING_COLUMNS: tuple[str, ...] = ("t_s",) + tuple(f"q{i}_rad" for i in range(1, 7))
@@ -228,7 +229,7 @@ def read_measurements(path: str | Path, text: str | None = None) -> Measurements
     """
     p = Path(path)
     index, rows = _read_table(p, POINT_COLUMNS, MEASUREMENT_OPTIONAL, text)
-    points = _numbers(p, index, rows, POINT_COLUMNS) * 1e-3
+    points = _numbers(p, index, rows, POINT_COLUMNS) * MM_TO_M
     t_s = None
     if "t_s" in index:
         t_s = _numbers(p, index, rows, ("t_s",))[:, 0]
@@ -248,7 +249,7 @@ def read_pairs(path: str | Path, text: str | None = None) -> Pairs:
     values = _numbers(p, index, rows, PAIR_COLUMNS)
     inputs = _pose_inputs(values[:, 3:])
     return Pairs(
-        points_tracker_m=values[:, :3] * 1e-3,
+        points_tracker_m=values[:, :3] * MM_TO_M,
         inputs=inputs,
         ids=_ids(p, index, rows),
         lines=tuple(line for line, _ in rows),
@@ -257,7 +258,7 @@ def read_pairs(path: str | Path, text: str | None = None) -> Pairs:
 
 def _pose_inputs(values: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return (N, 9) rad/m from (N, 9) columns q1_deg..q6_deg, sx_mm..sz_mm."""
-    return np.concatenate([np.radians(values[:, :6]), values[:, 6:] * 1e-3], axis=1)
+    return np.concatenate([values[:, :6] * DEG_TO_RAD, values[:, 6:] * MM_TO_M], axis=1)
 
 
 def read_poses(path: str | Path, text: str | None = None) -> tuple[NDArray[np.float64], Pairs]:
@@ -386,7 +387,7 @@ def write_measurements(
         writer.writerow(header)
         for i in range(n):
             row = [ids[i]] if ids is not None else []
-            row += [_fmt(v * 1e3) for v in pts[i]]
+            row += [_fmt(v * M_TO_MM) for v in pts[i]]
             row += [_fmt(times[i])] if times is not None else []
             writer.writerow(row)
 
@@ -412,9 +413,9 @@ def write_pairs(
         writer.writerow(header)
         for i in range(pts.shape[0]):
             row = [ids[i]] if ids is not None else []
-            row += [_fmt(v * 1e3) for v in pts[i]]
-            row += [_fmt(v) for v in np.degrees(x[i, :6])]
-            row += [_fmt(v * 1e3) for v in x[i, 6:]]
+            row += [_fmt(v * M_TO_MM) for v in pts[i]]
+            row += [_fmt(v * RAD_TO_DEG) for v in x[i, :6]]
+            row += [_fmt(v * M_TO_MM) for v in x[i, 6:]]
             writer.writerow(row)
 
 
@@ -430,7 +431,11 @@ def write_poses(
         writer.writerow(POSE_COLUMNS)
         for name, row in zip(ids, x, strict=True):
             writer.writerow(
-                [name, *(_fmt(v) for v in np.degrees(row[:6])), *(_fmt(v * 1e3) for v in row[6:])]
+                [
+                    name,
+                    *(_fmt(v * RAD_TO_DEG) for v in row[:6]),
+                    *(_fmt(v * M_TO_MM) for v in row[6:]),
+                ]
             )
 
 
