@@ -9,6 +9,7 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
@@ -351,7 +352,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shares(values: Sequence[float]) -> str:
+def _shares(values: Sequence[float] | NDArray[np.float64]) -> str:
     return "".join(f"{100 * v:>8.2f}" for v in values)
 
 
@@ -385,7 +386,7 @@ def budget_lines(
             row += "   " + _shares(mc[:, j])
         lines.append(row)
     corr = budget.correlation_shares
-    if np.any(corr != 0.0):
+    if np.any(corr != 0.0) and budget.correlation_m2 is not None:
         trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
         corr_total = float(np.sum(budget.correlation_m2) / trace) if trace > 0 else 0.0
         lines.append(f"{'correlation terms':<34}" + _shares([*corr, corr_total]))
