@@ -107,3 +107,16 @@ def position_third_diagonal(chain: Chain, data: object, inputs: InputModel) -> N
     second = (plus - 2.0 * centre[None] + minus) / (h[idx] ** 2)[:, None, None]  # (j, a, i)
     third[:, :, idx] = np.transpose(second, (1, 2, 0))
     return third
+
+
+def position_jacobian_at(
+    chain: Chain, data: object, inputs: InputModel, shifts: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Return shape (m, 3, n): the position Jacobian at the nominal inputs plus shifts (m, n)."""
+    if not uses_parameters(inputs):
+        return np.stack(
+            [pin_chain.end_jacobian(chain, data, inputs.nominal + s)[:3] for s in shifts]  # type: ignore[arg-type]
+        )
+    x = inputs.parameter_vector() + np.zeros((shifts.shape[0], 1))
+    x[:, P.indices(inputs.names)] += shifts
+    return P.position_jacobian(chain.robot, x, inputs.names, inputs.cte_per_k)

@@ -17,7 +17,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.chain import Chain
-from kinematics.derivatives import position_hessian, position_third_diagonal
+from kinematics.derivatives import (
+    position_hessian,
+    position_jacobian_at,
+    position_third_diagonal,
+)
 from kinematics.inputs import InputModel
 
 
@@ -43,19 +47,56 @@ def second_order(
 ) -> SecondOrder:
     """Return the second-order mean shift, covariance and shape of the position.
 
+    Correlated inputs are first whitened, ``x = x0 + F z`` with ``F F^T`` their
+    covariance and z independent standard normals, where the JCGM 100 note applies as
+    stated (its third derivatives then lie along the columns of F).
+
     Args:
         chain, data: The pinocchio chain and a data for it.
-        inputs: Uncorrelated inputs (the JCGM 100 note is stated for them).
+        inputs: The inputs (Gaussian for the note to hold).
         jac_p: Shape (3, n), the position Jacobian at the nominal inputs.
     """
-    if inputs.covariance is not None:
-        raise ValueError(
-            "second-order propagation (JCGM 100 5.1.2) is defined here for uncorrelated "
-            "inputs only; use linear or mc for a full input covariance"
-        )
-    u2 = inputs.std**2
+    if inputs.correlated().size:
+        jac_z, hess_z, third_z = _whitened(chain, data, inputs, jac_p)
+        return _moments(jac_z, hess_z, third_z, np.ones(jac_z.shape[1]))
     hess = position_hessian(chain, data, inputs)
     third = position_third_diagonal(chain, data, inputs)
+    return _moments(jac_p, hess, third, inputs.std**2)
+
+
+# A whitened step moves the inputs by this much (SI) along F_j: far below the 1 rad / 1 m
+# on which the model bends (truncation ~1e-7) and above rounding (eps / h^2 ~ 2e-10).
+_WHITE_STEP = 1e-3
+
+
+def _whitened(
+    chain: Chain, data: object, inputs: InputModel, jac_p: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Return the Jacobian (3, r), Hessian (3, r, r) and third diagonal in whitened inputs."""
+    idx = inputs.uncertain
+    vals, vecs = np.linalg.eigh(inputs.cov()[np.ix_(idx, idx)])
+    keep = vals > 1e-12 * max(float(vals.max()), 0.0)  # drop directions with no variance
+    factor = np.zeros((inputs.size, int(keep.sum())))
+    factor[idx] = vecs[:, keep] * np.sqrt(vals[keep])
+    hess = position_hessian(chain, data, inputs)
+    jac_z = jac_p @ factor
+    hess_z = np.einsum("ki,akl,lj->aij", factor, hess, factor)
+    steps = _WHITE_STEP / np.abs(factor).max(axis=0)
+    shifts = factor * steps[None, :]  # (n, r): column j moves along F_j
+    plus = position_jacobian_at(chain, data, inputs, shifts.T)
+    minus = position_jacobian_at(chain, data, inputs, -shifts.T)
+    second = (plus - 2.0 * jac_p[None] + minus) / (steps**2)[:, None, None]  # (j, a, n)
+    third_z = np.einsum("jak,ki->aij", second, factor)
+    return jac_z, hess_z, third_z
+
+
+def _moments(
+    jac_p: NDArray[np.float64],
+    hess: NDArray[np.float64],
+    third: NDArray[np.float64],
+    u2: NDArray[np.float64],
+) -> SecondOrder:
+    """Return the JCGM 100 5.1.2 moments of independent Gaussian inputs of variances u2."""
     shift = 0.5 * np.einsum("aii,i->a", hess, u2)
     cov = jac_p @ np.diag(u2) @ jac_p.T
     cov = cov + 0.5 * np.einsum("aij,bij,i,j->ab", hess, hess, u2, u2)

@@ -9,12 +9,14 @@ asserted: timings on shared machines are noisy.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import resource
 import statistics as pystats
 import sys
 import time
 import tracemalloc
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -22,7 +24,7 @@ from app.cli.commands import help_of
 from app.formats.request import AnalysisSettings
 from kinematics.analysis import analyze
 from kinematics.batch import batch_deviated, batch_positions
-from kinematics.chain import build_chain, end_pose
+from kinematics.chain import Chain, build_chain, end_pose
 from kinematics.model import AugmentedRobot
 
 # A pose away from singularities with every input uncertain (defaults 0.1 deg, 15 um).
@@ -61,6 +63,60 @@ def numpy_chain_positions(robot: AugmentedRobot, x: np.ndarray) -> np.ndarray:
         stage.flange2stage[:3, 3] + (x[:, 6:] @ stage.axes_stage().T) @ stage.flange2stage[:3, :3].T
     )
     return pos + np.einsum("nij,nj->ni", rot, local)
+
+
+def example_budget_path() -> Path:
+    """Return the example budget shipped in ``assets/`` (every input uncertain)."""
+    import assets
+
+    return Path(assets.__file__).parent / "budget.example.toml"
+
+
+def bench_budget(settings: AnalysisSettings, chain: Chain) -> None:
+    """Time every method with the whole budget (54 inputs uncertain) against nine inputs.
+
+    The nine-input baseline is ``analyze`` on the pose inputs alone (the kernel of
+    ``kinematics.batch``), measured in the same run; the forced row pushes the same nine
+    through the full-model kernel, to show what the dispatch saves.
+    """
+    from app.formats.budget import read_budget
+
+    robot = chain.robot
+    nine = settings.to_inputs(robot)
+    whole = settings.replace(file_budget=read_budget(example_budget_path())).to_inputs(robot)
+    n_uncertain = int(whole.uncertain.size)
+    # Every pose input plus one exact parameter with a (tiny) nominal deviation: the same
+    # nine draws, but the full model must be evaluated.
+    forced = dataclasses.replace(
+        nine,
+        names=nine.names + ("dT",),
+        nominal=np.r_[nine.nominal, 1e-9],
+        std=np.r_[nine.std, 0.0],
+        kinds=nine.kinds + ("normal",),
+        empirical=nine.empirical + (None,),
+    )
+    analyze(robot, whole, "mc", samples=2000, seed=1, chain=chain)  # compile the kernel
+    print(f"\nanalysis with the whole budget ({n_uncertain} inputs uncertain, example budget)")
+    t_lin = _median_time(lambda: analyze(robot, whole, "linear", chain=chain), 50)
+    print(f"  linear              {t_lin * 1e3:9.3f} ms")
+    t_so = _median_time(lambda: analyze(robot, whole, "second-order", chain=chain), 5)
+    print(f"  second-order        {t_so * 1e3:9.3f} ms")
+    m = 1_000_000
+    timings = {}
+    for label, model in (("nine inputs", nine), ("nine, full kernel", forced), ("whole", whole)):
+        timings[label] = _median_time(
+            lambda model=model: analyze(robot, model, "mc", samples=m, seed=1, chain=chain), 3
+        )
+    base = timings["nine inputs"]
+    print(f"  mc 1e6, nine inputs {base:9.3f} s    (baseline, kinematics.batch kernel)")
+    print(
+        f"  mc 1e6, nine inputs through the full kernel  {timings['nine, full kernel']:6.3f} s"
+        f"   {timings['nine, full kernel'] / base:5.2f} x baseline"
+    )
+    print(
+        f"  mc 1e6, {n_uncertain} inputs    {timings['whole']:9.3f} s    "
+        f"{timings['whole'] / base:5.2f} x baseline   (target < 1.5 s)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
         t_mc = _median_time(mc, 5)
         target = "   (target < 0.3 s)" if m == 1_000_000 else ""
         print(f"  mc {m:>9} trials  {t_mc:9.3f} s    {t_mc / m * 1e9:6.0f} ns/trial{target}")
+    bench_budget(settings, chain)
     tracemalloc.start()
     analyze(robot, inputs, "mc", samples=1_000_000, seed=1, chain=chain)
     _, peak = tracemalloc.get_traced_memory()

@@ -274,3 +274,38 @@ def test_names_must_start_with_the_pose_inputs() -> None:
         make_inputs(np.zeros(10), np.zeros(10), names=("d1",) + INPUT_NAMES)
     with pytest.raises(ValueError, match="unknown input 'd7'"):
         make_inputs(np.zeros(10), np.zeros(10), names=INPUT_NAMES + ("d7",))
+
+
+@pytest.mark.parametrize("extended", [False, True])
+def test_second_order_of_correlated_inputs(extended: bool) -> None:
+    robot = make_robot()
+    joints, stage = POSES[0]
+    u = math.radians(1.0)  # large enough that the second-order terms matter
+    names = {"q2": u, "q3": u} if not extended else {"q2": u, "theta3": u}
+    base = budget_inputs(joints, stage, names)
+    n = base.size
+    j2, j3 = 1, base.names.index("q3" if not extended else "theta3")
+    indep = analyze(robot, base, "second-order")
+
+    def correlated(r: float):
+        cov = np.diag(base.std**2)
+        cov[j2, j3] = cov[j3, j2] = r * u * u
+        assert cov.shape == (n, n)
+        return budget_inputs(joints, stage, names, covariance=cov)
+
+    # Whitening with a vanishing correlation is the uncorrelated formula again.
+    tiny = analyze(robot, correlated(1e-9), "second-order")
+    np.testing.assert_allclose(tiny.covariance_m2, indep.covariance_m2, rtol=1e-6, atol=1e-16)
+    np.testing.assert_allclose(tiny.mean_m, indep.mean_m, rtol=0, atol=1e-9)
+    # With -0.9 (shoulder and elbow compensate) second order sits on Monte Carlo, closer
+    # than first order does.
+    inputs = correlated(-0.9)
+    so = analyze(robot, inputs, "second-order")
+    mc = analyze(robot, inputs, "mc", samples=400_000, seed=12)
+    lin = analyze(robot, inputs, "linear")
+    err_so = np.abs(so.std_m - mc.std_m)
+    err_lin = np.abs(lin.std_m - mc.std_m)
+    noise = 4 * mc.std_m / math.sqrt(2 * 400_000)
+    assert np.all(err_so <= noise + 1e-3 * mc.std_m)
+    assert np.all(np.abs(so.mean_m - mc.mean_m) <= 4 * mc.std_m / math.sqrt(400_000))
+    assert err_lin.max() > err_so.max()
