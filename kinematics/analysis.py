@@ -362,13 +362,13 @@ def prepare(
 OAT_TRIALS = (10_000, 200_000)
 
 
-def one_at_a_time_shares(ctx: Context) -> NDArray[np.float64]:
-    """Return shape (3, n): each uncertain input's Monte Carlo variance share, alone.
+def one_at_a_time_variances(ctx: Context) -> NDArray[np.float64]:
+    """Return shape (3, n): each uncertain input's Monte Carlo variance, drawn alone (m^2).
 
     Every uncertain input is drawn alone (its marginal distribution, the others at their
-    nominal values) and pushed through the exact model; its share of an axis is its
-    variance over the sum of those variances. Interactions between inputs are not
-    attributed (they are what first order misses together with the curvature).
+    nominal values) and pushed through the exact model; ``Budget.mc_shares`` divides by
+    the sum over inputs. Interactions between inputs are not attributed (they are what
+    first order misses together with the curvature).
     """
     from kinematics import montecarlo  # numba and the compiled kernels: only when drawing
 
@@ -383,8 +383,7 @@ def one_at_a_time_shares(ctx: Context) -> NDArray[np.float64]:
         model = dataclasses.replace(inputs, std=alone, covariance=None)
         draws = montecarlo.draw(ctx.robot, model, trials, seed, None, first_child=1000 + int(j))
         variance[:, j] = draws.positions_m.var(axis=0, ddof=1)
-    total = variance.sum(axis=1, keepdims=True)
-    return np.divide(variance, total, out=np.zeros_like(variance), where=total > 0.0)
+    return variance
 
 
 def analyze(
@@ -441,7 +440,7 @@ def analyze(
     spread = SPREADS[method](ctx)
     validation = validation_of(ctx) if validate else None
     if validation is not None and not validation.passed and inputs.uncertain.size:
-        result_budget = dataclasses.replace(result_budget, mc_shares=one_at_a_time_shares(ctx))
+        result_budget = dataclasses.replace(result_budget, mc_variance_m2=one_at_a_time_variances(ctx))
     return UncertaintyResult(
         method=method,
         robot=robot.name,

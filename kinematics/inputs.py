@@ -13,6 +13,7 @@ the others keep their own distributions.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -20,7 +21,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kinematics.model import INPUT_NAMES, N_INPUTS
-from kinematics.parameters import DEFAULT_CTE_PER_K, N_PARAMETERS, check_names, indices
+from kinematics.parameters import (
+    DEFAULT_CTE_PER_K,
+    GROUP_OF,
+    N_PARAMETERS,
+    check_names,
+    indices,
+)
 
 DISTRIBUTIONS: tuple[str, ...] = ("normal", "uniform", "triangular", "arcsine", "empirical")
 SQRT3 = float(np.sqrt(3.0))
@@ -234,6 +241,23 @@ def make_inputs(
                 "must be 'normal' (drawn jointly through their covariance)"
             )
     return model
+
+
+def scale_groups(inputs: InputModel, factors: dict[str, float]) -> InputModel:
+    """Return ``inputs`` with the uncertainty of each group multiplied by its factor.
+
+    ``factors`` maps a group of ``kinematics.parameters.GROUPS`` to a factor >= 0; the
+    standard uncertainties, the covariance and recorded deviations scale alike (a
+    recording's spread scales, its shape stays).
+    """
+    scale = np.array([factors.get(GROUP_OF[n], 1.0) for n in inputs.names])
+    if np.any(~np.isfinite(scale)) or np.any(scale < 0.0):
+        raise ValueError(f"group scale factors must be finite and >= 0, got {factors}")
+    if np.all(scale == 1.0):
+        return inputs
+    cov = None if inputs.covariance is None else inputs.covariance * np.outer(scale, scale)
+    recorded = tuple(None if r is None else r * scale[i] for i, r in enumerate(inputs.empirical))
+    return dataclasses.replace(inputs, std=inputs.std * scale, covariance=cov, empirical=recorded)
 
 
 def covariance_factor(inputs: InputModel) -> tuple[NDArray[np.intp], NDArray[np.float64]]:

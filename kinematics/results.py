@@ -68,9 +68,9 @@ class Budget:
         groups: n group names, one per input.
         correlation_m2: Shape (3,), the correlation terms of each axis variance (m^2).
         variance_m2: Shape (3,), the first-order variance of each axis (m^2).
-        mc_shares: Shape (3, n), Monte Carlo one-at-a-time shares (each uncertain input
-            alone, its variance over the sum of those variances), where first order
-            failed validation; else None.
+        mc_variance_m2: Shape (3, n), Monte Carlo one-at-a-time variances (each uncertain
+            input drawn alone through the exact model), where first order failed
+            validation; else None.
     """
 
     input_names: tuple[str, ...]
@@ -79,7 +79,26 @@ class Budget:
     groups: tuple[str, ...] = ()
     correlation_m2: NDArray[np.float64] | None = None
     variance_m2: NDArray[np.float64] | None = None
-    mc_shares: NDArray[np.float64] | None = None
+    mc_variance_m2: NDArray[np.float64] | None = None
+
+    @property
+    def mc_shares(self) -> NDArray[np.float64] | None:
+        """Return shape (3, n): one-at-a-time variances over their sum per axis, or None."""
+        if self.mc_variance_m2 is None:
+            return None
+        total = self.mc_variance_m2.sum(axis=1, keepdims=True)
+        return np.divide(
+            self.mc_variance_m2, total, out=np.zeros_like(self.mc_variance_m2), where=total > 0
+        )
+
+    @property
+    def mc_total_shares(self) -> NDArray[np.float64] | None:
+        """Return shape (n,): one-at-a-time variances summed over the axes, over their sum."""
+        if self.mc_variance_m2 is None:
+            return None
+        per_input = self.mc_variance_m2.sum(axis=0)
+        total = per_input.sum()
+        return per_input / total if total > 0 else np.zeros_like(per_input)
 
     def _variance(self) -> NDArray[np.float64]:
         if self.variance_m2 is not None:

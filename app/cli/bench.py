@@ -25,6 +25,7 @@ from app.formats.request import AnalysisSettings
 from kinematics.analysis import analyze
 from kinematics.batch import batch_deviated, batch_positions
 from kinematics.chain import Chain, build_chain, end_pose
+from kinematics.inputs import InputModel
 from kinematics.model import AugmentedRobot
 
 # A pose away from singularities with every input uncertain (defaults 0.1 deg, 15 um).
@@ -104,9 +105,11 @@ def bench_budget(settings: AnalysisSettings, chain: Chain) -> None:
     m = 1_000_000
     timings = {}
     for label, model in (("nine inputs", nine), ("nine, full kernel", forced), ("whole", whole)):
-        timings[label] = _median_time(
-            lambda model=model: analyze(robot, model, "mc", samples=m, seed=1, chain=chain), 3
-        )
+
+        def mc(model: InputModel = model) -> object:
+            return analyze(robot, model, "mc", samples=m, seed=1, chain=chain)
+
+        timings[label] = _median_time(mc, 3)
     base = timings["nine inputs"]
     print(f"  mc 1e6, nine inputs {base:9.3f} s    (baseline, kinematics.batch kernel)")
     print(

@@ -162,6 +162,7 @@ class Dashboard:
         c.reset.on_click(lambda _e: self.apply_settings(DEFAULT_SETTINGS))
         c.report.on_click(lambda event: self.save_report_for(event.client))
         c.frame.on_click(lambda _e: self.frame_cameras())
+        c.budget.upload.on_upload(lambda event: self.load_budget(event.target.value))
         server.on_client_connect(self._on_connect)
         self.request_update()
         self.machine.start()
@@ -187,6 +188,7 @@ class Dashboard:
             settings = self.controls.read()
             self._update_method_note(settings)
             try:
+                self.controls.check_boxes()
                 check_settings(settings)
             except ValueError as exc:
                 self._set_message(f"{exc}. Showing the last good state.")
@@ -203,6 +205,18 @@ class Dashboard:
         if version is not None:
             self._reframe_at = version
         return version
+
+    def load_budget(self, uploaded: object) -> int | None:
+        """Load an uploaded budget file into the σ tab and analyse it; errors go to the panel."""
+        name = str(getattr(uploaded, "name", "budget file"))
+        content = getattr(uploaded, "content", b"")
+        try:
+            budget = self.controls.budget.load(bytes(content), name)
+        except ValueError:
+            return None  # the panel shows why; the last good state stays on screen
+        with self._quiet():
+            self.controls.show_budget_file(budget)
+        return self.request_update()
 
     def frame_cameras(self) -> None:
         """Point every browser's camera at the arm and the end point of the shown state."""

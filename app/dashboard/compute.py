@@ -42,8 +42,11 @@ def chain_model(name: str) -> Chain:
 
 def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
     """Return why lotus cannot run for ``settings`` (too many uncertain inputs), or None."""
-    sigmas = settings.joint_sigma_deg + settings.stage_sigma_um
-    count = sum(1 for s in sigmas if s > 0)
+    try:
+        count = int(settings.to_inputs(robot_model(settings.robot)).uncertain.size)
+    except ValueError:
+        return None  # a bad value: check_settings names it
+
     if count == 0:
         return "lotus needs at least one uncertain input"
     if count > LOTUS_MAX_UNCERTAIN:
@@ -128,5 +131,5 @@ def compute(
     first_order = (
         result if settings.method == "linear" else analyze(robot, inputs, "linear", chain=chain)
     )
-    pose = scene_pose(robot, np.asarray(inputs.nominal), chain)
+    pose = scene_pose(robot, np.asarray(inputs.nominal[:9]), chain)
     return Computed(settings=settings, pose=pose, result=result, first_order=first_order)

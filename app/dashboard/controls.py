@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 import viser
 
+from app.dashboard.budget_panel import BudgetPanel, build_budget_panel
 from app.dashboard.compute import DASHBOARD_SAMPLES
+from app.formats.budget import UncertaintyBudget, from_si
 from app.formats.request import DIST_CHOICES, PAPER_TABLE2, AnalysisSettings
 from kinematics.model import INPUT_NAMES, N_JOINTS
 from kinematics.robots import ROBOT_NAMES
@@ -78,6 +80,7 @@ class Controls:
         report: The report-bundle button.
         frame: Points every browser's camera at the arm and end point.
         tabs: The tab group, for panels that add a tab of their own.
+        budget: The group folders, scale sliders and budget-file upload of the σ tab.
     """
 
     robot: Any
@@ -103,6 +106,7 @@ class Controls:
     report: Any
     frame: Any
     tabs: Any
+    budget: BudgetPanel
 
     @property
     def analysis_handles(self) -> list[Any]:
@@ -120,6 +124,7 @@ class Controls:
             self.seed,
             self.adaptive,
             self.validate,
+            *self.budget.handles,
         ]
 
     @property
@@ -127,8 +132,13 @@ class Controls:
         """Return the handles that only change how the last result is drawn."""
         return [self.pdf_input, self.exaggeration, self.show_cloud, self.show_frames]
 
+    def check_boxes(self) -> None:
+        """Raise ValueError naming a budget box that is not a standard uncertainty."""
+        self.budget.read(strict=True)
+
     def read(self) -> AnalysisSettings:
         """Return the state the handles show, in user units (unchecked)."""
+        budget, scales = self.budget.read()
         sigma = [float(h.value) for h in self.joint_sigma]
         if self.same_sigma.value:
             sigma = [sigma[0]] * N_JOINTS
@@ -146,6 +156,8 @@ class Controls:
             seed=None if seed < 0 else seed,
             adaptive=bool(self.adaptive.value),
             validate=bool(self.validate.value),
+            flag_budget=budget,
+            group_scale=scales,
         )
 
     def show_pose(self, settings: AnalysisSettings) -> None:
@@ -172,6 +184,28 @@ class Controls:
         self.seed.value = -1 if settings.seed is None else int(settings.seed)
         self.adaptive.value = settings.adaptive
         self.validate.value = settings.validate
+        self.budget.show(settings.budget, settings.group_scale)
+        self.mirror_same_sigma()
+
+    def show_budget_file(self, budget: UncertaintyBudget) -> None:
+        """Put a loaded budget into the boxes: its q and s sigmas into the pose boxes.
+
+        The caller suppresses the update callbacks. Where all six joints (all three stage
+        axes) share one distribution in the file, the distribution dropdown follows.
+        """
+        for handles, names, unit, dist in (
+            (self.joint_sigma, INPUT_NAMES[:6], "deg", self.joint_dist),
+            (self.stage_sigma, INPUT_NAMES[6:], "um", self.stage_dist),
+        ):
+            entries = [budget.entry(n) for n in names]
+            for handle, entry in zip(handles, entries, strict=True):
+                if entry is not None:
+                    handle.value = round(from_si(entry.sigma, unit), 9)
+            kinds = {e.distribution for e in entries if e is not None}
+            if len(kinds) == 1 and (kind := kinds.pop()) in DIST_CHOICES:
+                dist.value = kind
+        self.same_sigma.value = len({float(h.value) for h in self.joint_sigma}) == 1
+        self.budget.show(budget, ())
         self.mirror_same_sigma()
 
     def mirror_same_sigma(self) -> None:
@@ -263,6 +297,10 @@ def build_controls(
             )
             for k, axis in enumerate("xyz")
         ]
+        gui.add_markdown("**Whole budget**: one folder per group, with its σ scale.")
+        budget = build_budget_panel(gui, initial.budget)
+        if initial.budget.entries:
+            budget.loaded = initial.budget
     with tabs.add_tab("Method", viser.Icon.CALCULATOR):
         robot = gui.add_dropdown(
             "robot model",
@@ -329,6 +367,7 @@ def build_controls(
         report=report,
         frame=frame,
         tabs=tabs,
+        budget=budget,
     )
 
 

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from kinematics.inputs import InputModel, input_pdf
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, N_JOINTS
-from kinematics.results import AxisPdf, UncertaintyResult
+from kinematics.results import AxisPdf, Budget, UncertaintyResult
 
 M_TO_UM = 1e6
 RAD_TO_DEG = 180.0 / np.pi
@@ -28,18 +28,6 @@ RAD_TO_DEG = 180.0 / np.pi
 METHOD_COLOR = "#1f77b4"
 GAUSS_COLOR = "#d62728"
 INPUT_COLOR = "#2ca02c"
-# Nine inputs: six joints in a sequential-ish palette, three stage axes in greys/browns.
-BUDGET_COLORS: tuple[str, ...] = (
-    "#1f77b4",
-    "#ff7f0e",
-    "#2ca02c",
-    "#d62728",
-    "#9467bd",
-    "#8c564b",
-    "#7f7f7f",
-    "#bcbd22",
-    "#17becf",
-)
 METHOD_LABELS: dict[str, str] = {
     "linear": "first order (GUM)",
     "second-order": "second order (GUM 5.1.2)",
@@ -374,84 +362,141 @@ def pdf_figure(
     return _figure({"data": traces, "layout": layout})
 
 
-def budget_figure(first_order: UncertaintyResult, height: int | None = None) -> go.Figure:
-    """Return the first-order uncertainty budget as stacked horizontal bars.
+GROUP_COLORS: dict[str, str] = {
+    "encoders": "#1f77b4",
+    "geometry": "#ff7f0e",
+    "stage": "#2ca02c",
+    "mounting": "#9467bd",
+    "thermal": "#d62728",
+}
+"""One colour per budget group (kinematics.parameters.GROUPS), in bars and the Pareto."""
+TOP_SOURCES = 10
 
-    Args:
-        first_order: A result carrying a ``budget`` (linear or second-order).
-        height: Figure height in px, None to fill the container.
 
-    One bar per axis (x, y, z), split into the nine inputs' shares of that axis'
-    variance in percent, ``100 (J_ij u_j)^2 / u_i(y)^2``; hover gives the contribution
-    as a standard uncertainty in um.
-    """
-    budget = first_order.budget
-    if budget is None:
-        raise ValueError(
-            f"a {first_order.method!r} result has no budget; pass a first-order result"
-        )
-    shares = np.asarray(budget.shares) * 100.0
-    contrib_um = np.sqrt(np.clip(np.asarray(budget.contributions_m2), 0.0, None)) * M_TO_UM
-    axes = [f"{a}" for a in AXIS_NAMES]
-    traces = [
+def _group_bars(budget: Budget) -> list[dict[str, Any]]:
+    """Return panel (a): per axis and in total, the groups' shares stacked (percent)."""
+    rows = [*AXIS_NAMES, "total"]
+    shares = np.vstack([budget.group_sum(budget.shares), budget.group_sum(budget.total_shares)])
+    contrib = budget.group_sum(budget.contributions_m2)
+    return [
         {
             "type": "bar",
             "orientation": "h",
-            "y": axes,
-            "x": shares[:, j],
-            "name": budget.input_names[j],
-            "marker": {"color": BUDGET_COLORS[j]},
-            "customdata": contrib_um[:, j],
-            "hovertemplate": f"{budget.input_names[j]}: %{{x:.1f}} %% of var(%{{y}})"
-            f"<br>(J u) = %{{customdata:.3g}} µm<extra></extra>",
+            "y": rows,
+            "x": 100.0 * shares[:, g],
+            "name": group,
+            "legendgroup": group,
+            "marker": {"color": GROUP_COLORS.get(group, "#888")},
+            "customdata": np.r_[np.sqrt(np.clip(contrib[:, g], 0, None)) * M_TO_UM, np.nan],
+            "hovertemplate": f"{group}: %{{x:.1f}} %% of var(%{{y}})<extra></extra>",
+            "xaxis": "x",
+            "yaxis": "y",
         }
-        for j in range(len(budget.input_names))
+        for g, group in enumerate(budget.group_names)
     ]
-    empty = [a for k, a in enumerate(AXIS_NAMES) if not np.any(shares[k] > 0)]
-    annotations = []
-    if empty:
-        annotations.append(
+
+
+def _pareto(budget: Budget) -> list[dict[str, Any]]:
+    """Return panel (b): the ten largest sources by share of the trace, and their sum."""
+    total = budget.total_shares
+    order = [j for j in budget.ranked() if total[j] > 0][:TOP_SOURCES]
+    names = [budget.input_names[j] for j in order]
+    groups = [budget.groups[j] for j in order]
+    values = 100.0 * total[order]
+    traces: list[dict[str, Any]] = [
+        {
+            "type": "bar",
+            "x": names,
+            "y": values,
+            "name": "share of the trace",
+            "showlegend": False,
+            "marker": {"color": [GROUP_COLORS.get(g, "#888") for g in groups]},
+            "customdata": groups,
+            "hovertemplate": "%{x} (%{customdata}): %{y:.2f} %% of tr(cov)<extra></extra>",
+            "xaxis": "x2",
+            "yaxis": "y2",
+        },
+        {
+            "type": "scatter",
+            "mode": "lines+markers",
+            "x": names,
+            "y": np.cumsum(values),
+            "name": "cumulative",
+            "line": {"color": "#444", "width": 1.5},
+            "marker": {"size": 5},
+            "hovertemplate": "cumulative to %{x}: %{y:.1f} %%<extra></extra>",
+            "xaxis": "x2",
+            "yaxis": "y2",
+        },
+    ]
+    mc_total = budget.mc_total_shares
+    if mc_total is not None:
+        traces.append(
             {
-                "text": f"no first-order spread in {', '.join(empty)}",
-                "x": 1.0,
-                "y": 1.08,
-                "xref": "paper",
-                "yref": "paper",
-                "xanchor": "right",
-                "showarrow": False,
-                "font": {"size": 11, "color": "#666"},
+                "type": "scatter",
+                "mode": "markers",
+                "x": names,
+                "y": 100.0 * mc_total[order],
+                "name": "Monte Carlo one at a time",
+                "marker": {"symbol": "diamond", "size": 9, "color": "#000"},
+                "hovertemplate": "%{x}: %{y:.2f} %% (Monte Carlo, alone)<extra></extra>",
+                "xaxis": "x2",
+                "yaxis": "y2",
             }
         )
+    return traces
+
+
+def budget_figure(first_order: UncertaintyResult, height: int | None = None) -> go.Figure:
+    """Return the uncertainty budget: groups per axis, and a Pareto of the top ten sources.
+
+    Args:
+        first_order: A result carrying a ``budget`` (every method's result does).
+        height: Figure height in px, None to fill the container.
+
+    Panel (a): one bar per axis (x, y, z) and for the trace (total), split into the
+    groups' shares of that variance in percent, ``100 sum_j (J_aj u_j)^2 / u_a(y)^2``.
+    Panel (b): the ten largest sources by share of the trace, largest first, coloured
+    by group, with the cumulative share (a Pareto chart) and, where first order failed
+    validation, the Monte Carlo one-at-a-time shares as diamonds. Correlation terms
+    (which may be negative) are stated in the title, not stacked.
+    """
+    budget = first_order.budget
+    if budget is None:
+        raise ValueError(f"a {first_order.method!r} result has no budget")
+    traces = _group_bars(budget) + _pareto(budget)
+    corr = budget.correlation_shares
+    title = "Uncertainty budget (first order)"
+    if np.any(np.abs(corr) > 5e-4):
+        title += " · correlation terms " + ", ".join(
+            f"{a} {100 * c:+.1f} %" for a, c in zip(AXIS_NAMES, corr, strict=True)
+        )
+    axis_style = {"showline": True, "linecolor": "#444", "ticks": "outside"}
     layout: dict[str, Any] = {
         "barmode": "stack",
         "font": _FONT,
-        "margin": {"l": 30, "r": 16, "t": 30, "b": 40},
+        "margin": {"l": 44, "r": 16, "t": 34, "b": 40},
         "paper_bgcolor": "white",
         "plot_bgcolor": "white",
-        "title": {
-            "text": "Uncertainty budget (first order)",
-            "x": 0.02,
-            "xanchor": "left",
-            "font": {"size": 13},
-        },
+        "title": {"text": title, "x": 0.02, "xanchor": "left", "font": {"size": 13}},
         "xaxis": {
-            "title": {"text": "share of variance (%)", "standoff": 4},
+            **axis_style,
+            "domain": [0.0, 1.0],
+            "anchor": "y",
             "range": [0, 100],
-            "showline": True,
-            "linecolor": "#444",
-            "ticks": "outside",
+            "title": {"text": "(a) share of variance by group (%)", "standoff": 2},
             "gridcolor": "#e5e5e5",
         },
-        "yaxis": {"autorange": "reversed", "showline": True, "linecolor": "#444"},
-        "legend": {
-            "orientation": "h",
-            "x": 0.5,
-            "xanchor": "center",
-            "y": -0.3,
-            "yanchor": "top",
-            "traceorder": "normal",
+        "yaxis": {**axis_style, "domain": [0.68, 1.0], "autorange": "reversed"},
+        "xaxis2": {**axis_style, "domain": [0.0, 1.0], "anchor": "y2", "tickangle": -40},
+        "yaxis2": {
+            **axis_style,
+            "domain": [0.0, 0.5],
+            "range": [0, 105],
+            "title": {"text": "(b) top ten, % of tr(cov)", "standoff": 2},
+            "gridcolor": "#e5e5e5",
         },
-        "annotations": annotations,
+        "legend": {"orientation": "h", "x": 0.5, "xanchor": "center", "y": 0.6, "yanchor": "top"},
     }
     if height is not None:
         layout["height"] = height

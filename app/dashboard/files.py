@@ -133,8 +133,7 @@ class ReportLimits:
             if len(self._recent) >= self.per_minute:
                 wait = 60.0 - (now - self._recent[0])
                 return (
-                    f"at most {self.per_minute} report bundles a minute; "
-                    f"try again in {wait:.0f} s"
+                    f"at most {self.per_minute} report bundles a minute; try again in {wait:.0f} s"
                 )
             if not self._slots.acquire(blocking=False):
                 return "a report bundle is being saved; try again when it is done"

@@ -225,8 +225,7 @@ class MessageGuard:
             log.first_logged = True
         if first:
             _LOG.warning(
-                "browser %d: dropped %s (%s); further drops from it are counted, "
-                "not logged",
+                "browser %d: dropped %s (%s); further drops from it are counted, not logged",
                 client_id,
                 type(message).__name__,
                 reason,

@@ -4,6 +4,7 @@ One new folder per bundle, named by UTC time stamp (a suffix is added rather tha
 overwriting), holding:
 
 - ``view.png``: the 3-D view as rendered by the requesting browser (when it could render);
+- ``budget.toml``: every input of the budget as analysed (augur analyze --budget reads it).
 - ``pdfs.html``, ``budget.html``: the interactive figures (plotly.js written once beside
   them), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
   Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
@@ -28,6 +29,8 @@ from numpy.typing import NDArray
 
 from app.dashboard.compute import Computed
 from app.dashboard.tables import stats_csv, stats_rows
+from app.formats.budget import UncertaintyBudget, budget_of_inputs, budget_to_toml, input_rows
+from app.formats.results import budget_to_dict
 from kinematics.results import UncertaintyResult
 
 
@@ -106,6 +109,7 @@ def result_summary(result: UncertaintyResult) -> dict[str, Any]:
             "contributions_m2": result.budget.contributions_m2,
             "shares": result.budget.shares,
         }
+        summary["uncertainty_budget"] = budget_to_dict(result.budget)
     if result.validation is not None:
         summary["validation"] = dataclasses.asdict(result.validation)
     return {k: _jsonable(v) for k, v in summary.items()}
@@ -176,9 +180,28 @@ def save_report(
         },
         "command": command,
     }
-    (folder / "inputs.json").write_text(json.dumps(inputs, indent=2), encoding="utf-8")
+    # The whole budget as analysed (group scales applied), as a file augur reads back:
+    # the command that reproduces the bundle takes it with --budget.
+    whole = budget_of_inputs(computed.result.inputs, computed.settings.budget)
+    (folder / "budget.toml").write_text(
+        budget_to_toml(whole, header="The uncertainty budget of this report (augur serve)."),
+        encoding="utf-8",
+    )
+    settings = computed.settings
+    if settings.budget.entries or settings.budget.correlations or settings.group_scale:
+        command = settings.replace(
+            budget_file="budget.toml",
+            file_budget=whole,
+            flag_budget=UncertaintyBudget(),
+            group_scale=(),
+        ).to_command()
+    inputs["command"] = command
+    inputs["budget"] = [
+        dataclasses.asdict(row) for row in input_rows(computed.result.inputs, whole)
+    ]
+    (folder / "inputs.json").write_text(json.dumps(_jsonable(inputs), indent=2), encoding="utf-8")
     (folder / "command.txt").write_text(command + "\n", encoding="utf-8")
-    files += ["inputs.json", "command.txt"]
+    files += ["budget.toml", "inputs.json", "command.txt"]
     if notes:
         (folder / "NOTES.txt").write_text("\n".join(notes) + "\n", encoding="utf-8")
         files.append("NOTES.txt")

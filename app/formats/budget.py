@@ -31,7 +31,7 @@ import math
 import re
 import sys
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -212,15 +212,6 @@ class UncertaintyBudget:
             tuple(entries.values()),
             tuple((a, b, r) for (a, b), r in pairs.items()),
             other.cte_per_k if other.cte_per_k != DEFAULT_CTE_PER_K else self.cte_per_k,
-        )
-
-    def scaled(self, factors: Mapping[str, float]) -> UncertaintyBudget:
-        """Return the budget with each group's uncertainties multiplied by ``factors[group]``."""
-        return replace(
-            self,
-            entries=tuple(
-                replace(e, sigma=e.sigma * factors.get(e.group, 1.0)) for e in self.entries
-            ),
         )
 
     def to_inputs(self, base: InputModel) -> InputModel:
@@ -613,6 +604,50 @@ def budget_from_estimate(
                 r = float(np.clip(cov[i, j] / (std[i] * std[j]), -1.0, 1.0))
                 pairs.append((names[i], names[j], r))
     return UncertaintyBudget(entries, tuple(pairs), cte_per_k)
+
+
+def budget_of_inputs(
+    inputs: InputModel, typed: UncertaintyBudget | None = None
+) -> UncertaintyBudget:
+    """Return the budget that rebuilds ``inputs`` (with the pose given by the flags).
+
+    Every uncertain input and every nominal deviation becomes an entry, in the unit it
+    was typed in where ``typed`` has it; q and s entries carry sigma only (their nominal
+    values are the pose). A recorded (empirical) distribution is written as normal with
+    its standard deviation, and says so in its source.
+    """
+    entries = []
+    for i, name in enumerate(inputs.names):
+        value = 0.0 if name in INPUT_NAMES else float(inputs.nominal[i])
+        if inputs.std[i] == 0.0 and value == 0.0:
+            continue
+        before = typed.entry(name) if typed is not None else None
+        kind = inputs.kinds[i]
+        source = before.source if before is not None else None
+        if kind == "empirical":
+            kind, source = "normal", "recorded deviations, written as normal with their std"
+        entries.append(
+            BudgetEntry(
+                name=name,
+                sigma=float(inputs.std[i]),
+                value=value,
+                distribution=kind,
+                unit=before.unit if before is not None else display_unit(name),
+                source=source,
+            )
+        )
+    pairs = []
+    if inputs.covariance is not None:
+        std = np.where(inputs.std > 0.0, inputs.std, 1.0)
+        corr = inputs.covariance / np.outer(std, std)
+        n = inputs.size
+        pairs = [
+            (inputs.names[i], inputs.names[j], float(np.clip(corr[i, j], -1.0, 1.0)))
+            for i in range(n)
+            for j in range(i + 1, n)
+            if corr[i, j] != 0.0
+        ]
+    return UncertaintyBudget(tuple(entries), tuple(pairs), inputs.cte_per_k)
 
 
 @dataclass(frozen=True)

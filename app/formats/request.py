@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.formats.budget import UncertaintyBudget, flags_of
-from kinematics.inputs import InputModel, make_inputs
+from kinematics.inputs import InputModel, make_inputs, scale_groups
 from kinematics.model import AugmentedRobot, check_inputs, make_robot
 from kinematics.parameters import GROUPS
 from kinematics.results import METHODS
@@ -68,11 +68,10 @@ class AnalysisSettings:
 
     @property
     def budget(self) -> UncertaintyBudget:
-        """Return the budget in force: the file, then the flags, then the group scales."""
-        merged = self.flag_budget
-        if self.file_budget is not None:
-            merged = self.file_budget.merged(self.flag_budget)
-        return merged.scaled(dict(self.group_scale)) if self.group_scale else merged
+        """Return the budget in force: the file, then the flags (before the group scales)."""
+        if self.file_budget is None:
+            return self.flag_budget
+        return self.file_budget.merged(self.flag_budget)
 
     def replace(self, **changes: object) -> AnalysisSettings:
         """Return a copy with some fields changed."""
@@ -140,13 +139,12 @@ class AnalysisSettings:
             ]
         )
         kinds = (self.joint_dist,) * 6 + (self.stage_dist,) * 3
-        base = make_inputs(nominal, std, kinds)
+        inputs = make_inputs(nominal, std, kinds)
         budget = self.budget
-        if not budget.entries and not budget.correlations:
-            return base
-        inputs = budget.to_inputs(base)
-        check_inputs(robot, inputs.nominal[:9])  # a budget value may move the pose
-        return inputs
+        if budget.entries or budget.correlations:
+            inputs = budget.to_inputs(inputs)
+            check_inputs(robot, inputs.nominal[:9])  # a budget value may move the pose
+        return scale_groups(inputs, dict(self.group_scale))
 
     def to_command(self) -> str:
         """Return the ``augur analyze`` command line that reproduces this analysis."""

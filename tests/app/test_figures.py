@@ -12,6 +12,7 @@ import pytest
 from app.dashboard.compute import robot_model
 from app.dashboard.figures import budget_figure, input_pdf_curve, panel_domains, pdf_figure
 from app.dashboard.tables import stats_csv, stats_markdown, summary_markdown
+from app.formats.budget import budget_from_flags
 from app.formats.request import PAPER_TABLE2
 from kinematics.analysis import analyze
 from kinematics.results import UncertaintyResult
@@ -84,8 +85,34 @@ def test_budget_bars_are_shares_in_percent_summing_to_100() -> None:
     _, first = _results()
     fig = budget_figure(first)
     go.Figure(fig.to_plotly_json())
-    total = np.sum([np.asarray(t.x, float) for t in fig.data], axis=0)
+    groups = [t for t in fig.data if t.xaxis == "x"]
+    assert {t.name for t in groups} == {"encoders", "stage"}
+    # rows x, y, z, total: the groups' shares stack to 100 % (no correlation here)
+    total = np.sum([np.asarray(t.x, float) for t in groups], axis=0)
     np.testing.assert_allclose(total, 100.0, rtol=1e-9)
+
+
+def test_budget_pareto_shows_the_top_ten_sources_and_their_cumulative_share() -> None:
+    settings = LINEAR.replace(
+        flag_budget=budget_from_flags(
+            [f"d{i}=0.05mm" for i in range(1, 7)] + ["dT=1K", "mount_rx=1mrad", "a2=0.1mm"], []
+        )
+    )
+    _, first = _results(settings)
+    fig = budget_figure(first)
+    go.Figure(fig.to_plotly_json())
+    bars = next(t for t in fig.data if t.type == "bar" and t.xaxis == "x2")
+    line = next(t for t in fig.data if t.type == "scatter" and t.xaxis == "x2")
+    budget = first.budget
+    assert budget is not None
+    top = [budget.input_names[j] for j in budget.ranked()[:10]]
+    assert list(bars.x) == top and len(top) == 10
+    values = np.asarray(bars.y, float)
+    assert np.all(np.diff(values) <= 0)
+    np.testing.assert_allclose(np.asarray(line.y, float), np.cumsum(values))
+    np.testing.assert_allclose(values, 100 * budget.total_shares[list(budget.ranked()[:10])])
+    groups = {t.name for t in fig.data if t.xaxis == "x"}
+    assert groups == {"encoders", "stage", "geometry", "mounting", "thermal"}
 
 
 def test_stats_csv_round_trips_the_numbers() -> None:
