@@ -207,6 +207,11 @@ def run_propagate(args: argparse.Namespace) -> int:
     recording = read_recording(args.file)
     stats = encoder_statistics(recording.t_s, recording.q_rad)
     settings = settings_from_args(args)
+    if settings.budget.entries or settings.budget.correlations:
+        raise UsageError(
+            "augur encoders propagate takes the joint errors from the recording and the "
+            "stage from its flags; for a whole budget use augur analyze --budget"
+        )
     robot = settings.to_robot()
     base_inputs = settings.to_inputs(robot)
     inputs = encoder_input_model(

@@ -71,6 +71,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="folder with the stage geometry xlsm050a.toml (default: the repository's assets/)",
     )
+    parser.add_argument(
+        "--budget",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="start with this uncertainty budget (TOML, as augur analyze --budget); "
+        "the σ tab can load another",
+    )
     add_hardware_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -141,6 +149,11 @@ def run(args: argparse.Namespace) -> int:
         load_stage_geometry(args.assets)  # fail in one line before anything starts
     except (FileNotFoundError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
+    budget = None
+    if args.budget is not None:
+        from app.formats.budget import read_budget
+
+        budget = read_budget(args.budget)  # a ValueError is one line, exit 2
     backend = open_backend_for(args)
     opener, live_configured = backend_opener(args)
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
@@ -156,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
             assets_dir=args.assets,
             open_backend=opener if live_configured else None,
         )
+        if budget is not None:
+            dashboard.use_budget(budget, str(args.budget))
         port = server.get_port()
         if port != args.port and args.port != 0:
             print(f"port {args.port} was busy; serving on {port}")

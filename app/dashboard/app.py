@@ -36,6 +36,7 @@ from app.dashboard.report import ReportBundle, save_report
 from app.dashboard.scene import RobotScene
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
+from app.formats.budget import UncertaintyBudget
 from app.formats.request import AnalysisSettings
 from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
 from kinematics.chain import Chain, build_chain
@@ -51,7 +52,7 @@ CAMERA_FOV_RAD = 0.7
 RENDER_SIZE = (960, 1280)
 """(height, width) in px of the 3-D view saved in a report bundle."""
 REPORT_PDF_SIZE = (900, 680)
-REPORT_BUDGET_SIZE = (800, 300)
+REPORT_BUDGET_SIZE = (800, 620)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
 
 
@@ -146,7 +147,7 @@ class Dashboard:
             )
         with gui.add_folder("Uncertainty budget"):
             self.budget_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-budget"), aspect=0.95
+                go.Figure(), config=plot_config("augur-budget"), aspect=1.6
             )
         self.command = gui.add_markdown("")
 
@@ -214,9 +215,18 @@ class Dashboard:
             budget = self.controls.budget.load(bytes(content), name)
         except ValueError:
             return None  # the panel shows why; the last good state stays on screen
+        return self.use_budget(budget)
+
+    def use_budget(self, budget: UncertaintyBudget, name: str | None = None) -> int | None:
+        """Put ``budget`` (a file read by ``augur serve --budget``) into the σ tab, analyse it."""
+        if name is not None:
+            self.controls.budget.accept(budget, name)
         with self._quiet():
             self.controls.show_budget_file(budget)
-        return self.request_update()
+        version = self.request_update()
+        if version is not None:
+            self._reframe_at = version
+        return version
 
     def frame_cameras(self) -> None:
         """Point every browser's camera at the arm and the end point of the shown state."""
@@ -306,7 +316,7 @@ class Dashboard:
         """Return the slider pose in SI (rad (6,), m (3,)) as a motion target."""
         settings = self.controls.read()
         inputs = settings.to_inputs(robot_model(settings.robot))
-        return inputs.nominal[:6].copy(), inputs.nominal[6:].copy()
+        return inputs.nominal[:6].copy(), inputs.nominal[6:9].copy()
 
     def _tell_backend(self, settings: AnalysisSettings) -> None:
         """Keep a simulated backend at the slider pose (it then reports that pose back)."""
@@ -314,7 +324,7 @@ class Dashboard:
         if not isinstance(backend, PoseSettable) or self.machine.live:
             return
         inputs = settings.to_inputs(robot_model(settings.robot))
-        backend.set_pose(inputs.nominal[:6], inputs.nominal[6:])
+        backend.set_pose(inputs.nominal[:6], inputs.nominal[6:9])
 
     def _update_method_note(self, settings: AnalysisSettings) -> None:
         reason = lotus_unavailable_reason(settings)
@@ -401,10 +411,21 @@ class Dashboard:
             "drawn as its DH skeleton.*"
         )
         self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
-        command = computed.settings.to_command()
+        settings = computed.settings
+        budget = settings.budget
+        if budget.entries or budget.correlations or settings.group_scale:
+            # Dozens of --input flags help nobody: the bundle's budget.toml holds them all.
+            settings = settings.replace(
+                budget_file="budget.toml",
+                flag_budget=UncertaintyBudget(),
+                file_budget=None,
+                group_scale=(),
+            )
+        command = settings.to_command()
         if self._model is not None:
             command += " --backend live --ur-host H --controller-dh"
-        self.command.content = f"Reproduce: `{command}`"
+        note = " (budget.toml: written by *Save report bundle*)" if settings.budget_file else ""
+        self.command.content = f"Reproduce: `{command}`{note}"
 
     # --- clients and reports -------------------------------------------------------------
 

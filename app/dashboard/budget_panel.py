@@ -129,6 +129,11 @@ class BudgetPanel:
         except ValueError as exc:
             self.status.content = f"**⚠ not loaded:** {exc}"
             raise
+        self.accept(budget, name)
+        return budget
+
+    def accept(self, budget: UncertaintyBudget, name: str) -> None:
+        """Keep ``budget`` (read from ``name``) as the loaded one and say so in the panel."""
         self.loaded = budget
         pairs = len(budget.correlations)
         self.status.content = (
@@ -137,7 +142,6 @@ class BudgetPanel:
             + ". Values, distributions and correlations come from the file; the boxes "
             "set the standard uncertainties."
         )
-        return budget
 
 
 def _entry(name: str, sigma: float, unit: str, before: BudgetEntry | None) -> BudgetEntry:

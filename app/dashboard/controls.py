@@ -184,7 +184,9 @@ class Controls:
         self.seed.value = -1 if settings.seed is None else int(settings.seed)
         self.adaptive.value = settings.adaptive
         self.validate.value = settings.validate
-        self.budget.show(settings.budget, settings.group_scale)
+        budget = settings.budget
+        self.budget.loaded = budget if budget.entries or budget.correlations else None
+        self.budget.show(budget, settings.group_scale)
         self.mirror_same_sigma()
 
     def show_budget_file(self, budget: UncertaintyBudget) -> None:

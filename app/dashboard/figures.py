@@ -466,19 +466,34 @@ def budget_figure(first_order: UncertaintyResult, height: int | None = None) -> 
         raise ValueError(f"a {first_order.method!r} result has no budget")
     traces = _group_bars(budget) + _pareto(budget)
     corr = budget.correlation_shares
-    title = "Uncertainty budget (first order)"
+    annotations = []
     if np.any(np.abs(corr) > 5e-4):
-        title += " · correlation terms " + ", ".join(
-            f"{a} {100 * c:+.1f} %" for a, c in zip(AXIS_NAMES, corr, strict=True)
+        annotations.append(
+            {
+                "text": "correlation terms: "
+                + ", ".join(f"{a} {100 * c:+.1f} %" for a, c in zip(AXIS_NAMES, corr, strict=True)),
+                "x": 1.0,
+                "y": 0.535,
+                "xref": "paper",
+                "yref": "paper",
+                "xanchor": "right",
+                "showarrow": False,
+                "font": {"size": 10, "color": "#555"},
+            }
         )
     axis_style = {"showline": True, "linecolor": "#444", "ticks": "outside"}
     layout: dict[str, Any] = {
         "barmode": "stack",
         "font": _FONT,
-        "margin": {"l": 44, "r": 16, "t": 34, "b": 40},
+        "margin": {"l": 44, "r": 12, "t": 30, "b": 30},
         "paper_bgcolor": "white",
         "plot_bgcolor": "white",
-        "title": {"text": title, "x": 0.02, "xanchor": "left", "font": {"size": 13}},
+        "title": {
+            "text": "Uncertainty budget (first order)",
+            "x": 0.02,
+            "xanchor": "left",
+            "font": {"size": 13},
+        },
         "xaxis": {
             **axis_style,
             "domain": [0.0, 1.0],
@@ -487,16 +502,24 @@ def budget_figure(first_order: UncertaintyResult, height: int | None = None) -> 
             "title": {"text": "(a) share of variance by group (%)", "standoff": 2},
             "gridcolor": "#e5e5e5",
         },
-        "yaxis": {**axis_style, "domain": [0.68, 1.0], "autorange": "reversed"},
-        "xaxis2": {**axis_style, "domain": [0.0, 1.0], "anchor": "y2", "tickangle": -40},
+        "yaxis": {**axis_style, "domain": [0.7, 1.0], "autorange": "reversed"},
+        "xaxis2": {**axis_style, "domain": [0.0, 1.0], "anchor": "y2", "tickangle": -45},
         "yaxis2": {
             **axis_style,
-            "domain": [0.0, 0.5],
+            "domain": [0.14, 0.5],
             "range": [0, 105],
-            "title": {"text": "(b) top ten, % of tr(cov)", "standoff": 2},
+            "title": {"text": "(b) top ten, % of trace", "standoff": 2},
             "gridcolor": "#e5e5e5",
         },
-        "legend": {"orientation": "h", "x": 0.5, "xanchor": "center", "y": 0.6, "yanchor": "top"},
+        "legend": {
+            "orientation": "h",
+            "x": 0.5,
+            "xanchor": "center",
+            "y": 0.0,
+            "yanchor": "top",
+            "font": {"size": 10},
+        },
+        "annotations": annotations,
     }
     if height is not None:
         layout["height"] = height
