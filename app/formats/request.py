@@ -24,6 +24,14 @@ DEFAULT_JOINT_SIGMA_DEG = 0.1  # AksIM accuracy +/-0.1 deg read as a Gaussian si
 DEFAULT_STAGE_SIGMA_UM = 15.0  # X-LSM050A accuracy 15 um (paper 2.2)
 
 
+def _check_group_scale(group_scale: tuple[tuple[str, float], ...]) -> None:
+    for group, factor in group_scale:
+        if group not in GROUPS:
+            raise ValueError(f"--group-scale: unknown group {group!r}; valid: {', '.join(GROUPS)}")
+        if not np.isfinite(factor) or not 0.0 <= factor <= 10.0:
+            raise ValueError(f"--group-scale {group}={factor:g}: the factor must be in [0, 10]")
+
+
 @dataclass(frozen=True)
 class AnalysisSettings:
     """One analysis request in user units.
@@ -108,13 +116,7 @@ class AnalysisSettings:
             raise ValueError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
         if self.samples < 1:
             raise ValueError(f"--samples is {self.samples}; it must be a positive integer")
-        for group, factor in self.group_scale:
-            if group not in GROUPS:
-                raise ValueError(
-                    f"--group-scale: unknown group {group!r}; valid: {', '.join(GROUPS)}"
-                )
-            if not np.isfinite(factor) or not 0.0 <= factor <= 10.0:
-                raise ValueError(f"--group-scale {group}={factor:g}: the factor must be in [0, 10]")
+        _check_group_scale(self.group_scale)
 
     def to_robot(self) -> AugmentedRobot:
         """Return the augmented robot model."""
