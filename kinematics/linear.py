@@ -35,8 +35,12 @@ def budget(jac_p: NDArray[np.float64], inputs: InputModel) -> Budget:
     1e-12 of its gross terms (a cancellation: the shares would be noise over noise).
     """
     contrib = (jac_p * inputs.std[None, :]) ** 2
-    variance = np.sum((jac_p @ inputs.cov()) * jac_p, axis=1)
-    correlation = variance - contrib.sum(axis=1)
+    if inputs.correlated().size:
+        variance = np.sum((jac_p @ inputs.cov()) * jac_p, axis=1)
+        correlation = variance - contrib.sum(axis=1)
+    else:  # exact zeros, not the rounding of a difference
+        variance = contrib.sum(axis=1)
+        correlation = np.zeros(3)
     gross = contrib.sum(axis=1) + np.abs(correlation)
     ok = (variance > 1e-12 * gross)[:, None] & (gross > 0.0)[:, None]
     shares = np.divide(contrib, variance[:, None], out=np.zeros_like(contrib), where=ok)
