@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from hardware.base import Backend, BackendError, TruePoseSource
-from kinematics.batch import batch_positions
+from kinematics.batch_full import sampled_positions
 from kinematics.chain import build_chain, end_pose
 from kinematics.inputs import InputModel, sample_deviations
 from kinematics.model import AugmentedRobot
@@ -253,10 +253,8 @@ def simulate_measurements(
     """
     if not 1 <= count <= 1_000_000:
         raise ValueError(f"count must be in [1, 1000000], got {count}")
-    x = inputs.nominal + sample_deviations(inputs, count, rng)
-    return _noisy_tracker_points(
-        batch_positions(robot, x), tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale
-    )
+    truth = sampled_positions(robot, inputs, sample_deviations(inputs, count, rng))
+    return _noisy_tracker_points(truth, tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale)
 
 
 def simulate_pairs(
@@ -301,8 +299,8 @@ def simulate_pairs(
         [np.minimum(inputs.nominal[:6] + joint_spread_rad, limits[:6, 1]), limits[6:, 1]]
     )
     poses = rng.uniform(low, high, (count, 9))
-    actual = poses + sample_deviations(inputs, count, rng)
+    truth = sampled_positions(robot, inputs, sample_deviations(inputs, count, rng), poses)
     readings = _noisy_tracker_points(
-        batch_positions(robot, actual), tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale
+        truth, tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale
     )
     return poses, readings

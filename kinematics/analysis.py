@@ -440,7 +440,9 @@ def analyze(
     spread = SPREADS[method](ctx)
     validation = validation_of(ctx) if validate else None
     if validation is not None and not validation.passed and inputs.uncertain.size:
-        result_budget = dataclasses.replace(result_budget, mc_variance_m2=one_at_a_time_variances(ctx))
+        result_budget = dataclasses.replace(
+            result_budget, mc_variance_m2=one_at_a_time_variances(ctx)
+        )
     return UncertaintyResult(
         method=method,
         robot=robot.name,

@@ -16,7 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import parameters as P
-from kinematics.model import AugmentedRobot
+from kinematics.batch import batch_positions
+from kinematics.inputs import InputModel
+from kinematics.model import N_INPUTS, AugmentedRobot
 
 
 def full_constants(robot: AugmentedRobot, cte_per_k: float) -> NDArray[np.float64]:
@@ -240,3 +242,35 @@ def full_deviated(
         rot_ref is not None,
     )
     return out, (rotvec if rot_ref is not None else None)
+
+
+def sampled_positions(
+    robot: AugmentedRobot,
+    inputs: InputModel,
+    deviations: NDArray[np.float64],
+    poses: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """Return positions (N, 3) m of ``inputs``' nominal plus ``deviations`` (N, n).
+
+    Args:
+        robot: The nominal model.
+        inputs: The input model (its nominal values and names).
+        deviations: Shape (N, n), draws of the n inputs.
+        poses: Shape (N, 9), per-sample pose inputs replacing the nominal nine, or None.
+
+    The nine-input kernel where it knows the model, this module's otherwise (a budget
+    beyond the pose, or a robot with Hayati beta or stage scale).
+    """
+    dev = np.asarray(deviations, dtype=np.float64)
+    if dev.ndim != 2 or dev.shape[1] != inputs.size:
+        raise ValueError(f"deviations must have shape (N, {inputs.size}), got {dev.shape}")
+    pose = inputs.nominal[:N_INPUTS] if poses is None else np.asarray(poses, dtype=np.float64)
+    if not needs_full_model(robot, inputs.extended):
+        return batch_positions(robot, pose + dev[:, :N_INPUTS])
+    x = np.broadcast_to(inputs.parameter_vector(), (dev.shape[0], P.N_PARAMETERS)).copy()
+    x[:, :N_INPUTS] = pose
+    x[:, P.indices(inputs.names)] += dev
+    positions, _ = full_deviated(
+        robot, np.zeros(P.N_PARAMETERS), np.arange(P.N_PARAMETERS), x.T.copy(), inputs.cte_per_k
+    )
+    return positions

@@ -309,3 +309,24 @@ def test_second_order_of_correlated_inputs(extended: bool) -> None:
     assert np.all(err_so <= noise + 1e-3 * mc.std_m)
     assert np.all(np.abs(so.mean_m - mc.mean_m) <= 4 * mc.std_m / math.sqrt(400_000))
     assert err_lin.max() > err_so.max()
+
+
+def test_sampled_positions_through_both_kernels() -> None:
+    from kinematics.batch_full import sampled_positions
+
+    robot = make_robot()
+    joints, stage = POSES[1]
+    rng = np.random.default_rng(13)
+    nine = budget_inputs(joints, stage, {"q2": 1e-3, "sy": 1e-5})
+    dev = sample_deviations(nine, 50, rng)
+    # theta2 is the same motion as q2: the full kernel must give what the nine-input one does
+    extended = budget_inputs(joints, stage, {"theta2": 1e-3, "sy": 1e-5})
+    dev_ext = np.zeros((50, extended.size))
+    dev_ext[:, 7] = dev[:, 7]
+    dev_ext[:, extended.names.index("theta2")] = dev[:, 1]
+    poses = np.tile(np.r_[joints, stage], (50, 1)) + rng.uniform(-0.1, 0.1, (50, 9)) * 1e-2
+    np.testing.assert_allclose(
+        sampled_positions(robot, extended, dev_ext, poses),
+        sampled_positions(robot, nine, dev, poses),
+        atol=1e-12,
+    )
