@@ -131,6 +131,8 @@ class Budget:
     def group_sum(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return ``values`` (..., n) summed per group, shape (..., len(group_names))."""
         groups = np.array(self.groups)
+        if not self.group_names:
+            return np.zeros(values.shape[:-1] + (0,))
         return np.stack([values[..., groups == g].sum(axis=-1) for g in self.group_names], -1)
 
     def ranked(self) -> tuple[int, ...]:
