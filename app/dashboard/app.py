@@ -1,15 +1,19 @@
 """The dashboard: wires controls, the coalescing worker, the scene, figures and reports.
 
 State flow. Every control change calls ``request_update``: the handles are read into an
-``AnalysisSettings``, checked (a bad value shows a message and the last good state stays
-on screen), and submitted to the single ``CoalescingWorker``. The worker computes the
-newest state only and calls ``_show`` with increasing versions, so a stale result is
-never drawn after a newer one. Display-only controls (exaggeration, cloud, PDF panel
-input) redraw the last good result without recomputing.
+``AnalysisSettings`` and, with the robot model in use (nominal, or the DH table the UR
+controller publishes), into one ``AnalysisRequest``, checked and converted to SI once (a
+bad value names its box, and the last good state stays on screen). That request goes to
+the simulated backend, to the single ``CoalescingWorker`` and, once shown, to the report
+bundle and the Next steps panel. The worker computes the newest request only and calls
+``_show`` with increasing versions, so a stale result is never drawn after a newer one.
+Display-only controls (exaggeration, cloud, PDF panel input) redraw the last good result
+without recomputing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -21,24 +25,42 @@ import plotly.graph_objects as go
 import viser
 
 from app.dashboard.compute import (
+    DASHBOARD_MIN_SAMPLES,
     Computed,
-    check_settings,
+    chain_model,
     compute,
-    lotus_unavailable_reason,
     robot_model,
 )
-from app.dashboard.controls import DEFAULT_SETTINGS, PRESETS, Controls, build_controls, on_any
+from app.dashboard.controls import (
+    DEFAULT_SETTINGS,
+    PRESETS,
+    Controls,
+    box_label,
+    build_controls,
+    on_any,
+)
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config
+from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_download
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
-from app.dashboard.report import ReportBundle, save_report
 from app.dashboard.scene import RobotScene
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.budget import UncertaintyBudget
-from app.formats.request import AnalysisSettings
+from app.formats.report import ReportBundle, save_report
+from app.formats.request import (
+    AnalysisRequest,
+    AnalysisSettings,
+    DhSource,
+    FieldError,
+    build_request,
+    lotus_unavailable_reason,
+)
+from app.formats.units import M_TO_MM, RAD_TO_DEG
 from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
+from hardware.live import LiveBackend
+from hardware.ur_calibration import UrCalibration
 from kinematics.chain import Chain, build_chain
 from kinematics.model import INPUT_NAMES, AugmentedRobot
 from kinematics.results import UncertaintyResult
@@ -51,6 +73,8 @@ CAMERA_FOV_RAD = 0.7
 """A 40 deg field of view: little perspective distortion, the arm fills the view."""
 RENDER_SIZE = (960, 1280)
 """(height, width) in px of the 3-D view saved in a report bundle."""
+RENDER_TIMEOUT_S = 20.0
+"""How long a report waits for the browser's render of the 3-D view."""
 REPORT_PDF_SIZE = (900, 680)
 REPORT_BUDGET_SIZE = (800, 620)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
@@ -96,8 +120,14 @@ class Dashboard:
         self.backend = backend
         self._open_backend = open_backend
         self._switch_lock = threading.RLock()  # reverting the dropdown re-enters
-        self._model: tuple[AugmentedRobot, Chain] | None = None  # the controller's DH table
+        # The controller's DH table while it is selected, its host, and the models built
+        # on it (by robot name).
+        self._calibration: UrCalibration | None = None
+        self._ur_host: str | None = None
+        self._controller_models: dict[str, tuple[AugmentedRobot, Chain]] = {}
         self.reports_dir = Path(reports_dir)
+        self.files = ReportsFolder(self.reports_dir)  # every file goes here, server-named
+        self.report_limits = ReportLimits()
         self.png_figures = png_figures
         self._display_lock = threading.RLock()
         self._submit_lock = threading.Lock()
@@ -124,6 +154,7 @@ class Dashboard:
             on_dh=self.select_dh if (live or open_backend is not None) else None,
         )
         self.controls: Controls = build_controls(server.gui, robot.limits, initial)
+        self.request: AnalysisRequest = self.build(initial)  # the newest accepted request
         self.controls.set_pose_editable(not self.machine.mirroring)
         # Encoders, laser tracker and closed loop (paper, section 4) as one more tab.
         self.next_steps = NextStepsPanel(
@@ -132,6 +163,7 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+            files=self.files,
         )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
@@ -151,17 +183,17 @@ class Dashboard:
             )
         self.command = gui.add_markdown("")
 
-        self.worker: CoalescingWorker[AnalysisSettings, Computed] = CoalescingWorker(
-            lambda settings: compute(settings, self._model), self._show
+        self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
+            compute, self._show
         )
         c = self.controls
         on_any(c.analysis_handles, self.request_update)
         on_any(c.display_handles, self.redraw)
         c.same_sigma.on_update(lambda _e: self._mirror_sigma())
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())
-        c.preset.on_update(lambda _e: self.apply_settings(PRESETS[str(c.preset.value)]))
-        c.reset.on_click(lambda _e: self.apply_settings(DEFAULT_SETTINGS))
-        c.report.on_click(lambda event: self.save_report_for(event.client))
+        c.preset.on_update(lambda _e: self._apply(PRESETS[str(c.preset.value)]))
+        c.reset.on_click(lambda _e: self._apply(DEFAULT_SETTINGS))
+        c.report.on_click(self._report)
         c.frame.on_click(lambda _e: self.frame_cameras())
         c.budget.upload.on_upload(lambda event: self.load_budget(event.target.value))
         server.on_client_connect(self._on_connect)
@@ -181,8 +213,39 @@ class Dashboard:
             with self._submit_lock:
                 self._suspended -= 1
 
+    def build(self, settings: AnalysisSettings) -> AnalysisRequest:
+        """Return the request of ``settings`` on the robot model in use (checked, SI).
+
+        Raises:
+            FieldError: naming the field of a bad value.
+        """
+        robot, chain, source = self._model_in_use(settings.robot)
+        return build_request(
+            settings,
+            robot,
+            dh_source=source,
+            ur_host=self._ur_host,
+            chain=chain,
+            min_samples=DASHBOARD_MIN_SAMPLES,
+        )
+
+    def _model_in_use(self, name: str) -> tuple[AugmentedRobot, Chain, DhSource]:
+        """Return (robot, chain, DH source) of robot ``name``: nominal or the controller's."""
+        cal = self._calibration
+        if cal is None:
+            return robot_model(name), chain_model(name), "nominal"
+        model = self._controller_models.get(name)
+        if model is None:
+            nominal = robot_model(name)
+            robot = AugmentedRobot(
+                dh=controller_dh(nominal.dh, cal.delta_theta, cal.a, cal.d, cal.alpha),
+                stage=nominal.stage,
+            )
+            model = self._controller_models[name] = (robot, build_chain(robot))
+        return model[0], model[1], "controller"
+
     def request_update(self) -> int | None:
-        """Read the controls, check them and submit; return the version, None if rejected."""
+        """Read the controls into a request and submit it; return the version, None if rejected."""
         with self._submit_lock:
             if self._suspended:
                 return None
@@ -190,13 +253,17 @@ class Dashboard:
             self._update_method_note(settings)
             try:
                 self.controls.check_boxes()
-                check_settings(settings)
-            except ValueError as exc:
+                request = self.build(settings)
+            except FieldError as exc:
+                self._set_message(f"{box_label(exc)}. Showing the last good state.")
+                return None
+            except ValueError as exc:  # a budget box, or a budget no inputs can have
                 self._set_message(f"{exc}. Showing the last good state.")
                 return None
             self._set_message(None)
-            self._tell_backend(settings)
-            return self.worker.submit(settings)
+            self.request = request
+            self._tell_backend(request)
+            return self.worker.submit(request)
 
     def apply_settings(self, settings: AnalysisSettings) -> int | None:
         """Put ``settings`` into the controls (a preset or reset), analyse it once, reframe."""
@@ -228,6 +295,13 @@ class Dashboard:
             self._reframe_at = version
         return version
 
+    def _apply(self, settings: AnalysisSettings) -> None:
+        self.apply_settings(settings)
+
+    def _report(self, event: viser.GuiEvent) -> None:
+        # Within the limits on bundles a minute and renders at once (app.dashboard.files).
+        self.report_limits.run(event.client, self.save_report_for)
+
     def frame_cameras(self) -> None:
         """Point every browser's camera at the arm and the end point of the shown state."""
         with self._display_lock:
@@ -239,13 +313,13 @@ class Dashboard:
             self.controls.mirror_same_sigma()
         self.request_update()
 
-    def _current(self) -> tuple[AnalysisSettings, UncertaintyResult | None]:
-        """Return the state on screen (settings, result), or the controls' before the first."""
+    def _current(self) -> tuple[AnalysisRequest, UncertaintyResult | None]:
+        """Return the state on screen (request, result), or the newest request before it."""
         with self._display_lock:
             shown = self.shown
         if shown is None:
-            return self.controls.read(), None
-        return shown.computed.settings, shown.computed.result
+            return self.request, None
+        return shown.computed.request, shown.computed.result
 
     def switch_backend(self, kind: str) -> None:
         """Switch to the simulated (``"sim"``) or the live backend; a failure is shown."""
@@ -266,7 +340,7 @@ class Dashboard:
             self.next_steps.backend = new
             self.machine.set_backend(new, live)
             if not live:
-                self._model = None
+                self._use_calibration(None, None)
             self.controls.set_pose_editable(not self.machine.mirroring)
             if old.motion_allowed and not live:
                 old.stop()  # nothing this dashboard started keeps moving unwatched
@@ -285,17 +359,20 @@ class Dashboard:
                 self.machine.message = f"**controller DH table not read**: {exc}"
                 self.machine.dh.value = DH_LABELS["nominal"]
                 return
-            nominal = robot_model(self.controls.read().robot)
-            robot = AugmentedRobot(
-                dh=controller_dh(nominal.dh, cal.delta_theta, cal.a, cal.d, cal.alpha),
-                stage=nominal.stage,
-            )
-            self._model = (robot, build_chain(robot))
+            host = self.backend.config.ur_host if isinstance(self.backend, LiveBackend) else None
+            self._use_calibration(cal, host)
+            robot, _, _ = self._model_in_use(self.request.settings.robot)
             self.machine.message = f"DH model: {robot.dh.name}"
         else:
-            self._model = None
+            self._use_calibration(None, None)
             self.machine.message = "DH model: nominal"
         self.request_update()
+
+    def _use_calibration(self, cal: UrCalibration | None, host: str | None) -> None:
+        """Analyse on the controller's DH table ``cal`` (read from ``host``), or nominal."""
+        with self._submit_lock:
+            self._calibration, self._ur_host = cal, host
+            self._controller_models = {}
 
     def _mirror_pose(self, joints_rad: np.ndarray | None, stage_m: np.ndarray | None) -> None:
         """Show a live machine reading (rad, m) in the pose sliders and analyse it.
@@ -305,26 +382,24 @@ class Dashboard:
         current = self.controls.read()
         settings = current
         if joints_rad is not None:
-            settings = settings.replace(joints_deg=tuple(np.degrees(joints_rad).tolist()))
+            settings = settings.replace(joints_deg=tuple((joints_rad * RAD_TO_DEG).tolist()))
         if stage_m is not None:
-            settings = settings.replace(stage_mm=tuple((np.asarray(stage_m) * 1e3).tolist()))
+            settings = settings.replace(stage_mm=tuple((np.asarray(stage_m) * M_TO_MM).tolist()))
         with self._quiet():
             self.controls.show_pose(settings)
         self.request_update()
 
     def _target_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return the slider pose in SI (rad (6,), m (3,)) as a motion target."""
-        settings = self.controls.read()
-        inputs = settings.to_inputs(robot_model(settings.robot))
-        return inputs.nominal[:6].copy(), inputs.nominal[6:9].copy()
+        """Return the pose of the newest request in SI (rad (6,), m (3,)) as a motion target."""
+        request = self.request
+        return request.joints_rad.copy(), request.stage_m.copy()
 
-    def _tell_backend(self, settings: AnalysisSettings) -> None:
+    def _tell_backend(self, request: AnalysisRequest) -> None:
         """Keep a simulated backend at the slider pose (it then reports that pose back)."""
         backend = self.backend
         if not isinstance(backend, PoseSettable) or self.machine.live:
             return
-        inputs = settings.to_inputs(robot_model(settings.robot))
-        backend.set_pose(inputs.nominal[:6], inputs.nominal[6:9])
+        backend.set_pose(request.joints_rad, request.stage_m)
 
     def _update_method_note(self, settings: AnalysisSettings) -> None:
         reason = lotus_unavailable_reason(settings)
@@ -342,7 +417,7 @@ class Dashboard:
 
     # --- display ----------------------------------------------------------------------
 
-    def _show(self, outcome: Outcome[AnalysisSettings, Computed]) -> None:
+    def _show(self, outcome: Outcome[AnalysisRequest, Computed]) -> None:
         """Worker callback: draw a new result, or report why it failed (worker thread)."""
         if outcome.error is not None:
             self._set_message(f"analysis failed: {outcome.error}. Showing the last good state.")
@@ -379,16 +454,14 @@ class Dashboard:
         """
         index = INPUT_NAMES.index(str(self.controls.pdf_input.value))
         if for_report:
-            pdfs = pdf_figure(
-                computed.result, computed.first_order, index, columns=2, height=REPORT_PDF_SIZE[1]
-            )
+            pdfs = pdf_figure(computed.result, index, columns=2, height=REPORT_PDF_SIZE[1])
             pdfs.update_layout(width=REPORT_PDF_SIZE[0])
-            budget = budget_figure(computed.first_order, height=REPORT_BUDGET_SIZE[1])
+            budget = budget_figure(computed.budget, height=REPORT_BUDGET_SIZE[1])
             budget.update_layout(width=REPORT_BUDGET_SIZE[0])
             return {"pdfs": pdfs, "budget": budget}
         return {
-            "pdfs": pdf_figure(computed.result, computed.first_order, index, columns=1),
-            "budget": budget_figure(computed.first_order),
+            "pdfs": pdf_figure(computed.result, index, columns=1),
+            "budget": budget_figure(computed.budget),
         }
 
     def _draw(self, computed: Computed) -> None:
@@ -396,9 +469,8 @@ class Dashboard:
         c = self.controls
         self.scene.show_frames(bool(c.show_frames.value))
         self.scene.show_cloud(bool(c.show_cloud.value))
-        inputs = computed.settings.to_inputs(robot_model(computed.settings.robot))
         meshes = computed.settings.robot == URDF_ROBOT
-        self.scene.set_pose(inputs.nominal[:6], computed.pose, meshes=meshes)
+        self.scene.set_pose(computed.request.joints_rad, computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
         figs = self.figures(computed)
         self.pdf_plot.figure = figs["pdfs"]
@@ -411,21 +483,20 @@ class Dashboard:
             "drawn as its DH skeleton.*"
         )
         self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
-        settings = computed.settings
-        budget = settings.budget
-        if budget.entries or budget.correlations or settings.group_scale:
+        request = computed.request
+        settings = request.settings
+        note = ""
+        if settings.budget.entries or settings.budget.correlations or settings.group_scale:
             # Dozens of --input flags help nobody: the bundle's budget.toml holds them all.
-            settings = settings.replace(
+            plain = settings.replace(
                 budget_file="budget.toml",
                 flag_budget=UncertaintyBudget(),
                 file_budget=None,
                 group_scale=(),
             )
-        command = settings.to_command()
-        if self._model is not None:
-            command += " --backend live --ur-host H --controller-dh"
-        note = " (budget.toml: written by *Save report bundle*)" if settings.budget_file else ""
-        self.command.content = f"Reproduce: `{command}`{note}"
+            request = dataclasses.replace(request, settings=plain)
+            note = " (budget.toml: written by *Save report bundle*)"
+        self.command.content = f"Reproduce: `{request.to_command()}`{note}"
 
     # --- clients and reports -------------------------------------------------------------
 
@@ -455,19 +526,32 @@ class Dashboard:
         else:
             try:
                 height, width = RENDER_SIZE
-                view = client.get_render(height, width, transport_format="png", timeout=20.0)
+                view = client.get_render(
+                    height, width, transport_format="png", timeout=RENDER_TIMEOUT_S
+                )
             except TimeoutError as exc:
                 note = f"the browser did not render in time ({exc})"
+            except RuntimeError as exc:  # the browser left before sending its frame
+                note = f"no render from the browser ({exc})"
         figures = self.figures(shown.computed, for_report=True)
+        computed = shown.computed
         bundle = save_report(
-            self.reports_dir, shown.computed, figures, view, note, png_figures=self.png_figures
+            self.reports_dir,
+            computed.request,
+            computed.result,
+            figures,
+            view,
+            note,
+            png_figures=self.png_figures,
         )
         if client is not None:
             notice.remove()
             skipped = f" Skipped: {'; '.join(bundle.notes)}" if bundle.notes else ""
+            zipped = bundle_zip(bundle.folder, self.files.shared_plotly_js())
+            send_download(client, f"{bundle.folder.name}.zip", zipped)
             client.add_notification(
                 "Report saved",
-                f"{bundle.folder.resolve()} ({len(bundle.files)} files).{skipped}",
+                f"{bundle.folder.name} ({len(bundle.files)} files), sent as a download.{skipped}",
                 auto_close_seconds=30.0,
                 color="green",
             )
@@ -476,7 +560,7 @@ class Dashboard:
 
     def _set_report_note(self, bundle: ReportBundle) -> None:
         self.command.content = (
-            f"Report saved to `{bundle.folder.resolve()}`.\n\n"
+            f"Report saved as `{bundle.folder.name}` in the reports folder.\n\n"
             + self.command.content.split("\n\n")[-1]
         )
 

@@ -67,6 +67,15 @@ def test_json_has_every_documented_field(capsys: pytest.CaptureFixture[str]) -> 
     assert out["ellipsoid_95"]["k"] == pytest.approx(math.sqrt(7.814727903251178), rel=1e-12)
     assert set(out["budget"]) == {"x", "y", "z"}
     assert sum(out["budget"]["x"].values()) == pytest.approx(1.0, rel=1e-12)
+    # The whole budget: each input's share is its contribution (|J_aj| u_j)^2 over the
+    # axis' uncorrelated first-order variance.
+    by_input = out["uncertainty_budget"]["by_input"]
+    contributions = {n: e["u_contribution_m"][0] ** 2 for n, e in by_input.items()}
+    for name, entry in by_input.items():
+        share = entry["shares"]["x"]
+        assert share == pytest.approx(contributions[name] / sum(contributions.values()))
+        assert share == pytest.approx(out["budget"]["x"][name], rel=1e-12)
+    assert out["first_order"]["budget"] == out["uncertainty_budget"]  # linear: its own
     assert out["inputs"]["nominal"][0] == pytest.approx(math.radians(10), rel=1e-15)
     assert out["inputs"]["std"][6] == pytest.approx(15e-6, rel=1e-15)
     assert out["validation"]["mc_samples"] == 20000

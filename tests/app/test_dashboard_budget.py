@@ -48,7 +48,7 @@ def test_loading_the_example_budget_analyses_every_input(dashboard: Dashboard) -
     assert "Loaded **budget.example.toml**: 54 inputs, 1 correlation" in (
         dashboard.controls.budget.status.content
     )
-    budget = shown.computed.first_order.budget
+    budget = shown.computed.budget
     assert budget is not None and len(budget.input_names) == 54
     # A group scale multiplies its group, pose inputs included.
     dashboard.controls.budget.scale["stage"].value = 2.0
@@ -100,6 +100,6 @@ def test_the_report_bundle_records_the_whole_budget(dashboard: Dashboard) -> Non
     assert "--budget budget.toml" in inputs["command"]
     assert {row["name"] for row in inputs["budget"]} >= {"q1", "d1"}
     stats = json.loads((bundle.folder / "stats.json").read_text())
-    by_input = stats["first_order"]["uncertainty_budget"]["by_input"]
+    by_input = stats["result"]["uncertainty_budget"]["by_input"]
     assert np.isclose(sum(v["shares"]["total"] for v in by_input.values()), 1.0)
     settle(dashboard, LINEAR)
