@@ -26,7 +26,7 @@ from kinematics.analysis import MIN_SAMPLES
 from kinematics.chain import Chain
 from kinematics.inputs import InputModel, make_inputs, scale_groups
 from kinematics.model import INPUT_NAMES, N_JOINTS, AugmentedRobot, make_robot
-from kinematics.parameters import GROUPS
+from kinematics.parameters import GROUP_OF, GROUPS
 from kinematics.results import METHODS
 from kinematics.robots import ROBOT_NAMES
 
@@ -169,10 +169,12 @@ def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
     """Return why lotus cannot run for ``settings`` (how many inputs are uncertain), or None."""
     from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS  # scipy.stats: only here
 
-    sigmas = settings.joint_sigma_deg + settings.stage_sigma_um
-    count = sum(1 for s in sigmas if s > 0) + sum(
-        1 for e in settings.budget.entries if e.sigma > 0 and e.name not in INPUT_NAMES
-    )
+    # (vectors of the wrong length are _check_vector's to report, not this count's)
+    typed = settings.joint_sigma_deg + settings.stage_sigma_um
+    sigmas = dict(zip(INPUT_NAMES, typed, strict=False))
+    sigmas.update({e.name: e.sigma for e in settings.budget.entries})  # the budget wins
+    scale = dict(settings.group_scale)
+    count = sum(1 for n, s in sigmas.items() if s > 0 and scale.get(GROUP_OF[n], 1.0) > 0)
     if count == 0:
         return "lotus needs at least one uncertain input"
     if count > LOTUS_MAX_INPUTS:
