@@ -6,9 +6,10 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
@@ -376,7 +377,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shares(values: Iterable[float]) -> str:
+def _shares(values: Sequence[float] | NDArray[np.float64]) -> str:
     return "".join(f"{100 * v:>8.2f}" for v in values)
 
 
@@ -410,7 +411,7 @@ def budget_lines(
             row += "   " + _shares(mc[:, j])
         lines.append(row)
     corr = budget.correlation_shares
-    if np.any(corr != 0.0):
+    if np.any(corr != 0.0) and budget.correlation_m2 is not None:
         trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
         corr_m2 = budget.correlation_m2 if budget.correlation_m2 is not None else np.zeros(3)
         corr_total = float(np.sum(corr_m2) / trace) if trace > 0 else 0.0

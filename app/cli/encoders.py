@@ -157,6 +157,12 @@ def run_propagate(args: argparse.Namespace) -> int:
     recording = read_recording(args.file)
     stats = encoder_statistics(recording.t_s, recording.q_rad)
     request = request_from_args(args)
+    budget = request.settings.budget
+    if budget.entries or budget.correlations:
+        raise UsageError(
+            "augur encoders propagate takes the joint errors from the recording and the "
+            "stage from its flags; for a whole budget use augur analyze --budget"
+        )
     inputs = encoder_input_model(
         stats,
         request.inputs.nominal,

@@ -13,6 +13,7 @@ without recomputing.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -47,6 +48,7 @@ from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
+from app.formats.budget import UncertaintyBudget
 from app.formats.report import ReportBundle, save_report
 from app.formats.request import (
     AnalysisRequest,
@@ -74,7 +76,7 @@ RENDER_SIZE = (960, 1280)
 RENDER_TIMEOUT_S = 20.0
 """How long a report waits for the browser's render of the 3-D view."""
 REPORT_PDF_SIZE = (900, 680)
-REPORT_BUDGET_SIZE = (800, 300)
+REPORT_BUDGET_SIZE = (800, 620)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
 
 
@@ -185,7 +187,7 @@ class Dashboard:
             )
         with gui.add_folder("Uncertainty budget"):
             self.budget_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-budget"), aspect=0.95
+                go.Figure(), config=plot_config("augur-budget"), aspect=1.6
             )
         self.command = gui.add_markdown("")
 
@@ -201,6 +203,7 @@ class Dashboard:
         c.reset.on_click(lambda _e: self._apply(DEFAULT_SETTINGS))
         c.report.on_click(self._report)
         c.frame.on_click(lambda _e: self.frame_cameras())
+        c.budget.upload.on_upload(lambda event: self.load_budget(event.target.value))
         server.on_client_connect(self._on_connect)
         self.request_update()
         self.machine.start()
@@ -257,6 +260,7 @@ class Dashboard:
             settings = self.controls.read()
             self._update_method_note(settings)
             try:
+                self.controls.check_boxes()
                 request = self.build(settings)
             except ValueError as exc:  # FieldError names its box; a budget error is its own
                 text = box_label(exc) if isinstance(exc, FieldError) else str(exc)
@@ -271,6 +275,27 @@ class Dashboard:
         """Put ``settings`` into the controls (a preset or reset), analyse it once, reframe."""
         with self._quiet():
             self.controls.show(settings)
+        version = self.request_update()
+        if version is not None:
+            self._reframe_at = version
+        return version
+
+    def load_budget(self, uploaded: object) -> int | None:
+        """Load an uploaded budget file into the σ tab and analyse it; errors go to the panel."""
+        name = str(getattr(uploaded, "name", "budget file"))
+        content = getattr(uploaded, "content", b"")
+        try:
+            budget = self.controls.budget.load(bytes(content), name)
+        except ValueError:
+            return None  # the panel shows why; the last good state stays on screen
+        return self.use_budget(budget)
+
+    def use_budget(self, budget: UncertaintyBudget, name: str | None = None) -> int | None:
+        """Put ``budget`` (a file read by ``augur serve --budget``) into the σ tab, analyse it."""
+        if name is not None:
+            self.controls.budget.accept(budget, name)
+        with self._quiet():
+            self.controls.show_budget_file(budget)
         version = self.request_update()
         if version is not None:
             self._reframe_at = version
@@ -485,7 +510,20 @@ class Dashboard:
             + skeleton
             + f"\n\nDH model: **{computed.result.robot}**."
         )
-        self.command.content = f"Reproduce: `{computed.request.to_command()}`"
+        request = computed.request
+        settings = request.settings
+        note = ""
+        if settings.budget.entries or settings.budget.correlations or settings.group_scale:
+            # Dozens of --input flags help nobody: the bundle's budget.toml holds them all.
+            plain = settings.replace(
+                budget_file="budget.toml",
+                flag_budget=UncertaintyBudget(),
+                file_budget=None,
+                group_scale=(),
+            )
+            request = dataclasses.replace(request, settings=plain)
+            note = " (budget.toml: written by *Save report bundle*)"
+        self.command.content = f"Reproduce: `{request.to_command()}`{note}"
 
     # --- clients and reports -------------------------------------------------------------
 

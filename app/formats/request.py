@@ -24,9 +24,9 @@ from app.formats.budget import UncertaintyBudget, flags_of
 from app.formats.units import DEG_TO_RAD, M_TO_MM, MM_TO_M, UM_TO_M
 from kinematics.analysis import MIN_SAMPLES
 from kinematics.chain import Chain
-from kinematics.inputs import InputModel, make_inputs
+from kinematics.inputs import InputModel, make_inputs, scale_groups
 from kinematics.model import INPUT_NAMES, N_JOINTS, AugmentedRobot, make_robot
-from kinematics.parameters import GROUPS
+from kinematics.parameters import GROUP_OF, GROUPS
 from kinematics.results import METHODS
 from kinematics.robots import ROBOT_NAMES
 
@@ -132,11 +132,11 @@ class AnalysisSettings:
 
     @property
     def budget(self) -> UncertaintyBudget:
-        """Return the budget in force: the file, then the flags, then the group scales."""
-        merged = self.flag_budget
-        if self.file_budget is not None:
-            merged = self.file_budget.merged(self.flag_budget)
-        return merged.scaled(dict(self.group_scale)) if self.group_scale else merged
+        """Return the budget in force: the file, then the flags (before the group scales,
+        which ``build_request`` applies to the whole input model, pose inputs included)."""
+        if self.file_budget is None:
+            return self.flag_budget
+        return self.file_budget.merged(self.flag_budget)
 
     def replace(self, **changes: object) -> AnalysisSettings:
         """Return a copy with some fields changed."""
@@ -169,10 +169,12 @@ def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
     """Return why lotus cannot run for ``settings`` (how many inputs are uncertain), or None."""
     from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS  # scipy.stats: only here
 
-    sigmas = settings.joint_sigma_deg + settings.stage_sigma_um
-    count = sum(1 for s in sigmas if s > 0) + sum(
-        1 for e in settings.budget.entries if e.sigma > 0 and e.name not in INPUT_NAMES
-    )
+    # (vectors of the wrong length are _check_vector's to report, not this count's)
+    typed = settings.joint_sigma_deg + settings.stage_sigma_um
+    sigmas = dict(zip(INPUT_NAMES, typed, strict=False))
+    sigmas.update({e.name: e.sigma for e in settings.budget.entries})  # the budget wins
+    scale = dict(settings.group_scale)
+    count = sum(1 for n, s in sigmas.items() if s > 0 and scale.get(GROUP_OF[n], 1.0) > 0)
     if count == 0:
         return "lotus needs at least one uncertain input"
     if count > LOTUS_MAX_INPUTS:
@@ -311,7 +313,7 @@ class AnalysisRequest:
     @property
     def stage_m(self) -> np.ndarray:
         """Return shape (3,), the nominal stage displacements in m."""
-        return self.inputs.nominal[N_JOINTS:]
+        return self.inputs.nominal[N_JOINTS : N_JOINTS + 3]
 
     def to_command(self) -> str:
         """Return the ``augur analyze`` command line that reproduces this request."""
@@ -374,6 +376,7 @@ def build_request(
     if budget.entries or budget.correlations:
         inputs = budget.to_inputs(inputs)
         _check_limits(robot, inputs.nominal[: N_JOINTS + 3])  # a budget value may move the pose
+    inputs = scale_groups(inputs, dict(settings.group_scale))
     seed = None
     if settings.uses_monte_carlo:
         from kinematics.montecarlo import fresh_seed  # numba: only where Monte Carlo runs
