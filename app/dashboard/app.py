@@ -131,6 +131,7 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+            use_budget=self.load_budget_file,
         )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
@@ -209,7 +210,10 @@ class Dashboard:
     def load_budget(self, uploaded: object) -> int | None:
         """Load an uploaded budget file into the σ tab and analyse it; errors go to the panel."""
         name = str(getattr(uploaded, "name", "budget file"))
-        content = getattr(uploaded, "content", b"")
+        return self.load_budget_file(bytes(getattr(uploaded, "content", b"")), name)
+
+    def load_budget_file(self, content: bytes, name: str) -> int | None:
+        """Load a budget file's bytes (an upload, the calibrated model) and analyse it."""
         try:
             budget = self.controls.budget.load(bytes(content), name)
         except ValueError:
@@ -306,7 +310,7 @@ class Dashboard:
         """Return the slider pose in SI (rad (6,), m (3,)) as a motion target."""
         settings = self.controls.read()
         inputs = settings.to_inputs(robot_model(settings.robot))
-        return inputs.nominal[:6].copy(), inputs.nominal[6:].copy()
+        return inputs.nominal[:6].copy(), inputs.nominal[6:9].copy()
 
     def _tell_backend(self, settings: AnalysisSettings) -> None:
         """Keep a simulated backend at the slider pose (it then reports that pose back)."""
@@ -314,7 +318,7 @@ class Dashboard:
         if not isinstance(backend, PoseSettable) or self.machine.live:
             return
         inputs = settings.to_inputs(robot_model(settings.robot))
-        backend.set_pose(inputs.nominal[:6], inputs.nominal[6:])
+        backend.set_pose(inputs.nominal[:6], inputs.nominal[6:9])
 
     def _update_method_note(self, settings: AnalysisSettings) -> None:
         reason = lotus_unavailable_reason(settings)

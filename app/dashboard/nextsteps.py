@@ -9,6 +9,8 @@ Three folders on one tab:
   simulate AT960 readings of the current analysis; the comparison with the current
   result, the per-axis overlays, and in the 3-D scene the measured points beside the
   predicted 95 % ellipsoid (model + tracker), magnified about the nominal point.
+- Calibration: tracker pairs in, the identified geometry with its covariance out, and
+  "use the calibrated model" (``app.dashboard.calibration_panel``).
 - Closed-loop fine positioning: a target, a tolerance and a run/stop pair; the
   convergence plot fills in as the loop measures. It moves the backend, so it is offered
   only where the backend allows motion.
@@ -33,6 +35,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard.calibration_panel import CalibrationSection, UseBudget
 from app.formats.figures_nextsteps import (
     convergence_figure,
     encoder_histogram_figure,
@@ -139,6 +142,8 @@ class NextStepsPanel:
         tab_group: Where to add the tab; None makes a tab group of its own.
         apply_settings: Called with new settings when the user takes the fitted encoder
             sigmas into the analysis; None hides that button.
+        use_budget: Called with a budget file's bytes and a name to load it into the
+            analysis (the calibrated model); None hides that button.
         tracker2base: Where the simulated tracker stands, and the registration used
             until one is uploaded.
         seed: Seed of the simulated tracker and arm errors.
@@ -152,6 +157,7 @@ class NextStepsPanel:
         *,
         tab_group: viser.GuiTabGroupHandle | None = None,
         apply_settings: Callable[[AnalysisSettings], object] | None = None,
+        use_budget: UseBudget | None = None,
         tracker2base: RigidTransform = DEFAULT_TRACKER2BASE,
         seed: int | None = None,
     ) -> None:
@@ -211,6 +217,10 @@ class NextStepsPanel:
                     f"{np.linalg.norm(tracker2base.translation_m):.2f} m from the base."
                 )
                 self.tracker_plot = gui.add_plotly(go.Figure(), aspect=2.2)
+            with gui.add_folder("Calibration from tracker pairs", expand_by_default=False):
+                self.calibration = CalibrationSection(
+                    gui, lambda: self.current()[0], self._start, use_budget, self.rng, tracker2base
+                )
             with gui.add_folder("Closed-loop fine positioning"):
                 self.target = gui.add_vector3("Target (mm)", (-600.0, -200.0, 300.0), step=0.1)
                 self.tolerance = gui.add_number("Tolerance (µm)", 25.0, min=0.1, max=1e4, step=0.5)

@@ -4,6 +4,7 @@
 - ``tracker_overlay_figure``: per axis, the measured points' histogram on the predicted PDF
   (model plus tracker, and the model alone).
 - ``registration_figure``: the residual of each registration pair.
+- ``calibration_residuals_figure``: each calibration pose's residual before and after the fit.
 - ``convergence_figure``: the closed loop's error per iteration with its tolerance and
   noise floor.
 
@@ -348,3 +349,51 @@ def convergence_figure(
     # Below the x-axis title, which the default legend position overlaps.
     fig.update_layout(legend={"orientation": "h", "y": -0.35})
     return fig
+
+
+def calibration_residuals_figure(
+    ids: Sequence[str],
+    before_m: ArrayLike,
+    after_m: ArrayLike,
+    u_m: ArrayLike,
+    outliers: Sequence[int] = (),
+    compact: bool = False,
+) -> go.Figure:
+    """Return each pose's residual length (um) before and after a calibration fit.
+
+    Args:
+        ids: N pose names.
+        before_m: Shape (N, 3), residuals of the nominal model with the tracker registered.
+        after_m: Shape (N, 3), residuals after the fit.
+        u_m: Shape (N,), the tracker's per-coordinate standard uncertainty; drawn as the
+            length ``sqrt(3) u`` a 3-D residual of pure tracker noise has on average.
+        outliers: Indices of the poses named as outliers (marked).
+        compact: Smaller fonts for the dashboard's panel.
+
+    The y axis is logarithmic: before and after differ by one or two orders of magnitude.
+    """
+    before = np.linalg.norm(np.asarray(before_m, dtype=np.float64), axis=1) * M_TO_UM
+    after = np.linalg.norm(np.asarray(after_m, dtype=np.float64), axis=1) * M_TO_UM
+    names = list(ids)
+    if not (len(names) == before.size == after.size):
+        raise ValueError(f"need N ids and (N, 3) residuals, got {len(names)}, {before.size}")
+    noise = math.sqrt(3.0 * float(np.mean(np.square(np.asarray(u_m))))) * M_TO_UM
+    fig = go.Figure()
+    fig.add_trace(go.Bar(x=names, y=before, name="nominal model", marker_color=MODEL_COLOR))
+    colors = [FLOOR_COLOR if i in set(outliers) else MEASURED_COLOR for i in range(len(names))]
+    fig.add_trace(go.Bar(x=names, y=after, name="calibrated", marker_color=colors))
+    fig.add_hline(
+        y=noise,
+        line={"color": PREDICTED_COLOR, "dash": "dash"},
+        annotation_text=f"tracker noise √3·u = {noise:.3g} µm",
+        annotation_position="bottom right",
+    )
+    fig.update_xaxes(title_text="pose", type="category")
+    fig.update_yaxes(title_text="|residual| (µm)", type="log")
+    fig.update_layout(barmode="group")
+    title = f"Residual per pose: RMS {_rms(before):.4g} → {_rms(after):.3g} µm"
+    return _layout(fig, title, 330 if compact else 380, compact)
+
+
+def _rms(lengths: NDArray[np.float64]) -> float:
+    return float(np.sqrt(np.mean(lengths**2)))
