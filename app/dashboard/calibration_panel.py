@@ -236,6 +236,11 @@ class CalibrationSection:
         if not content or self.use_budget is None or self.loaded is None:
             return
         self.use_budget(content, f"{CALIBRATED_LABEL} from {self.loaded.name}")
+        self.use_button.disabled = True  # until the next fit
+        self.coverage.content += (
+            f"\n\nThe analysis now uses the **{CALIBRATED_LABEL}** model: its deviations, "
+            "uncertainties and correlations are in the σ tab's budget."
+        )
 
     def _download(self, client: viser.ClientHandle | None) -> None:
         content = self.budget_bytes()

@@ -382,11 +382,15 @@ def calibration_residuals_figure(
     fig.add_trace(go.Bar(x=names, y=before, name="nominal model", marker_color=MODEL_COLOR))
     colors = [FLOOR_COLOR if i in set(outliers) else MEASURED_COLOR for i in range(len(names))]
     fig.add_trace(go.Bar(x=names, y=after, name="calibrated", marker_color=colors))
-    fig.add_hline(
-        y=noise,
-        line={"color": PREDICTED_COLOR, "dash": "dash"},
-        annotation_text=f"tracker noise √3·u = {noise:.3g} µm",
-        annotation_position="bottom right",
+    # A line trace, not a shape: shapes on a log axis take log10 coordinates.
+    fig.add_trace(
+        go.Scatter(
+            x=names,
+            y=[noise] * len(names),
+            mode="lines",
+            line={"color": PREDICTED_COLOR, "dash": "dash"},
+            name=f"tracker noise √3·u = {noise:.3g} µm",
+        )
     )
     fig.update_xaxes(title_text="pose", type="category")
     fig.update_yaxes(title_text="|residual| (µm)", type="log")

@@ -43,7 +43,7 @@ def test_fit_shows_residuals_and_coverage_then_the_model_switches(dashboard: Das
     # Simulated truth on every candidate: the fit reproduces the points to the noise.
     assert fit.rms_after_m < fit.rms_before_m / 20
     assert "calibrated |" in section.coverage.content
-    assert section.plot.visible and len(section.plot.figure.data) == 2
+    assert section.plot.visible and len(section.plot.figure.data) == 3
 
     # The downloadable file is the budget the analysis then uses.
     budget = budget_from_text(section.budget_bytes().decode(), "calib.toml")
