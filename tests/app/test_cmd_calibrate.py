@@ -11,7 +11,7 @@ import pytest
 from app.cli import main
 from app.formats.budget import BudgetEntry, UncertaintyBudget, budget_to_toml, read_budget
 from app.formats.calibration import read_truth
-from app.formats.tracker import FileFormatError, read_poses, write_pairs, write_poses
+from app.formats.tracker import FileFormatError, read_pairs, read_poses, write_pairs, write_poses
 from app.workflows.calibrate import random_poses
 from hardware.tracker import simulate_calibration_points
 from kinematics.model import make_robot
@@ -157,3 +157,71 @@ def test_pose_lists_round_trip(tmp_path: Path) -> None:
     assert rows.ids == ("A", "B", "C", "D")
     with pytest.raises(FileFormatError, match="exists"):
         write_poses(tmp_path / "poses.csv", poses, ["A", "B", "C", "D"])
+
+
+def test_collect_runs_a_pose_list_on_the_simulation(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+    steps = np.array([[0.0] * 6, [0.05, 0, 0, 0, 0, 0], [0.05, -0.05, 0.05, 0, 0.05, 0.1]])
+    poses = np.column_stack([q0 + steps, np.full((3, 3), 0.01)])
+    write_poses(tmp_path / "poses.csv", poses, ["A", "B", "C"])
+    out, truth = tmp_path / "pairs.csv", tmp_path / "truth.json"
+    args = ["calibrate", "collect", str(tmp_path / "poses.csv"), "--out", str(out)]
+    assert main([*args, "--truth", str(truth), "--seed", "1", "--readings", "2"]) == 0
+    pairs = read_pairs(out)
+    assert pairs.ids == ("A", "B", "C")
+    # The simulated readings: encoder noise (1e-5 rad) and the stage's accuracy map (15 um).
+    np.testing.assert_allclose(pairs.inputs[:, :6], poses[:, :6], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(pairs.inputs[:, 6:], poses[:, 6:], rtol=0, atol=1e-4)
+    assert read_truth(truth)[0]  # drawn and kept
+    capsys.readouterr()
+    assert (
+        main(
+            [
+                "calibrate",
+                "collect",
+                str(tmp_path / "poses.csv"),
+                "--out",
+                "x.csv",
+                "--backend",
+                "live",
+            ]
+        )
+        == 2
+    )
+    assert "pass --allow-motion" in capsys.readouterr().err
+
+
+def test_plan_writes_a_pose_list_and_refuses_a_bad_floor(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "poses.csv"
+    args = ["calibrate", "plan", "--count", "8", "--pool", "150", "--seed", "1"]
+    assert main([*args, "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "8 D-optimal poses" in text and "random feasible" in text
+    poses, rows = read_poses(out)
+    assert rows.ids is not None and sum(i.startswith("C") for i in rows.ids) == 8
+    assert main([*args, "--out", str(tmp_path / "p2.csv"), "--floor-mm", "nan"]) == 2
+    assert "--floor-mm must be in [-2000, 500] mm" in capsys.readouterr().err
+
+
+def test_join_pairs_the_reached_poses_with_the_export_by_id(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from app.formats.tracker import write_measurements
+
+    poses = np.column_stack([np.zeros((3, 6)), np.full((3, 3), 0.01)])
+    write_poses(tmp_path / "reached.csv", poses, ["A", "B", "C"])
+    points = np.arange(9.0).reshape(3, 3)
+    write_measurements(tmp_path / "export.csv", points[::-1], ids=["C", "B", "A"])
+    out = tmp_path / "pairs.csv"
+    args = ["calibrate", "join", str(tmp_path / "reached.csv"), str(tmp_path / "export.csv")]
+    assert main([*args, "--out", str(out)]) == 0
+    pairs = read_pairs(out)
+    np.testing.assert_allclose(pairs.points_tracker_m, points, rtol=1e-15)
+    write_measurements(tmp_path / "short.csv", points[:2], ids=["A", "B"])
+    args[3] = str(tmp_path / "short.csv")
+    assert main([*args, "--out", str(tmp_path / "p2.csv")]) == 2
+    assert "no point for 1 pose(s): C" in capsys.readouterr().err
