@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from app.cli.commands import help_of
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisSettings, build_request
 from kinematics.analysis import analyze
 from kinematics.batch import batch_deviated, batch_positions
 from kinematics.chain import Chain, build_chain, end_pose
@@ -124,9 +124,8 @@ def bench_budget(settings: AnalysisSettings, chain: Chain) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Measure and print."""
-    settings = BENCH_SETTINGS
-    robot = settings.to_robot()
-    inputs = settings.to_inputs(robot)
+    request = build_request(BENCH_SETTINGS)
+    settings, robot, inputs = request.settings, request.robot, request.inputs
     chain = build_chain(robot)
     data = chain.new_data()
     rng = np.random.default_rng(0)
@@ -190,6 +189,9 @@ def run(args: argparse.Namespace) -> int:
         print("\ndashboard (server side, slider change to every handle updated)")
         for name, seconds in bench_dashboard():
             print(f"  {name:<40} {seconds * 1e3:9.2f} ms   (target median < 50 ms)")
+        from app.dashboard.stopbench import print_stop_bench
+
+        print_stop_bench()
     sys.stdout.flush()
     return 0
 
@@ -205,6 +207,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument(
         "--dashboard",
         action="store_true",
-        help="also time the dashboard's update path (slider change to handles)",
+        help="also time the dashboard's update path (slider change to handles) and STOP "
+        "at the emulated device, quiet and under a flood of report clicks and uploads",
     )
     parser.set_defaults(func=run)

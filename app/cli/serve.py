@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import socket
-import time
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -13,6 +15,7 @@ from app.cli.commands import help_of
 from app.cli.errors import UsageError
 
 if TYPE_CHECKING:
+    from app.dashboard.access import Access
     from hardware.base import Backend
 
 DEFAULT_PORT = 8080
@@ -31,8 +34,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--host",
         default="127.0.0.1",
-        help="address to bind (default 127.0.0.1; 0.0.0.0 serves the lab "
-        "network; there is no authentication)",
+        help="address to bind (default 127.0.0.1, this machine only; 0.0.0.0 serves the "
+        "lab network and then needs a token)",
+    )
+    parser.add_argument(
+        "--token",
+        default=None,
+        help="token a browser needs (in the printed URL, then a cookie); default "
+        "$AUGUR_TOKEN, else a new random one on a non-loopback --host, none on loopback; "
+        "'' switches it off (refused with --allow-motion on a non-loopback host)",
+    )
+    parser.add_argument(
+        "--view-token",
+        default=None,
+        help="a second token for read-only viewers: they see everything and may press "
+        "STOP, nothing else",
     )
     parser.add_argument(
         "--port",
@@ -50,7 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--allow-motion",
         action="store_true",
-        help="live backend: allow the dashboard to move the machine",
+        help="live backend: allow the dashboard to move (and home) the machine",
     )
     parser.add_argument(
         "--reports-dir",
@@ -70,6 +86,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="DIR",
         help="folder with the stage geometry xlsm050a.toml (default: the repository's assets/)",
+    )
+    parser.add_argument(
+        "--budget",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="start with this uncertainty budget (TOML, as augur analyze --budget); "
+        "the σ tab can load another",
     )
     add_hardware_arguments(parser)
     parser.set_defaults(func=run)
@@ -127,12 +151,55 @@ def open_backend_for(args: argparse.Namespace) -> Backend:
         raise UsageError(f"cannot open the {args.backend} backend: {exc}") from exc
 
 
+def access_for(args: argparse.Namespace) -> Access:
+    """Return who may open the dashboard, from --host, --token, $AUGUR_TOKEN, --view-token.
+
+    Raises:
+        UsageError: --allow-motion on a non-loopback host with the token switched off, or
+            a view token equal to the full one.
+    """
+    from app.dashboard.access import Access, is_loopback, new_token
+
+    token = args.token if args.token is not None else os.environ.get("AUGUR_TOKEN")
+    loopback = is_loopback(args.host)
+    if token == "" and not loopback and args.allow_motion:
+        raise UsageError(
+            f"refusing --allow-motion on {args.host} without a token: anyone who can reach "
+            "the port could move the machine (drop --token '' to get a generated token)"
+        )
+    if token is None and (not loopback or args.view_token):
+        token = new_token()
+    view = args.view_token or None
+    if view is not None and view == token:
+        raise UsageError("--view-token must differ from the full-access token")
+    return Access(token=token or None, view_token=view)
+
+
+def access_lines(access: Access, host: str, port: int) -> list[str]:
+    """Return the startup lines: the URL(s) and who can reach the dashboard and how."""
+    from app.dashboard.access import is_loopback
+
+    suffix = "" if access.token is None else f"/?token={access.token}"
+    lines = [f"augur dashboard: {url}{suffix}" for url in served_urls(host, port)]
+    if access.view_token is not None:
+        lines += [
+            f"read-only view:  {url}/?token={access.view_token}" for url in served_urls(host, port)
+        ]
+    if access.token is not None:
+        reach = "this machine" if is_loopback(host) else "anyone who can reach this port"
+        lines.append(f"access: {reach}, with the token in the URL (kept in a cookie after)")
+    elif is_loopback(host):
+        lines.append("access: this machine only (loopback), no token")
+    else:
+        lines.append(
+            f"WARNING: access: anyone who can reach {host}:{port}, no token "
+            "(view and change settings; motion is off)"
+        )
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
-    """Start the server, print its URL(s) and serve until interrupted."""
-    import viser
-
-    from app.dashboard.app import Dashboard
-
+    """Start the server, print its URL(s) and serve until SIGINT or SIGTERM."""
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
     from app.dashboard.geometry import load_stage_geometry
@@ -141,13 +208,24 @@ def run(args: argparse.Namespace) -> int:
         load_stage_geometry(args.assets)  # fail in one line before anything starts
     except (FileNotFoundError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
+    budget = None
+    if args.budget is not None:
+        from app.formats.budget import read_budget
+
+        budget = read_budget(args.budget)  # a ValueError is one line, exit 2
+    access = access_for(args)
     backend = open_backend_for(args)
     opener, live_configured = backend_opener(args)
-    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
-    dashboard = None
+    stopping = threading.Event()
+    _on_termination(stopping)
+    from app.dashboard.lab import open_dashboard, shut_down
+
+    server = dashboard = None
     try:
-        dashboard = Dashboard(
-            server,
+        server, dashboard = open_dashboard(
+            args.host,
+            args.port,
+            access,
             backend,
             args.reports_dir,
             png_figures=not args.no_png_figures,
@@ -156,19 +234,29 @@ def run(args: argparse.Namespace) -> int:
             assets_dir=args.assets,
             open_backend=opener if live_configured else None,
         )
+        if budget is not None:
+            dashboard.use_budget(budget, str(args.budget))
         port = server.get_port()
         if port != args.port and args.port != 0:
             print(f"port {args.port} was busy; serving on {port}")
-        for url in served_urls(args.host, port):
-            print(f"augur dashboard: {url}", flush=True)
+        for line in access_lines(access, args.host, port):
+            print(line, flush=True)
         print(f"reports go to {args.reports_dir.resolve()}; Ctrl+C stops.", flush=True)
-        while True:
-            time.sleep(1.0)
+        while not stopping.wait(1.0):
+            pass
     except KeyboardInterrupt:
-        print("augur serve: stopped", flush=True)  # Ctrl+C is the normal way to stop
-        return 0
+        pass  # a second Ctrl+C during start-up: the same clean path
     finally:
-        if dashboard is not None:
-            dashboard.close()
-        server.stop()
-        backend.close()
+        shut_down(dashboard, server, dashboard.backend if dashboard is not None else backend)
+    print("augur serve: stopped", flush=True)
+    return 0
+
+
+def _on_termination(stopping: threading.Event) -> None:
+    """Make SIGTERM and SIGINT (Ctrl+C) both end the serve loop through the same path."""
+
+    def handler(signum: int, _frame: object) -> None:
+        stopping.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, handler)

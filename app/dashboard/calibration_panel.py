@@ -24,7 +24,7 @@ from app.dashboard.files import send_download
 from app.formats.budget import budget_to_toml
 from app.formats.calibration import fit_budget
 from app.formats.figures_nextsteps import calibration_residuals_figure
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisRequest
 from app.formats.tracker import FileFormatError, read_pairs
 from app.workflows.calibrate import TrackerSpec, calibration_data, random_poses
 from hardware.tracker import DEFAULT_TRACKER2BASE, draw_true_geometry, simulate_calibration_points
@@ -100,7 +100,8 @@ class CalibrationSection:
 
     Args:
         gui: The server's GUI.
-        current: Returns the dashboard's settings (the robot model to calibrate).
+        current: Returns the dashboard's newest request: its robot's nominal model is the
+            one calibrated (the deviations are relative to the nominal DH table).
         start: Runs a named job on its own thread (at most one of each name).
         use_budget: Called with a budget file's bytes and a name to load it into the
             analysis; None hides "Use the calibrated model".
@@ -111,7 +112,7 @@ class CalibrationSection:
     def __init__(
         self,
         gui: viser.GuiApi,
-        current: Callable[[], AnalysisSettings],
+        current: Callable[[], AnalysisRequest],
         start: StartJob,
         use_budget: UseBudget | None,
         rng: np.random.Generator,
@@ -153,7 +154,7 @@ class CalibrationSection:
             if len(upload.content) > UPLOAD_LIMIT_BYTES:
                 raise FileFormatError(f"{upload.name} is {len(upload.content)} bytes; too large")
             pairs = read_pairs(upload.name, upload.content.decode("utf-8-sig"))
-            robot = self.current().to_robot()
+            robot = self.current().settings.to_robot()
             data = calibration_data(robot, pairs, upload.name, TrackerSpec())
         except (ValueError, UnicodeDecodeError) as exc:
             self.status.content = f"**Cannot use {upload.name}:** {exc}"
@@ -171,7 +172,7 @@ class CalibrationSection:
 
     def simulate(self) -> None:
         """Make pairs of a machine with a random true geometry (1 mm, 0.05 deg)."""
-        robot = self.current().to_robot()
+        robot = self.current().settings.to_robot()
         names = cal.parameter_set(PARAMETER_CHOICES[str(self.params.value)])
         truth = draw_true_geometry(names, self.rng)
         poses = random_poses(robot, SIMULATED_POSES, self.rng)
@@ -190,7 +191,7 @@ class CalibrationSection:
         loaded = self.loaded
         if loaded is None:
             return
-        robot = self.current().to_robot()
+        robot = self.current().settings.to_robot()
         names = cal.parameter_set(PARAMETER_CHOICES[str(self.params.value)])
         self.fit_button.disabled = True
         self.status.content = f"*Fitting {len(names)} candidate parameters…*"
@@ -237,9 +238,15 @@ class CalibrationSection:
             return
         self.use_budget(content, f"{CALIBRATED_LABEL} from {self.loaded.name}")
         self.use_button.disabled = True  # until the next fit
+        note = (
+            ""
+            if self.current().dh_source == "nominal"
+            else " The deviations are relative to the nominal DH table: select it in the "
+            "machine panel."
+        )
         self.coverage.content += (
             f"\n\nThe analysis now uses the **{CALIBRATED_LABEL}** model: its deviations, "
-            "uncertainties and correlations are in the σ tab's budget."
+            "uncertainties and correlations are in the σ tab's budget." + note
         )
 
     def _download(self, client: viser.ClientHandle | None) -> None:
