@@ -163,6 +163,7 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+            use_budget=self.load_budget_file,
             files=self.files,
         )
         # The least-uncertain configurations for a target (issue 13) as one more tab.
@@ -283,7 +284,10 @@ class Dashboard:
     def load_budget(self, uploaded: object) -> int | None:
         """Load an uploaded budget file into the σ tab and analyse it; errors go to the panel."""
         name = str(getattr(uploaded, "name", "budget file"))
-        content = getattr(uploaded, "content", b"")
+        return self.load_budget_file(bytes(getattr(uploaded, "content", b"")), name)
+
+    def load_budget_file(self, content: bytes, name: str) -> int | None:
+        """Load a budget file's bytes (an upload, the calibrated model) and analyse it."""
         try:
             budget = self.controls.budget.load(bytes(content), name)
         except ValueError:
