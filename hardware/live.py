@@ -8,6 +8,8 @@ leaves the arm moving on its own. ``stop`` always goes to both devices.
 
 from __future__ import annotations
 
+import threading
+
 from numpy.typing import ArrayLike
 
 from hardware.base import BackendError, DeviceHealth, MachineState, MotionNotAllowedError
@@ -141,16 +143,25 @@ class LiveBackend:
         Raises:
             BackendError: A device could not be reached; the message names each one.
         """
-        failures = []
-        for device in (self.arm, self.stages):
-            if device is None:
-                continue
+        failures: list[str] = []
+
+        def stop(device: URArm | ZaberStages) -> None:
             try:
                 device.stop()
             except BackendError as exc:
                 failures.append(str(exc))
+
+        # Both at once: a slow answer from one device must not delay the other's stop.
+        arm = None
+        if self.arm is not None:
+            arm = threading.Thread(target=stop, args=(self.arm,), name="augur-stop-arm")
+            arm.start()
+        if self.stages is not None:
+            stop(self.stages)
+        if arm is not None:
+            arm.join()
         if failures:
-            raise BackendError("stop not confirmed: " + "; ".join(failures))
+            raise BackendError("stop not confirmed: " + "; ".join(sorted(failures)))
 
     def read_ur_calibration(self) -> UrCalibration:
         """Read the arm's calibrated DH parameters from its primary interface (port 30001).

@@ -209,16 +209,27 @@ class ZaberStages:
             )
 
     def stop(self) -> None:
-        """Send ``stop`` to every device on the chain (always allowed).
+        """Stop every device on the chain now, then confirm it axis by axis (always allowed).
+
+        A broadcast ``stop`` that waits for no reply reaches every device at once; then each
+        stage axis is sent its own ``stop``, whose reply confirms it. (``stop_all`` would
+        wait a whole request timeout, 0.5 s, collecting broadcast replies.)
 
         Raises:
-            BackendError: The chain is not connected, so the stop could not be sent.
+            BackendError: The chain is not connected or an axis did not confirm the stop.
         """
         with self._lock:
             connection = self._connection
         if connection is None:
             raise BackendError(f"{self.name}: not connected; stop not sent")
-        self._call("stop all axes", lambda: connection.stop_all(wait_until_idle=False))
+        self._call("stop all axes", lambda: connection.generic_command_no_response("stop"))
+        for name, address in zip(STAGE_AXES, self.axes, strict=True):
+            self._call(
+                f"stop stage {name}",
+                functools.partial(
+                    connection.generic_command, "stop", device=address.device, axis=address.axis
+                ),
+            )
 
     def close(self) -> None:
         """Stop polling and close the connection; safe to call more than once."""
