@@ -164,7 +164,7 @@ def access_for(args: argparse.Namespace) -> Access:
     view = args.view_token or None
     if view is not None and view == token:
         raise UsageError("--view-token must differ from the full-access token")
-    return Access(token=token or None, view_token=view)
+    return Access(token=token or None, view_token=view, loopback_only=loopback)
 
 
 def access_lines(access: Access, host: str, port: int) -> list[str]:

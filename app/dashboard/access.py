@@ -71,11 +71,14 @@ class Access:
         token: Opens the dashboard with full control; None: no token needed (loopback).
         view_token: Opens it read-only; None: no read-only access.
         port: The port served, naming the cookie (cookies do not separate ports).
+        loopback_only: The server is bound to a loopback address: without a token, the
+            ``Host`` a browser used must then be a loopback name too.
     """
 
     token: str | None
     view_token: str | None = None
     port: int = 0
+    loopback_only: bool = True
 
     @property
     def cookie_name(self) -> str:
@@ -85,7 +88,7 @@ class Access:
         """Return the role ``request`` is let in with, None when it is refused."""
         presented = _presented_tokens(request, self.cookie_name)
         if self.token is None:
-            return EDITOR if _host_is_loopback(request) else None
+            return EDITOR if not self.loopback_only or _host_is_loopback(request) else None
         if any(_same(t, self.token) for t in presented):
             return EDITOR
         if self.view_token is not None and any(_same(t, self.view_token) for t in presented):

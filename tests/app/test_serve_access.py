@@ -32,7 +32,7 @@ def _args(host: str, token: str | None = None, view: str | None = None, motion: 
 def test_loopback_needs_no_token_a_lab_address_gets_one(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("AUGUR_TOKEN", raising=False)
     local = access_for(_args("127.0.0.1"))
-    assert local.token is None
+    assert local.token is None and local.loopback_only
     assert access_lines(local, "127.0.0.1", 8080) == [
         "augur dashboard: http://127.0.0.1:8080",
         "access: this machine only (loopback), no token",
@@ -67,7 +67,7 @@ def test_motion_on_a_lab_address_without_a_token_is_refused(
     assert status == 2 and "refusing --allow-motion on 0.0.0.0 without a token" in line
     # Without motion it is allowed, with a warning line (checked on the function only).
     access = access_for(_args("0.0.0.0", token=""))
-    assert access.token is None
+    assert access.token is None and not access.loopback_only  # any Host is let in then
     assert access_lines(access, "0.0.0.0", 8080)[-1].startswith("WARNING: access: anyone")
 
 
