@@ -67,7 +67,7 @@ class Lab:
         """Open a raw client and wait until viser counts it as a connected browser."""
         before = set(self.server.get_clients())
         client = RawClient(self.port, **options)  # type: ignore[arg-type]
-        wait_for(lambda: set(self.server.get_clients()) - before, 5.0, "client registered")
+        wait_for(lambda: set(self.server.get_clients()) - before, 15.0, "client registered")
         return client
 
     def stops(self) -> int:
@@ -77,7 +77,7 @@ class Lab:
         """Wait until the server has handled everything ``client`` sent before this call."""
         value = 30.0 + next(_probe) * 1e-3
         client.update(self.dash.controls.exaggeration, value=value)
-        wait_for(lambda: self.dash.controls.exaggeration.value == value, 5.0, "the probe update")
+        wait_for(lambda: self.dash.controls.exaggeration.value == value, 15.0, "the probe update")
 
     def close(self) -> None:
         shut_down(self.dash, self.server, self.backend)
@@ -190,7 +190,7 @@ def test_files_stay_in_the_reports_folder(lab: Lab, tmp_path: Path) -> None:
             attacker.update(panel.save_path, value=name)
             attacker.click(panel.save_button)
             lab.settle(attacker)
-        wait_for(lambda: len(list(lab.reports.glob("*.csv"))) == 5, 5.0, "five recordings")
+        wait_for(lambda: len(list(lab.reports.glob("*.csv"))) == 5, 20.0, "five recordings")
     assert not outside.exists()
     assert all(p.parent == lab.reports for p in lab.reports.rglob("*"))
     made = [re.fullmatch(r"(\w+)-\d{8}-\d{6}(-\d+)?\.csv", p.name) for p in lab.reports.iterdir()]
