@@ -58,16 +58,23 @@ class ReportsFolder:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self._lock = threading.Lock()
+        self._reserved: set[Path] = set()  # handed out, maybe not written yet
 
     def new_path(self, stem: object, suffix: str, default: str = "augur") -> Path:
-        """Return a path that does not exist yet: ``root/<stem>-<UTC stamp>[-n]<suffix>``."""
+        """Return a path nobody has or was given: ``root/<stem>-<UTC stamp>[-n]<suffix>``.
+
+        Two saves in the same second (from two browsers, or two clicks) get two names,
+        even before either file is written.
+        """
         self.root.mkdir(parents=True, exist_ok=True)
         stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
         base = f"{safe_stem(stem, default)}-{stamp}"
         with self._lock:
+            self._reserved = {p for p in self._reserved if not p.exists()}
             for n in range(1, 1000):
                 path = self.root / (base + ("" if n == 1 else f"-{n}") + suffix)
-                if not path.exists():
+                if not path.exists() and path not in self._reserved:
+                    self._reserved.add(path)
                     return path
         raise RuntimeError(f"no free file name for {base}{suffix} in {self.root}")
 

@@ -409,3 +409,18 @@ def test_without_a_token_only_loopback_host_names_are_let_in(lab: Lab) -> None:
     assert _get(base)[0] == 200
     # DNS rebinding: a page from another site resolving its name to 127.0.0.1.
     assert _get(base, {"Host": f"attacker.example:{lab.port}"})[0] == 403
+
+
+def test_server_made_names_are_unique_and_confined(tmp_path: Path) -> None:
+    from app.dashboard.files import ReportsFolder, safe_stem
+
+    folder = ReportsFolder(tmp_path / "reports")
+    paths = [folder.new_path("../../x", ".csv") for _ in range(5)]  # same second, none written
+    assert len(set(paths)) == 5 and all(p.parent == tmp_path / "reports" for p in paths)
+    assert [safe_stem(t, "d") for t in ("../a.csv", "/etc/passwd", "..", "", "a b\x00c")] == [
+        "a",
+        "passwd",
+        "d",
+        "d",
+        "a-b-c",
+    ]
