@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.cli.warming import start_warming
 
 if TYPE_CHECKING:
     from app.dashboard.access import Access
@@ -194,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
     """Start the server, print its URL(s) and serve until SIGINT or SIGTERM."""
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
+    warming = start_warming("serve")  # alongside the imports and checks below
     from app.dashboard.geometry import load_stage_geometry
 
     try:
@@ -209,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
 
     server = dashboard = None
     try:
+        warming.join()  # no first analysis, and no URL, before the kernels are ready
         server, dashboard = open_dashboard(
             args.host,
             args.port,
@@ -227,6 +230,10 @@ def run(args: argparse.Namespace) -> int:
         for line in access_lines(access, args.host, port):
             print(line, flush=True)
         print(f"reports go to {args.reports_dir.resolve()}; Ctrl+C stops.", flush=True)
+        if dashboard.wait_idle(60.0) and dashboard.shown is not None:
+            result = dashboard.shown.computed.result
+            ms = result.elapsed_s * 1e3
+            print(f"first analysis ({result.method}) computed in {ms:.0f} ms", flush=True)
         while not stopping.wait(1.0):
             pass
     except KeyboardInterrupt:
