@@ -13,6 +13,7 @@ without recomputing.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -47,6 +48,7 @@ from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
+from app.formats.budget import UncertaintyBudget
 from app.formats.report import ReportBundle, save_report
 from app.formats.request import (
     AnalysisRequest,
@@ -58,7 +60,6 @@ from app.formats.request import (
 )
 from app.formats.units import M_TO_MM, RAD_TO_DEG
 from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
-from hardware.live import LiveBackend
 from hardware.ur_calibration import UrCalibration
 from kinematics.chain import Chain, build_chain
 from kinematics.model import INPUT_NAMES, AugmentedRobot
@@ -75,7 +76,7 @@ RENDER_SIZE = (960, 1280)
 RENDER_TIMEOUT_S = 20.0
 """How long a report waits for the browser's render of the 3-D view."""
 REPORT_PDF_SIZE = (900, 680)
-REPORT_BUDGET_SIZE = (800, 300)
+REPORT_BUDGET_SIZE = (800, 620)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
 
 
@@ -164,6 +165,7 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+            use_budget=self.load_budget_file,
             files=self.files,
         )
         # The least-uncertain configurations for a target (issue 13) as one more tab.
@@ -188,7 +190,7 @@ class Dashboard:
             )
         with gui.add_folder("Uncertainty budget"):
             self.budget_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-budget"), aspect=0.95
+                go.Figure(), config=plot_config("augur-budget"), aspect=1.6
             )
         self.command = gui.add_markdown("")
 
@@ -204,6 +206,7 @@ class Dashboard:
         c.reset.on_click(lambda _e: self._apply(DEFAULT_SETTINGS))
         c.report.on_click(self._report)
         c.frame.on_click(lambda _e: self.frame_cameras())
+        c.budget.upload.on_upload(lambda event: self.load_budget(event.target.value))
         server.on_client_connect(self._on_connect)
         self.request_update()
         self.machine.start()
@@ -260,6 +263,7 @@ class Dashboard:
             settings = self.controls.read()
             self._update_method_note(settings)
             try:
+                self.controls.check_boxes()
                 request = self.build(settings)
             except ValueError as exc:  # FieldError names its box; a budget error is its own
                 text = box_label(exc) if isinstance(exc, FieldError) else str(exc)
@@ -274,6 +278,30 @@ class Dashboard:
         """Put ``settings`` into the controls (a preset or reset), analyse it once, reframe."""
         with self._quiet():
             self.controls.show(settings)
+        version = self.request_update()
+        if version is not None:
+            self._reframe_at = version
+        return version
+
+    def load_budget(self, uploaded: object) -> int | None:
+        """Load an uploaded budget file into the σ tab and analyse it; errors go to the panel."""
+        name = str(getattr(uploaded, "name", "budget file"))
+        return self.load_budget_file(bytes(getattr(uploaded, "content", b"")), name)
+
+    def load_budget_file(self, content: bytes, name: str) -> int | None:
+        """Load a budget file's bytes (an upload, the calibrated model) and analyse it."""
+        try:
+            budget = self.controls.budget.load(bytes(content), name)
+        except ValueError:
+            return None  # the panel shows why; the last good state stays on screen
+        return self.use_budget(budget)
+
+    def use_budget(self, budget: UncertaintyBudget, name: str | None = None) -> int | None:
+        """Put ``budget`` (a file read by ``augur serve --budget``) into the σ tab, analyse it."""
+        if name is not None:
+            self.controls.budget.accept(budget, name)
+        with self._quiet():
+            self.controls.show_budget_file(budget)
         version = self.request_update()
         if version is not None:
             self._reframe_at = version
@@ -344,6 +372,10 @@ class Dashboard:
                 self.machine.dh.value = DH_LABELS["nominal"]
                 return
             # The host goes into the reproducing command line (--ur-host H --controller-dh).
+            # Imported here: a calibration source is live, so ur_rtde is loaded already,
+            # and the simulated dashboard never loads it.
+            from hardware.live import LiveBackend
+
             host = backend.config.ur_host if isinstance(backend, LiveBackend) else None
             self._use_calibration(cal, host)
             robot, _, _ = self._model_in_use(self.request.settings.robot)
@@ -484,7 +516,20 @@ class Dashboard:
             + skeleton
             + f"\n\nDH model: **{computed.result.robot}**."
         )
-        self.command.content = f"Reproduce: `{computed.request.to_command()}`"
+        request = computed.request
+        settings = request.settings
+        note = ""
+        if settings.budget.entries or settings.budget.correlations or settings.group_scale:
+            # Dozens of --input flags help nobody: the bundle's budget.toml holds them all.
+            plain = settings.replace(
+                budget_file="budget.toml",
+                flag_budget=UncertaintyBudget(),
+                file_budget=None,
+                group_scale=(),
+            )
+            request = dataclasses.replace(request, settings=plain)
+            note = " (budget.toml: written by *Save report bundle*)"
+        self.command.content = f"Reproduce: `{request.to_command()}`{note}"
 
     # --- clients and reports -------------------------------------------------------------
 

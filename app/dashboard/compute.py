@@ -65,5 +65,5 @@ class Computed:
 def compute(request: AnalysisRequest) -> Computed:
     """Run the analysis of ``request``; return everything the dashboard shows of it."""
     result = run_analysis(request, cloud_points=CLOUD_POINTS)
-    pose = scene_pose(request.robot, request.inputs.nominal, request.chain)
+    pose = scene_pose(request.robot, request.inputs.nominal[:9], request.chain)
     return Computed(request=request, pose=pose, result=result)

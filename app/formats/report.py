@@ -10,6 +10,8 @@ overwriting), holding:
   Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
 - ``stats.csv``, ``stats.json``: the statistics table and the full result document of
   ``app.formats.results`` (SI), the one ``augur analyze --json`` prints;
+- ``budget.toml``: every input of the budget as analysed (``augur analyze --budget`` reads
+  it; the command of a bundle with a budget does);
 - ``inputs.json``: the request in user units (robot, pose, sigmas, distributions,
   method, samples, the seed drawn from, the DH table's source), and ``command.txt``: the
   ``augur analyze`` line that reproduces the numbers (``--seed N`` for a fresh seed,
@@ -21,6 +23,7 @@ folder is decided here.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 from dataclasses import dataclass
@@ -30,6 +33,7 @@ import numpy as np
 import plotly.graph_objects as go
 from numpy.typing import NDArray
 
+from app.formats.budget import UncertaintyBudget, budget_of_inputs, budget_to_toml, input_rows
 from app.formats.request import AnalysisRequest
 from app.formats.results import result_to_dict, stats_csv, stats_rows
 from kinematics.results import UncertaintyResult
@@ -84,6 +88,27 @@ def shared_plotly_js(reports_dir: Path) -> Path:
     return path
 
 
+def _whole_budget(
+    request: AnalysisRequest, result: UncertaintyResult
+) -> tuple[UncertaintyBudget, str]:
+    """Return the whole budget as analysed (group scales applied) and the command to redo it.
+
+    With a budget beyond the flags' nine sigmas, the command reads the bundle's
+    ``budget.toml`` rather than repeating dozens of ``--input`` flags.
+    """
+    settings = request.settings
+    whole = budget_of_inputs(result.inputs, settings.budget)
+    if not (settings.budget.entries or settings.budget.correlations or settings.group_scale):
+        return whole, request.to_command()
+    plain = settings.replace(
+        budget_file="budget.toml",
+        file_budget=whole,
+        flag_budget=UncertaintyBudget(),
+        group_scale=(),
+    )
+    return whole, dataclasses.replace(request, settings=plain).to_command()
+
+
 def save_report(
     reports_dir: Path,
     request: AnalysisRequest,
@@ -127,13 +152,20 @@ def save_report(
                 notes.append(f"{stem}.png not written (static export unavailable: {exc})")
                 break
             files.append(f"{stem}.png")
+    whole, command = _whole_budget(request, result)
+    inputs = request.to_dict()
+    inputs["command"] = command
+    inputs["budget"] = [dataclasses.asdict(row) for row in input_rows(result.inputs, whole)]
     documents = {
         "stats.csv": stats_csv(result),
         "stats.json": json.dumps(
             {"rows": stats_rows(result), "result": result_to_dict(result, request)}, indent=2
         ),
-        "inputs.json": json.dumps(request.to_dict(), indent=2),
-        "command.txt": request.to_command() + "\n",
+        "budget.toml": budget_to_toml(
+            whole, header="The uncertainty budget of this report, as analysed."
+        ),
+        "inputs.json": json.dumps(inputs, indent=2),
+        "command.txt": command + "\n",
     }
     for name, text in documents.items():
         (folder / name).write_text(text, encoding="utf-8")
