@@ -104,6 +104,30 @@ def _power_sums(
     )
 
 
+def _full_chunk(
+    push: Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None], None],
+    local: threading.local,
+    buf: NDArray[np.float64],
+    out: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    with_rotation: bool,
+    origin: NDArray[np.float64],
+    sums: NDArray[np.float64],
+) -> None:
+    """Push one chunk through the full model: positions (and orientations), then their sums.
+
+    The orientation errors go to ``rows`` where they are kept, else to a per-thread
+    scratch array that only feeds the sums.
+    """
+    if with_rotation and not rows.shape[0]:
+        rot = getattr(local, "rot", None)
+        if rot is None or rot.shape[0] != out.shape[0]:
+            rot = local.rot = np.empty((out.shape[0], 3))
+        rows = rot
+    push(buf, out, rows if with_rotation else None)
+    add_sums(out, rows, origin, sums)
+
+
 def draw(
     robot: AugmentedRobot,
     inputs: InputModel,
@@ -164,14 +188,7 @@ def draw(
         if push is None:
             chunk_with_sums(nominal, buf[:N_INPUTS], consts, ref, origin, out, rows, chunk_sums[k])
             return
-        # The full model: positions (and orientations) first, then their sums.
-        if rot_ref is not None and not rows.shape[0]:
-            rot = getattr(local, "rot", None)
-            if rot is None or rot.shape[0] != stop - start:
-                rot = local.rot = np.empty((stop - start, 3))
-            rows = rot
-        push(buf, out, rows if rot_ref is not None else None)
-        add_sums(out, rows, origin, chunk_sums[k])
+        _full_chunk(push, local, buf, out, rows, rot_ref is not None, origin, chunk_sums[k])
 
     workers = max(1, min(threads or os.cpu_count() or 1, n_chunks))
     if workers == 1:

@@ -48,7 +48,7 @@ def test_loading_the_example_budget_analyses_every_input(dashboard: Dashboard) -
     assert "Loaded **budget.example.toml**: 54 inputs, 1 correlation" in (
         dashboard.controls.budget.status.content
     )
-    budget = shown.computed.budget
+    budget = shown.computed.result.budget
     assert budget is not None and len(budget.input_names) == 54
     # A group scale multiplies its group, pose inputs included.
     dashboard.controls.budget.scale["stage"].value = 2.0
