@@ -130,8 +130,8 @@ def pdf_comparison_figure(
     fig = make_subplots(
         rows=2,
         cols=3,
-        subplot_titles=[f"{a}: open loop (arm and stage)" for a in AXIS_NAMES]
-        + [f"{a}: after the fine-positioning loop" for a in AXIS_NAMES],
+        subplot_titles=[f"{a} open [um]" for a in AXIS_NAMES]
+        + [f"{a} closed [um]" for a in AXIS_NAMES],
         vertical_spacing=0.2,
     )
     for a in range(3):
@@ -175,15 +175,15 @@ def pdf_comparison_figure(
                 row=2,
                 col=col,
             )
-        for row in (1, 2):
-            fig.update_xaxes(title_text="deviation from target [um]", row=row, col=col)
-    fig.update_yaxes(title_text="density [1/um]", col=1)
+    fig.update_yaxes(title_text="1/um", col=1)
+    fig.update_xaxes(nticks=4)
     fig.update_layout(
-        title="End-point PDF before and after the loop (shaded: the closed loop's +/-2 sigma)",
+        title="Open loop (top), closed loop (bottom)",
         font=_FONT,
         template="plotly_white",
         barmode="overlay",
         bargap=0.0,
         margin={"l": 60, "r": 20, "t": 80, "b": 50},
+        legend={"orientation": "h", "y": -0.12},
     )
     return fig
