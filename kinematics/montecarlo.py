@@ -5,7 +5,9 @@ Chunk k draws from its own generator, spawned as child k of the seed's
 ``SeedSequence``, so results depend on the seed only, not on how many threads ran (SFC64, numpy's
 fastest bit generator, a chaotic generator with a guaranteed period of at least 2^64);
 chunks run on worker threads (numpy's generators and the compiled chain release the
-GIL).
+GIL). The same pass over a chunk that computes its positions adds up the power sums of
+the moments (JCGM 101 7.6), the range and the orientation's sums; chunk sums are added
+in chunk order, so they too are independent of the thread count.
 """
 
 from __future__ import annotations
@@ -20,14 +22,28 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.batch import chain_constants, poses_chunk, positions_chunk
+from kinematics import kernels
+from kinematics.batch import (
+    N_SUMS,
+    SUM_HIGH,
+    SUM_LOW,
+    SUM_R1,
+    SUM_R2,
+    add_sums,
+    chain_constants,
+    chunk_with_sums,
+    positions_chunk,
+)
 from kinematics.batch_full import full_constants, full_poses_chunk, needs_full_model
 from kinematics.inputs import InputModel, fill_deviations
 from kinematics.model import N_INPUTS, AugmentedRobot
 from kinematics.parameters import indices
+from kinematics.sample_kernels import PowerSums
 from kinematics.statistics import COVERAGE, symmetric_ranks
 
 CHUNK = 1 << 16
+# The compiled fast path loads with this module (numba's cache), not inside a first call.
+kernels.load_monte_carlo()
 # JCGM 101 7.2.2: M at least 100 / (1 - p) for a coverage probability p.
 MIN_TRIALS = math.ceil(100 / (1 - COVERAGE))
 # JCGM 101 7.9.2: batches of J = max(100 / (1 - p), 10^4) trials.
@@ -41,18 +57,51 @@ class Draws:
 
     Attributes:
         positions_m: Shape (M, 3).
-        rotvec_rad: Shape (M, 3), orientation errors about the nominal orientation, or None.
+        rotvec_rad: Shape (M, 3), orientation errors about the nominal orientation, where
+            asked for (``keep_rotvec``), else None.
         seed: The integer seed that reproduces the draws.
+        sums: Power sums and range of ``positions_m`` (one pass, about the nominal point).
+        orientation_sums: Shape (2, 3), sums of the orientation errors w and of w^2
+            (rad, rad^2), or None without a reference orientation.
     """
 
     positions_m: NDArray[np.float64]
     rotvec_rad: NDArray[np.float64] | None
     seed: int
+    sums: PowerSums
+    orientation_sums: NDArray[np.float64] | None = None
+
+    def orientation_std_rad(self) -> NDArray[np.float64] | None:
+        """Return shape (3,): standard deviations of the orientation errors (divisor M - 1)."""
+        if self.orientation_sums is None:
+            return None
+        m = self.positions_m.shape[0]
+        s1, s2 = self.orientation_sums
+        return np.sqrt(np.clip((s2 - s1 * s1 / m) / (m - 1), 0.0, None))
 
 
 def fresh_seed() -> int:
     """Return a seed from the operating system's entropy, small enough to print and retype."""
     return int(np.random.SeedSequence().generate_state(2, np.uint32).view(np.uint64)[0] >> 1)
+
+
+def _power_sums(
+    chunk_sums: NDArray[np.float64], count: int, origin: NDArray[np.float64]
+) -> PowerSums:
+    """Add the chunks' sums (k, 30) in chunk order (the result is thread-count independent)."""
+    total = np.zeros(N_SUMS)
+    for row in chunk_sums:
+        total += row
+    return PowerSums(
+        count=count,
+        origin=origin,
+        s1=total[0:3].copy(),
+        s2=total[3:12].reshape(3, 3).copy(),
+        s3=total[12:15].copy(),
+        s4=total[15:18].copy(),
+        low=chunk_sums[:, SUM_LOW : SUM_LOW + 3].min(axis=0),
+        high=chunk_sums[:, SUM_HIGH : SUM_HIGH + 3].max(axis=0),
+    )
 
 
 def draw(
@@ -62,8 +111,11 @@ def draw(
     seed: int | None,
     rot_ref: NDArray[np.float64] | None,
     first_child: int = 0,
+    *,
+    keep_rotvec: bool = False,
+    threads: int | None = None,
 ) -> Draws:
-    """Draw ``trials`` input samples and return the end-point positions (and orientations).
+    """Draw ``trials`` input samples; return the end-point positions and their sums.
 
     Args:
         robot: The model.
@@ -73,6 +125,8 @@ def draw(
         rot_ref: Shape (3, 3), nominal end-point rotation; None skips the orientation.
         first_child: Index of the first spawned generator (adaptive batches continue
             the stream of one seed).
+        keep_rotvec: Also return every orientation error (M, 3), not only their sums.
+        threads: Worker threads (default: one per core); the result does not depend on it.
     """
     if trials < 1:
         raise ValueError(f"Monte Carlo needs at least 1 trial, got {trials}")
@@ -83,13 +137,19 @@ def draw(
     # k-th): spawning every earlier child again made adaptive batch h cost O(h).
     children = [np.random.SeedSequence(seed, spawn_key=(first_child + k,)) for k in range(n_chunks)]
     positions = np.empty((trials, 3))
-    rotvec = None if rot_ref is None else np.empty((trials, 3))
-    ref = None if rot_ref is None else np.ascontiguousarray(rot_ref)
+    rotvec = np.empty((trials if keep_rotvec and rot_ref is not None else 0, 3))
+    ref = np.zeros((0, 3)) if rot_ref is None else np.ascontiguousarray(rot_ref, np.float64)
+    chunk_sums = np.zeros((n_chunks, N_SUMS))
+    chunk_sums[:, SUM_LOW : SUM_LOW + 3] = np.inf
+    chunk_sums[:, SUM_HIGH : SUM_HIGH + 3] = -np.inf
     local = threading.local()
     # Beyond the pose (DH, mounting, stage, thermal parameters) only the full kernel knows
     # the model; the nine-input kernel stays the fast path for the pose alone.
-    push = _full_push(robot, inputs, ref) if needs_full_model(robot, inputs.extended) else None
+    full = needs_full_model(robot, inputs.extended)
+    push = _full_push(robot, inputs, None if rot_ref is None else ref) if full else None
     consts = chain_constants(robot)
+    nominal = np.ascontiguousarray(inputs.nominal[:N_INPUTS], np.float64)
+    origin = _nominal_position(inputs, nominal, consts, push)
 
     def run(k: int) -> None:
         start = k * CHUNK
@@ -99,26 +159,57 @@ def draw(
             buf = np.zeros((inputs.size, stop - start))
             local.buf = buf
         fill_deviations(inputs, np.random.Generator(np.random.SFC64(children[k])), buf)
-        rows = None if rotvec is None else rotvec[start:stop]
-        if push is not None:
-            push(buf, positions[start:stop], rows)
-        elif rows is None:
-            positions_chunk(
-                inputs.nominal[:N_INPUTS], buf[:N_INPUTS], consts, positions[start:stop]
-            )
-        else:
-            poses_chunk(
-                inputs.nominal[:N_INPUTS], buf[:N_INPUTS], consts, ref, positions[start:stop], rows
-            )
+        rows = rotvec[start:stop] if rotvec.shape[0] else rotvec
+        out = positions[start:stop]
+        if push is None:
+            chunk_with_sums(nominal, buf[:N_INPUTS], consts, ref, origin, out, rows, chunk_sums[k])
+            return
+        # The full model: positions (and orientations) first, then their sums.
+        if rot_ref is not None and not rows.shape[0]:
+            rot = getattr(local, "rot", None)
+            if rot is None or rot.shape[0] != stop - start:
+                rot = local.rot = np.empty((stop - start, 3))
+            rows = rot
+        push(buf, out, rows if rot_ref is not None else None)
+        add_sums(out, rows, origin, chunk_sums[k])
 
-    workers = max(1, min(os.cpu_count() or 1, n_chunks))
+    workers = max(1, min(threads or os.cpu_count() or 1, n_chunks))
     if workers == 1:
         for k in range(n_chunks):
             run(k)
     else:
         with ThreadPoolExecutor(max_workers=workers) as pool:
             list(pool.map(run, range(n_chunks)))
-    return Draws(positions_m=positions, rotvec_rad=rotvec, seed=seed)
+    orientation = None
+    if rot_ref is not None:
+        orientation = np.stack(
+            [
+                chunk_sums[:, SUM_R1 : SUM_R1 + 3].sum(axis=0),
+                chunk_sums[:, SUM_R2 : SUM_R2 + 3].sum(axis=0),
+            ]
+        )
+    return Draws(
+        positions_m=positions,
+        rotvec_rad=rotvec if rotvec.shape[0] else None,
+        seed=seed,
+        sums=_power_sums(chunk_sums, trials, origin),
+        orientation_sums=orientation,
+    )
+
+
+def _nominal_position(
+    inputs: InputModel,
+    nominal: NDArray[np.float64],
+    consts: NDArray[np.float64],
+    push: Callable[..., None] | None,
+) -> NDArray[np.float64]:
+    """Return shape (3,): the end point at the nominal inputs, by the kernel that draws."""
+    out = np.empty((1, 3))
+    if push is None:
+        positions_chunk(nominal, np.zeros((N_INPUTS, 1)), consts, out)
+    else:
+        push(np.zeros((inputs.size, 1)), out, None)
+    return out[0]
 
 
 def _full_push(
@@ -230,11 +321,33 @@ def adaptive(
                 break
         if (h + 1) * ADAPTIVE_BATCH > max_trials:
             break
-    positions = np.concatenate([d.positions_m for d in parts])
-    rot = None if rot_ref is None else np.concatenate([d.rotvec_rad for d in parts])  # type: ignore[misc]
     return AdaptiveOutcome(
-        draws=Draws(positions_m=positions, rotvec_rad=rot, seed=seed),
+        draws=_concatenate(parts, seed),
         batches=len(parts),
         converged=converged,
         delta_m=delta,
+    )
+
+
+def _concatenate(parts: list[Draws], seed: int) -> Draws:
+    """Return the draws of all batches as one (the sums share the nominal origin)."""
+    first = parts[0].sums
+    sums = PowerSums(
+        count=sum(d.sums.count for d in parts),
+        origin=first.origin,
+        s1=np.sum([d.sums.s1 for d in parts], axis=0),
+        s2=np.sum([d.sums.s2 for d in parts], axis=0),
+        s3=np.sum([d.sums.s3 for d in parts], axis=0),
+        s4=np.sum([d.sums.s4 for d in parts], axis=0),
+        low=np.min([d.sums.low for d in parts], axis=0),
+        high=np.max([d.sums.high for d in parts], axis=0),
+    )
+    rot = [d.rotvec_rad for d in parts if d.rotvec_rad is not None]
+    orient = [d.orientation_sums for d in parts if d.orientation_sums is not None]
+    return Draws(
+        positions_m=np.concatenate([d.positions_m for d in parts]),
+        rotvec_rad=np.concatenate(rot) if len(rot) == len(parts) else None,
+        seed=seed,
+        sums=sums,
+        orientation_sums=np.sum(orient, axis=0) if len(orient) == len(parts) else None,
     )

@@ -6,12 +6,13 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.cli.warming import announce_compiling
 from app.formats.budget import UncertaintyBudget
 from app.formats.request import (
     DIST_CHOICES,
@@ -341,6 +342,8 @@ def _request(args: argparse.Namespace) -> AnalysisRequest:
     """Return the request of the flags: the pose read live if asked, the DH table in use."""
     settings = settings_from_args(args)
     request = build_request(settings)  # bad flags fail here, before any connection
+    if settings.method == "mc" or settings.validate:
+        announce_compiling("analyze")
     if args.backend == "live":
         joints, stage = live_pose(args, settings)
         settings = settings.replace(joints_deg=joints, stage_mm=stage)
@@ -373,7 +376,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shares(values: Sequence[float]) -> str:
+def _shares(values: Iterable[float]) -> str:
     return "".join(f"{100 * v:>8.2f}" for v in values)
 
 
@@ -409,7 +412,8 @@ def budget_lines(
     corr = budget.correlation_shares
     if np.any(corr != 0.0):
         trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
-        corr_total = float(np.sum(budget.correlation_m2) / trace) if trace > 0 else 0.0
+        corr_m2 = budget.correlation_m2 if budget.correlation_m2 is not None else np.zeros(3)
+        corr_total = float(np.sum(corr_m2) / trace) if trace > 0 else 0.0
         lines.append(f"{'correlation terms':<34}" + _shares([*corr, corr_total]))
     if exact:
         lines.append(f"  exact (u = 0): {', '.join(exact)}")

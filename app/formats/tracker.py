@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from app.formats.units import DEG_TO_RAD, M_TO_MM, MM_TO_M, RAD_TO_DEG
 from kinematics.registration import Registration, RigidTransform
 
 RECORDING_COLUMNS: tuple[str, ...] = ("t_s",) + tuple(f"q{i}_rad" for i in range(1, 7))
@@ -228,7 +229,7 @@ def read_measurements(path: str | Path, text: str | None = None) -> Measurements
     """
     p = Path(path)
     index, rows = _read_table(p, POINT_COLUMNS, MEASUREMENT_OPTIONAL, text)
-    points = _numbers(p, index, rows, POINT_COLUMNS) * 1e-3
+    points = _numbers(p, index, rows, POINT_COLUMNS) * MM_TO_M
     t_s = None
     if "t_s" in index:
         t_s = _numbers(p, index, rows, ("t_s",))[:, 0]
@@ -248,7 +249,7 @@ def read_pairs(path: str | Path, text: str | None = None) -> Pairs:
     values = _numbers(p, index, rows, PAIR_COLUMNS)
     inputs = _pose_inputs(values[:, 3:])
     return Pairs(
-        points_tracker_m=values[:, :3] * 1e-3,
+        points_tracker_m=values[:, :3] * MM_TO_M,
         inputs=inputs,
         ids=_ids(p, index, rows),
         lines=tuple(line for line, _ in rows),
@@ -257,7 +258,7 @@ def read_pairs(path: str | Path, text: str | None = None) -> Pairs:
 
 def _pose_inputs(values: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return (N, 9) rad/m from (N, 9) columns q1_deg..q6_deg, sx_mm..sz_mm."""
-    return np.concatenate([np.radians(values[:, :6]), values[:, 6:] * 1e-3], axis=1)
+    return np.concatenate([values[:, :6] * DEG_TO_RAD, values[:, 6:] * MM_TO_M], axis=1)
 
 
 def read_poses(path: str | Path, text: str | None = None) -> tuple[NDArray[np.float64], Pairs]:
@@ -274,16 +275,10 @@ def read_poses(path: str | Path, text: str | None = None) -> tuple[NDArray[np.fl
     return poses, rows_info
 
 
-def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
-    """Read a tracker-to-base transform JSON (``rotation`` 3 x 3, ``translation_m`` 3).
-
-    Args:
-        path: The file, or only its name for messages when ``text`` is given.
-        text: The file's content, or None to read ``path``.
-    """
-    p = Path(path)
+def _load_json(p: Path, text: str | None) -> object:
+    """Return the parsed JSON of ``p`` (or of ``text``); a bad file is a FileFormatError."""
     try:
-        data = json.loads(p.read_text(encoding="utf-8") if text is None else text)
+        return json.loads(p.read_text(encoding="utf-8") if text is None else text)
     except FileNotFoundError:
         raise FileFormatError(f"{p}: no such file") from None
     except json.JSONDecodeError as exc:
@@ -292,6 +287,10 @@ def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
         ) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FileFormatError(f"{p}: cannot read: {exc}") from None
+
+
+def _transform_arrays(p: Path, data: object) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (rotation (3, 3), translation (3,)) of a transform document, shapes checked."""
     if not isinstance(data, dict):
         raise FileFormatError(f"{p}: expected a JSON object with rotation and translation_m")
     for key in ("rotation", "translation_m"):
@@ -312,6 +311,18 @@ def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
         raise FileFormatError(
             f"{p}: translation_m must be 3 numbers, got shape {translation.shape}"
         )
+    return rotation, translation
+
+
+def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
+    """Read a tracker-to-base transform JSON (``rotation`` 3 x 3, ``translation_m`` 3).
+
+    Args:
+        path: The file, or only its name for messages when ``text`` is given.
+        text: The file's content, or None to read ``path``.
+    """
+    p = Path(path)
+    rotation, translation = _transform_arrays(p, _load_json(p, text))
     try:
         return RigidTransform(rotation, translation)
     except ValueError as exc:
@@ -376,7 +387,7 @@ def write_measurements(
         writer.writerow(header)
         for i in range(n):
             row = [ids[i]] if ids is not None else []
-            row += [_fmt(v * 1e3) for v in pts[i]]
+            row += [_fmt(v * M_TO_MM) for v in pts[i]]
             row += [_fmt(times[i])] if times is not None else []
             writer.writerow(row)
 
@@ -402,9 +413,9 @@ def write_pairs(
         writer.writerow(header)
         for i in range(pts.shape[0]):
             row = [ids[i]] if ids is not None else []
-            row += [_fmt(v * 1e3) for v in pts[i]]
-            row += [_fmt(v) for v in np.degrees(x[i, :6])]
-            row += [_fmt(v * 1e3) for v in x[i, 6:]]
+            row += [_fmt(v * M_TO_MM) for v in pts[i]]
+            row += [_fmt(v * RAD_TO_DEG) for v in x[i, :6]]
+            row += [_fmt(v * M_TO_MM) for v in x[i, 6:]]
             writer.writerow(row)
 
 
@@ -420,7 +431,11 @@ def write_poses(
         writer.writerow(POSE_COLUMNS)
         for name, row in zip(ids, x, strict=True):
             writer.writerow(
-                [name, *(_fmt(v) for v in np.degrees(row[:6])), *(_fmt(v * 1e3) for v in row[6:])]
+                [
+                    name,
+                    *(_fmt(v * RAD_TO_DEG) for v in row[:6]),
+                    *(_fmt(v * M_TO_MM) for v in row[6:]),
+                ]
             )
 
 
