@@ -42,7 +42,7 @@ from app.dashboard.controls import (
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config
 from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_download
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
-from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
+from app.dashboard.machine import MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
@@ -206,7 +206,7 @@ class Dashboard:
         c.reset.on_click(lambda _e: self._apply(DEFAULT_SETTINGS))
         c.report.on_click(self._report)
         c.frame.on_click(lambda _e: self.frame_cameras())
-        c.budget.upload.on_upload(lambda event: self.load_budget(event.target.value))
+        c.budget.upload.on_upload(self._on_budget_upload)
         server.on_client_connect(self._on_connect)
         self.request_update()
         self.machine.start()
@@ -283,6 +283,9 @@ class Dashboard:
             self._reframe_at = version
         return version
 
+    def _on_budget_upload(self, event: viser.GuiEvent[viser.GuiUploadButtonHandle]) -> None:
+        self.load_budget(event.target.value)
+
     def load_budget(self, uploaded: object) -> int | None:
         """Load an uploaded budget file into the σ tab and analyse it; errors go to the panel."""
         name = str(getattr(uploaded, "name", "budget file"))
@@ -345,7 +348,7 @@ class Dashboard:
                 new = self._open_backend(kind)
             except (ValueError, BackendError) as exc:
                 self.machine.message = f"**cannot open the {kind} backend**: {exc}"
-                self.machine.switch.value = BACKEND_LABELS["live" if self.machine.live else "sim"]
+                self.machine.show_backend("live" if self.machine.live else "sim")
                 return
             old = self.backend
             self.backend = new
@@ -369,7 +372,7 @@ class Dashboard:
                 cal = backend.read_ur_calibration()
             except (BackendError, ValueError) as exc:
                 self.machine.message = f"**controller DH table not read**: {exc}"
-                self.machine.dh.value = DH_LABELS["nominal"]
+                self.machine.show_dh("nominal")
                 return
             # The host goes into the reproducing command line (--ur-host H --controller-dh).
             # Imported here: a calibration source is live, so ur_rtde is loaded already,

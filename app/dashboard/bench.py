@@ -28,7 +28,7 @@ def time_slider_updates(dashboard: object, repeats: int) -> list[float]:
         repeats: Number of slider moves (alternating between two nearby angles).
     """
     from app.dashboard.app import Dashboard
-    from app.dashboard.controls import set_value
+    from app.dashboard.handles import set_value
 
     assert isinstance(dashboard, Dashboard)
     slider = dashboard.controls.joints[0]

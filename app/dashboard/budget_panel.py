@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import viser
 
+from app.dashboard.handles import set_value
 from app.formats.budget import (
     BudgetEntry,
     UncertaintyBudget,
@@ -53,15 +53,15 @@ class BudgetPanel:
         loaded: The last budget file accepted, None before any.
     """
 
-    sigma: dict[str, Any]
-    scale: dict[str, Any]
-    cte: Any
-    upload: Any
-    status: Any
+    sigma: dict[str, viser.GuiNumberHandle[float]]
+    scale: dict[str, viser.GuiSliderHandle[float]]
+    cte: viser.GuiNumberHandle[float]
+    upload: viser.GuiUploadButtonHandle
+    status: viser.GuiMarkdownHandle
     loaded: UncertaintyBudget | None = field(default=None)
 
     @property
-    def handles(self) -> list[Any]:
+    def handles(self) -> list[viser.GuiInputHandle[float]]:
         """Return every handle whose change asks for a new analysis."""
         return [*self.sigma.values(), *self.scale.values(), self.cte]
 
@@ -104,13 +104,14 @@ class BudgetPanel:
         """Put ``budget`` and the group scales into the boxes (callbacks suppressed)."""
         for name, handle in self.sigma.items():
             entry = budget.entry(name)
-            handle.value = (
-                0.0 if entry is None else round(from_si(entry.sigma, display_unit(name)), 9)
+            set_value(
+                handle,
+                0.0 if entry is None else round(from_si(entry.sigma, display_unit(name)), 9),
             )
         factors = dict(scales)
-        for group, handle in self.scale.items():
-            handle.value = factors.get(group, 1.0)
-        self.cte.value = round(budget.cte_per_k * 1e6, 9)
+        for group, slider in self.scale.items():
+            set_value(slider, factors.get(group, 1.0))
+        set_value(self.cte, round(budget.cte_per_k * 1e6, 9))
 
     def load(self, content: bytes, name: str) -> UncertaintyBudget:
         """Parse an uploaded budget file and keep it; the status shows what was loaded.
@@ -168,9 +169,9 @@ def build_budget_panel(gui: viser.GuiApi, initial: UncertaintyBudget) -> BudgetP
         hint="a TOML budget (augur analyze --budget format, e.g. assets/budget.example.toml)",
     )
     status = gui.add_markdown("No budget file loaded: the groups below start at 0.")
-    sigma: dict[str, Any] = {}
-    scale: dict[str, Any] = {}
-    cte = None
+    sigma: dict[str, viser.GuiNumberHandle[float]] = {}
+    scale: dict[str, viser.GuiSliderHandle[float]] = {}
+    cte: viser.GuiNumberHandle[float] | None = None
     for group in GROUPS:
         with gui.add_folder(f"{group}", expand_by_default=False):
             scale[group] = gui.add_slider(

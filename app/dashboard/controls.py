@@ -18,6 +18,7 @@ import viser
 
 from app.dashboard.budget_panel import BudgetPanel, build_budget_panel
 from app.dashboard.compute import DASHBOARD_SAMPLES
+from app.dashboard.handles import set_value
 from app.formats.budget import UncertaintyBudget, from_si
 from app.formats.request import (
     DIST_CHOICES,
@@ -77,15 +78,6 @@ BOX_LABELS: dict[str, Callable[[int], str]] = {
     "budget": lambda _i: "uncertainty budget",
 }
 """The label of the box of each settings field (element ``i`` of a vector field)."""
-
-
-def set_value(handle: viser.GuiInputHandle[T], value: T) -> None:
-    """Set ``handle``'s value (runs its update callbacks, syncs every browser).
-
-    viser defines the ``value`` setter apart from its getter, so type checkers see the
-    property as read-only; this is the one place that says otherwise.
-    """
-    handle.value = value  # type: ignore[misc]
 
 
 def box_label(error: FieldError) -> str:

@@ -14,12 +14,12 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import viser
 from numpy.typing import NDArray
 
+from app.dashboard.handles import set_value
 from app.dashboard.safety import on_stop, run_stop
 from hardware.base import Backend, BackendError, Homeable, MachineState, MotionNotAllowedError
 
@@ -100,7 +100,7 @@ class MachinePanel:
             hint="stop every axis now (always available)",
         )
         self.status = gui.add_markdown("")
-        self.switch: Any = None
+        self.switch: viser.GuiDropdownHandle[str] | None = None
         if on_switch is not None:
             self.switch = gui.add_dropdown(
                 "backend",
@@ -109,7 +109,7 @@ class MachinePanel:
                 hint="simulated machine, or the UR5 and stages given on the command line",
             )
             self.switch.on_update(lambda _e: on_switch(self.selected_kind()))
-        self.dh: Any = None
+        self.dh: viser.GuiDropdownHandle[str] | None = None
         if on_dh is not None:
             self.dh = gui.add_dropdown(
                 "DH model",
@@ -118,9 +118,9 @@ class MachinePanel:
                 hint="the nominal UR table, or the one the controller publishes (port 30001)",
             )
             self.dh.on_update(lambda _e: on_dh(self.selected_dh()))
-        self.edit_target: Any = None
-        self.move_button: Any = None
-        self.home_button: Any = None
+        self.edit_target: viser.GuiCheckboxHandle | None = None
+        self.move_button: viser.GuiButtonHandle | None = None
+        self.home_button: viser.GuiButtonHandle | None = None
         if allow_motion:
             self.edit_target = gui.add_checkbox(
                 "edit target pose",
@@ -161,7 +161,7 @@ class MachinePanel:
             if handle is not None:
                 handle.visible = self.live
         if not self.live and self.edit_target is not None:
-            self.edit_target.value = False
+            set_value(self.edit_target, False)
 
     def set_backend(self, backend: Backend, live: bool) -> None:
         """Show ``backend`` from now on (after a switch); the caller closes the old one."""
@@ -169,9 +169,19 @@ class MachinePanel:
         self.live = live
         self._last_pose = None
         self.message = f"switched to the {BACKEND_LABELS['live' if live else 'sim']} backend"
-        if self.dh is not None and not live:
-            self.dh.value = DH_LABELS["nominal"]
+        if not live:
+            self.show_dh("nominal")
         self._show_live_controls()
+
+    def show_backend(self, kind: str) -> None:
+        """Show ``kind`` (``"sim"`` or ``"live"``) in the switch, e.g. after a failed switch."""
+        if self.switch is not None:
+            set_value(self.switch, BACKEND_LABELS[kind])
+
+    def show_dh(self, choice: str) -> None:
+        """Show ``choice`` (``"nominal"`` or ``"controller"``) as the DH model in use."""
+        if self.dh is not None:
+            set_value(self.dh, DH_LABELS[choice])
 
     def start(self) -> None:
         """Start polling the backend."""

@@ -24,6 +24,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard.handles import set_value
 from app.dashboard.machine import MachinePanel
 from app.formats.figures_plan import pdf_comparison_figure
 from app.formats.request import AnalysisRequest, AnalysisSettings
@@ -302,14 +303,15 @@ class PlanPanel:
         if cand is None:
             return
         live = self.machine is not None and self.machine.live
-        if live and (self.machine is None or self.machine.edit_target is None):
+        target = None if self.machine is None else self.machine.edit_target
+        if live and target is None:
             self.status.content = (
                 "The live machine is only watched (no --allow-motion): the candidate is "
                 "shown as a ghost arm; nothing moves."
             )
             return
-        if live and self.machine is not None:
-            self.machine.edit_target.value = True
+        if live and target is not None:
+            set_value(target, True)
         settings = self.current().settings.replace(
             joints_deg=tuple(round(float(v), 6) for v in cand.joints_deg),
             stage_mm=tuple(round(float(v), 6) for v in cand.stage_mm),
