@@ -13,9 +13,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 from collections.abc import Sequence
 from typing import NoReturn
 
+from app.cli.arguments import is_number_word
 from app.cli.commands import COMMANDS
 from app.cli.errors import UsageError
 
@@ -23,7 +25,16 @@ __all__ = ["UsageError", "build_parser", "main"]
 
 
 class _Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line on stderr (exit status 2)."""
+    """An argument parser whose errors are one line on stderr (exit status 2).
+
+    A word such as ``-30,-60,90,-120,-90,0`` or ``-1e-3`` is a flag's value, not an
+    unknown option: ``--joints-deg -30,-60,...`` works as well as ``--joints-deg=-30,...``.
+    """
+
+    def _parse_optional(self, arg_string: str):  # type: ignore[no-untyped-def]
+        if is_number_word(arg_string):
+            return None
+        return super()._parse_optional(arg_string)
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -61,6 +72,28 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _run_quietly(args: argparse.Namespace) -> int | None:
+    """Run the chosen command; floating-point warnings become one note line on stderr.
+
+    Inputs are bounded so that the maths stays finite; if numpy still warns, the user gets
+    a plain sentence rather than numpy's file, line and source text.
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        status: int | None = args.func(args)
+    problems = sorted({str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)})
+    if problems:
+        print(
+            f"augur {args.command}: note: the computation met a floating-point problem "
+            f"({'; '.join(problems)}); check the results against another method",
+            file=sys.stderr,
+        )
+    for w in caught:
+        if not issubclass(w.category, RuntimeWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return status
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
     words = list(sys.argv[1:] if argv is None else argv)
@@ -68,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(command if command is not None else "")
     args = parser.parse_args(words)
     try:
-        status = args.func(args)
+        status = _run_quietly(args)
     except (UsageError, ValueError) as exc:
         print(f"augur {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -10,10 +10,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from app.cli.arguments import integer_type, parse_numbers, seed_type
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
-from app.formats.request import DIST_CHOICES, AnalysisSettings
+from app.formats.request import (
+    DIST_CHOICES,
+    MAX_JOINT_SIGMA_DEG,
+    MAX_STAGE_SIGMA_UM,
+    AnalysisSettings,
+)
 from app.formats.results import result_to_dict
+from app.workflows.resources import check_monte_carlo_trials
 from kinematics.analysis import analyze
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, AugmentedRobot
 from kinematics.results import METHODS, UncertaintyResult
@@ -21,27 +28,7 @@ from kinematics.robots import ROBOT_NAMES, controller_dh
 
 LIVE_TIMEOUT_S = 5.0
 
-
-def parse_numbers(text: str, count: int, flag: str) -> tuple[float, ...]:
-    """Return ``count`` comma-separated numbers of ``text``, or a UsageError naming ``flag``."""
-    parts = [p.strip() for p in text.split(",")]
-    if len(parts) == 1 and count > 1 and parts[0] != "":
-        # One value for all, e.g. --joint-sigma-deg 0.05
-        parts = parts * count
-    if len(parts) != count:
-        raise UsageError(
-            f"{flag} needs {count} comma-separated numbers, got {len(parts)}: {text!r}"
-        )
-    values = []
-    for p in parts:
-        try:
-            v = float(p)
-        except ValueError:
-            raise UsageError(f"{flag}: {p!r} is not a number") from None
-        if not np.isfinite(v):
-            raise UsageError(f"{flag}: {p!r} is not a finite number")
-        values.append(v)
-    return tuple(values)
+__all__ = ["add_analysis_arguments", "parse_numbers", "register", "settings_from_args"]
 
 
 def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,13 +51,15 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
         "--joint-sigma-deg",
         metavar="S1,...,S6",
         default="0.1",
-        help="joint standard uncertainties in degrees, one value or six [0.1]",
+        help="joint standard uncertainties in degrees, one value or six, each in "
+        f"[0, {MAX_JOINT_SIGMA_DEG:g}] [0.1]",
     )
     g.add_argument(
         "--stage-sigma-um",
         metavar="SX,SY,SZ",
         default="15",
-        help="stage standard uncertainties in micrometres, one value or three [15]",
+        help="stage standard uncertainties in micrometres, one value or three, each in "
+        f"[0, {MAX_STAGE_SIGMA_UM:g}] [15]",
     )
     g.add_argument(
         "--joint-dist",
@@ -87,7 +76,11 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     m = parser.add_argument_group("method")
     m.add_argument("--method", choices=METHODS, default="mc", help="propagation method [mc]")
     m.add_argument(
-        "--samples", type=int, default=1_000_000, metavar="N", help="Monte Carlo trials [1000000]"
+        "--samples",
+        type=integer_type(1, 10**15),
+        default=1_000_000,
+        metavar="N",
+        help="Monte Carlo trials, at most what this machine's memory holds [1000000]",
     )
     m.add_argument(
         "--adaptive",
@@ -96,14 +89,14 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     )
     m.add_argument(
         "--ndig",
-        type=int,
+        type=integer_type(1, 2),
         choices=(1, 2),
         default=2,
         help="significant digits of the adaptive tolerance [2]",
     )
     m.add_argument(
         "--seed",
-        type=int,
+        type=seed_type,
         default=None,
         metavar="S",
         help="random seed (printed when not given, to reproduce the run)",
@@ -132,6 +125,8 @@ def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
         validate=args.validate,
     )
     settings.check()
+    if (settings.method == "mc" or settings.validate) and not settings.adaptive:
+        check_monte_carlo_trials(settings.samples)
     return settings
 
 
@@ -229,8 +224,6 @@ def controller_robot(args: argparse.Namespace, nominal: AugmentedRobot) -> Augme
 
 def run(args: argparse.Namespace) -> int:
     """Run the analysis and print it."""
-    if args.samples < 1:
-        raise UsageError(f"--samples is {args.samples}; it must be a positive integer")
     settings = settings_from_args(args)
     if args.backend == "live":
         joints, stage = live_pose(args, settings)

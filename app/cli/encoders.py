@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from app.cli.arguments import decimal, seed_type
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.tracker import read_recording, write_recording
@@ -277,13 +278,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="simulated machine (default) or the live UR over RTDE",
     )
     record.add_argument(
-        "--seconds", type=float, required=True, metavar="N", help="recording time in s"
+        "--seconds", type=decimal, required=True, metavar="N", help="recording time in s"
     )
     record.add_argument(
         "--out", required=True, metavar="FILE", help="CSV to write (t_s,q1_rad,...,q6_rad)"
     )
     record.add_argument("--force", action="store_true", help="overwrite an existing --out")
-    record.add_argument("--seed", type=int, help="simulation: random seed")
+    record.add_argument("--seed", type=seed_type, help="simulation: random seed")
     add_hardware_arguments(record)
     record.set_defaults(func=run_record)
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from app.cli.arguments import decimal, parse_numbers, seed_type, whole_number
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.workflows.finepos import (
@@ -33,11 +34,7 @@ from kinematics.fine_positioning import FineStep, approach_joints, travel_violat
 
 def _numbers(text: str, count: int, flag: str) -> NDArray[np.float64]:
     """Return exactly ``count`` comma-separated numbers (no broadcasting of one value)."""
-    from app.cli.analyze import parse_numbers
-
-    if len(text.split(",")) != count:
-        raise UsageError(f"{flag} needs {count} comma-separated numbers, got {text!r}")
-    return np.array(parse_numbers(text, count, flag), dtype=np.float64)
+    return np.array(parse_numbers(text, count, flag, broadcast=False), dtype=np.float64)
 
 
 def _check_range(flag: str, value: float, low: float, high: float) -> None:
@@ -179,24 +176,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--robot", choices=ROBOT_NAMES, default="ur5", help="arm model [ur5]")
     parser.add_argument(
         "--tolerance-um",
-        type=float,
+        type=decimal,
         default=25.0,
         metavar="UM",
         help="wanted end-point error, um [25]",
     )
     parser.add_argument(
-        "--max-iterations", type=int, default=10, metavar="N", help="stage corrections allowed [10]"
+        "--max-iterations",
+        type=whole_number,
+        default=10,
+        metavar="N",
+        help="stage corrections allowed [10]",
     )
     parser.add_argument(
         "--readings",
-        type=int,
+        type=whole_number,
         default=10,
         metavar="N",
         help="tracker readings averaged per measurement (10 Hz) [10]",
     )
     parser.add_argument(
         "--gain",
-        type=float,
+        type=decimal,
         default=1.0,
         metavar="G",
         help="share of the error corrected per step, (0, 1] [1]",
@@ -209,13 +210,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--sim-arm-error-deg",
-        type=float,
+        type=decimal,
         default=0.05,
         metavar="DEG",
         help="simulated arm: standard deviation of its fixed joint errors "
         "the model does not know, deg [0.05]",
     )
-    parser.add_argument("--seed", type=int, help="random seed of the simulation")
+    parser.add_argument("--seed", type=seed_type, help="random seed of the simulation")
     parser.add_argument(
         "--backend",
         choices=("sim", "live"),

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from app.cli.arguments import whole_number
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 
@@ -36,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--port",
-        type=int,
+        type=whole_number,
         default=DEFAULT_PORT,
         help=f"port (default {DEFAULT_PORT}; a busy port moves to the next "
         "free one, the real URL is printed)",

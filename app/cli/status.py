@@ -11,6 +11,7 @@ import argparse
 import math
 import time
 
+from app.cli.arguments import decimal
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from hardware.base import BackendError, DeviceHealth
@@ -30,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_hardware_arguments(parser)
     parser.add_argument(
         "--timeout",
-        type=float,
+        type=decimal,
         default=3.0,
         metavar="S",
         help="seconds to wait for the devices (default 3)",

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from app.cli.arguments import decimal, whole_number
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.tracker import (
@@ -390,14 +391,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     cmp_.add_argument(
         "--tracker-mpe-um",
-        type=float,
+        type=decimal,
         default=AT960_MPE_CONSTANT_M * 1e6,
         metavar="UM",
         help="tracker MPE constant term in um [15, AT960]",
     )
     cmp_.add_argument(
         "--tracker-mpe-um-per-m",
-        type=float,
+        type=decimal,
         default=AT960_MPE_PER_M * 1e6,
         metavar="UM",
         help="tracker MPE distance term in um/m [6, AT960]",
@@ -429,7 +430,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         sim.add_argument("--out", required=True, metavar="FILE.csv", help="CSV to write")
         sim.add_argument(
             "--count",
-            type=int,
+            type=whole_number,
             default=200 if name == "simulate" else 12,
             metavar="N",
             help="number of readings or pairs",
@@ -446,7 +447,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         )
         sim.add_argument(
             "--noise-scale",
-            type=float,
+            type=decimal,
             default=1.0,
             metavar="F",
             help="multiply the tracker noise [1]",
@@ -454,7 +455,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         if name == "simulate-pairs":
             sim.add_argument(
                 "--spread-deg",
-                type=float,
+                type=decimal,
                 default=20.0,
                 metavar="DEG",
                 help="joint scatter about --joints-deg [20]",

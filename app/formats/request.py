@@ -20,6 +20,12 @@ from kinematics.robots import ROBOT_NAMES
 DIST_CHOICES: tuple[str, ...] = ("normal", "uniform")
 DEFAULT_JOINT_SIGMA_DEG = 0.1  # AksIM accuracy +/-0.1 deg read as a Gaussian sigma (paper 2.1)
 DEFAULT_STAGE_SIGMA_UM = 15.0  # X-LSM050A accuracy 15 um (paper 2.2)
+# The largest standard uncertainties that still describe an error of a positioned arm or
+# stage rather than a different pose: 10 deg on a joint (100 times the encoders' 0.1 deg
+# accuracy, and far past where any method's intervals are meaningful at the tool) and 1 mm
+# on a stage axis (about 70 times its 15 um accuracy, 2 % of its 50.8 mm travel).
+MAX_JOINT_SIGMA_DEG = 10.0
+MAX_STAGE_SIGMA_UM = 1000.0
 
 
 @dataclass(frozen=True)
@@ -73,14 +79,19 @@ class AnalysisSettings:
             for v in values:
                 if not np.isfinite(v):
                     raise ValueError(f"--{name}: {v} is not a finite number")
-        for name, values in (
-            ("joint-sigma-deg", self.joint_sigma_deg),
-            ("stage-sigma-um", self.stage_sigma_um),
+        for name, values, high in (
+            ("joint-sigma-deg", self.joint_sigma_deg, MAX_JOINT_SIGMA_DEG),
+            ("stage-sigma-um", self.stage_sigma_um, MAX_STAGE_SIGMA_UM),
         ):
             for v in values:
                 if v < 0:
                     raise ValueError(
                         f"--{name}: {v:g} is negative; a standard uncertainty must be >= 0"
+                    )
+                if v > high:
+                    raise ValueError(
+                        f"--{name}: {v:g} is above {high:g}, beyond a physically meaningful "
+                        f"standard uncertainty (valid: [0, {high:g}])"
                     )
         for name, dist in (("joint-dist", self.joint_dist), ("stage-dist", self.stage_dist)):
             if dist not in DIST_CHOICES:

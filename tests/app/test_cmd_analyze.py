@@ -96,7 +96,7 @@ def test_readable_table(capsys: pytest.CaptureFixture[str]) -> None:
     "args, message",
     [
         (["--joints-deg", "0,0,0"], "--joints-deg needs 6 comma-separated numbers, got 3"),
-        (["--joints-deg", "0,0,nan,0,0,0"], "not a finite number"),
+        (["--joints-deg", "0,0,nan,0,0,0"], "--joints-deg: 'nan' is not a number"),
         (
             ["--joints-deg", "0,0,200,0,0,0"],
             "q3 = 200 deg is outside its valid range [-180, 180] deg",
@@ -105,14 +105,18 @@ def test_readable_table(capsys: pytest.CaptureFixture[str]) -> None:
         (["--stage-mm=-1,0,0"], "sx = -1 mm is outside"),
         (["--joint-sigma-deg", "-0.1"], "--joint-sigma-deg: -0.1 is negative"),
         (["--stage-sigma-um", "x"], "--stage-sigma-um: 'x' is not a number"),
-        (["--samples", "0"], "--samples is 0"),
+        (["--samples", "0"], "argument --samples: '0' is outside [1,"),
         (["--method", "lotus"], "lotus handles at most 2 uncertain inputs"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(
     capsys: pytest.CaptureFixture[str], args, message
 ) -> None:
-    assert main(["analyze", *args]) == 2
+    try:
+        status = main(["analyze", *args])
+    except SystemExit as exc:  # argparse refuses a flag's value itself
+        status = exc.code
+    assert status == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert message in err
