@@ -357,11 +357,30 @@ def load_config(path: str | Path) -> LabConfig:
 # --- command line -------------------------------------------------------------------------
 
 
+def existing_config_file(text: str) -> str:
+    """Return ``text`` if it names a readable file (argparse ``type`` of ``--config``).
+
+    Checked when the flags are read, so every command refuses a missing ``--config``
+    (also those that only read it for a live backend), like every other missing file.
+    """
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"configuration file {text!r} does not exist")
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"configuration file {text!r} is not a file")
+    try:
+        load_config(path)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--config FILE``, ``--ur-host H`` and ``--zaber SPEC`` to ``parser``."""
     group = parser.add_argument_group("hardware")
     group.add_argument(
         "--config",
+        type=existing_config_file,
         metavar="FILE",
         help="lab configuration (augur.toml; see assets/augur.example.toml)",
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -71,7 +72,9 @@ def test_number_words() -> None:
 # --- item 16: ASCII decimals only, bounded values, named flags -------------------------------
 
 
-@pytest.mark.parametrize("text", ["١٢", "１２", "1_0", "nan", "inf", "-infinity", "0x10", "", "1e999"])
+@pytest.mark.parametrize(
+    "text", ["١٢", "１２", "1_0", "nan", "inf", "-infinity", "0x10", "", "1e999"]
+)
 def test_only_finite_ascii_decimals_are_numbers(text: str) -> None:
     with pytest.raises(ValueError, match="not a|too large"):
         parse_decimal(text)
@@ -150,3 +153,36 @@ def test_trials_beyond_memory_are_refused_saying_how_many_fit(
 
 def test_memory_limit_arithmetic() -> None:
     assert max_monte_carlo_trials(4 * MC_BYTES_PER_TRIAL * 1000) == 3000
+
+
+# --- item 11: a missing --config is an error everywhere ---------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["analyze", "--method", "linear"],
+        ["status"],
+        ["encoders", "record", "--seconds", "1", "--out", "x.csv"],
+        ["finepos", "--target-mm", "-600,-200,300"],
+        ["serve"],
+    ],
+)
+def test_missing_config_file_is_an_error(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, argv: list[str]
+) -> None:
+    missing = tmp_path / "nope.toml"
+    line = error_of(capsys, *argv, "--config", str(missing))
+    assert f"argument --config: configuration file {str(missing)!r} does not exist" in line
+
+
+def test_bad_config_file_is_an_error_before_any_work(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    bad = tmp_path / "augur.toml"
+    bad.write_text("[zaber]\ntravel_mm = 3\n")
+    line = error_of(capsys, "analyze", "--method", "linear", "--config", str(bad))
+    assert "zaber.travel_mm = 3" in line
+    assert error_of(capsys, "analyze", "--config", str(tmp_path)).endswith(
+        f"{str(tmp_path)!r} is not a file (see augur analyze --help)"
+    )
