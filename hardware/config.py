@@ -37,6 +37,7 @@ UR_PRIMARY_PORT = 30001
 DEFAULT_JOINT_SPEED_RAD_S = 0.3
 DEFAULT_JOINT_ACCELERATION_RAD_S2 = 1.0
 
+MAX_HOST_CHARS = 253
 _HOST_RE = re.compile(r"^[A-Za-z0-9](?:[A-Za-z0-9.\-]*[A-Za-z0-9])?$")
 
 
@@ -107,8 +108,17 @@ def parse_zaber_spec(spec: str) -> ZaberSpec:
 
 
 def check_host(host: str, what: str) -> str:
-    """Return ``host`` if it is a plausible host name or IPv4 address, else raise."""
-    if not _HOST_RE.match(host):
+    """Return ``host`` if it is a plausible host name or IPv4 address, else raise.
+
+    A DNS name has at most 253 characters in labels of at most 63 (RFC 1035 2.3.4); a
+    longer one makes the resolver raise UnicodeError deep in a connection thread.
+    """
+    if len(host) > MAX_HOST_CHARS:
+        raise ValueError(
+            f"{what} {host[:20]!r}... has {len(host)} characters; a host name has at most "
+            f"{MAX_HOST_CHARS}"
+        )
+    if not _HOST_RE.match(host) or any(len(label) > 63 for label in host.split(".")):
         raise ValueError(f"{what} {host!r} is not a valid host name or IP address")
     return host
 
@@ -191,7 +201,10 @@ class _Reader:
         return f"{self.prefix}.{key}" if self.prefix else key
 
     def fail(self, key: str, value: object, expected: str) -> ConfigError:
-        return ConfigError(f"{self.source}: {self._key(key)} = {value!r}: expected {expected}")
+        shown = repr(value)
+        if len(shown) > 60:  # a pasted blob would drown the message
+            shown = f"{shown[:40]}... ({len(shown)} characters)"
+        return ConfigError(f"{self.source}: {self._key(key)} = {shown}: expected {expected}")
 
     def table_(self, key: str, keys: set[str]) -> _Reader | None:
         value = self.table.get(key)

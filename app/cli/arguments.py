@@ -147,3 +147,14 @@ decimal = number_type(-math.inf, math.inf)
 
 whole_number = integer_type(-(2**63), 2**63 - 1)
 """The ``type`` of a count flag whose range its command checks: ASCII whole number."""
+
+
+def optional_output(text: str | None, flag: str, *, force: bool) -> Path | None:
+    """Return :func:`output_path` of an optional flag, None when it was not given."""
+    return None if text is None else output_path(text, flag, force=force)
+
+
+def write_figure_html(figure: object, path: Path, flag: str) -> None:
+    """Write a plotly figure as HTML (plotly.js from its CDN) to a checked ``path``."""
+    html = figure.to_html(include_plotlyjs="cdn")  # type: ignore[attr-defined]
+    write_text_output(path, html, flag)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from app.cli.arguments import decimal, seed_type
+from app.cli.arguments import decimal, optional_output, seed_type, write_figure_html
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.tracker import read_recording, write_recording
@@ -184,15 +184,13 @@ def run_record(args: argparse.Namespace) -> int:
 
 def run_analyze(args: argparse.Namespace) -> int:
     """Print the statistics of a recording (text or JSON), optionally the histograms."""
+    html = optional_output(args.html, "--html", force=args.force)
     recording = read_recording(args.file)
     stats = encoder_statistics(recording.t_s, recording.q_rad)
-    if args.html:
+    if html is not None:
         from app.formats.figures_nextsteps import encoder_histogram_figure
 
-        html = Path(args.html)
-        if html.exists() and not args.force:
-            raise UsageError(f"{html} exists; pass --force to overwrite it")
-        encoder_histogram_figure(recording.q_rad, stats).write_html(html, include_plotlyjs="cdn")
+        write_figure_html(encoder_histogram_figure(recording.q_rad, stats), html, "--html")
     if args.json:
         print(json.dumps(statistics_document(stats, str(args.file)), indent=2))
     else:

@@ -14,12 +14,18 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from app.cli.arguments import decimal, parse_numbers, seed_type, whole_number
+from app.cli.arguments import (
+    decimal,
+    optional_output,
+    parse_numbers,
+    seed_type,
+    whole_number,
+    write_figure_html,
+)
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.workflows.finepos import (
@@ -59,9 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from hardware.tracker import DEFAULT_TRACKER2BASE, SimulatedTracker, backend_pose_source
     from kinematics.model import make_robot
 
-    html = Path(args.html) if args.html else None
-    if html is not None and html.exists() and not args.force:
-        raise UsageError(f"{html} exists; pass --force to overwrite it")
+    html = optional_output(args.html, "--html", force=args.force)
     if args.backend == "live" and not args.allow_motion:
         raise UsageError("augur finepos moves the machine: pass --allow-motion with --backend live")
     target = _numbers(args.target_mm, 3, "--target-mm") * 1e-3
@@ -122,9 +126,10 @@ def run(args: argparse.Namespace) -> int:
     if html is not None:
         from app.formats.figures_nextsteps import convergence_figure
 
-        convergence_figure(
+        figure = convergence_figure(
             result.steps, result.tolerance_m, result.noise_floor_m, result.reason
-        ).write_html(html, include_plotlyjs="cdn")
+        )
+        write_figure_html(figure, html, "--html")
     if args.json:
         print(json.dumps(run_document(result), indent=2))
     else:

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from app.cli.arguments import decimal, whole_number
+from app.cli.arguments import decimal, optional_output, whole_number, write_figure_html
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.tracker import (
@@ -112,9 +112,7 @@ def registration_report(registration: Registration, ids: Sequence[str] | None, s
 
 def run_register(args: argparse.Namespace) -> int:
     """Fit the tracker-to-base transform of a pairs file and print or save it."""
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.force:
-        raise UsageError(f"{out} exists; pass --force to overwrite it")
+    out = optional_output(args.out, "--out", force=args.force)
     registration, pairs = register_pairs_file(args.pairs, args.robot)
     if out is not None:
         write_transform(
@@ -230,9 +228,7 @@ def run_compare(args: argparse.Namespace) -> int:
     from app.cli.analyze import settings_from_args
     from kinematics.analysis import analyze
 
-    html = Path(args.html) if args.html else None
-    if html is not None and html.exists() and not args.force:
-        raise UsageError(f"{html} exists; pass --force to overwrite it")
+    html = optional_output(args.html, "--html", force=args.force)
     transform = read_transform(args.transform)
     measurements = read_measurements(args.measurements)
     mpe_const = _micrometres(args.tracker_mpe_um, "--tracker-mpe-um")
@@ -264,9 +260,7 @@ def run_compare(args: argparse.Namespace) -> int:
     if html is not None:
         from app.formats.figures_nextsteps import tracker_overlay_figure
 
-        tracker_overlay_figure(points_base, comparison, result).write_html(
-            html, include_plotlyjs="cdn"
-        )
+        write_figure_html(tracker_overlay_figure(points_base, comparison, result), html, "--html")
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
@@ -289,10 +283,9 @@ def _simulation_transform(args: argparse.Namespace) -> RigidTransform:
     return read_transform(args.transform) if args.transform else DEFAULT_TRACKER2BASE
 
 
-def _check_outputs(args: argparse.Namespace, *paths: str | None) -> None:
-    for path in paths:
-        if path and Path(path).exists() and not args.force:
-            raise UsageError(f"{path} exists; pass --force to overwrite it")
+def _check_outputs(args: argparse.Namespace, *flags: str) -> None:
+    for flag in flags:
+        optional_output(getattr(args, flag[2:].replace("-", "_")), flag, force=args.force)
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -300,7 +293,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     from app.cli.analyze import settings_from_args
     from hardware.tracker import simulate_measurements
 
-    _check_outputs(args, args.out, args.write_transform)
+    _check_outputs(args, "--out", "--write-transform")
     settings = settings_from_args(args)
     robot = settings.to_robot()
     transform = _simulation_transform(args)
@@ -324,7 +317,7 @@ def run_simulate_pairs(args: argparse.Namespace) -> int:
     from app.cli.analyze import settings_from_args
     from hardware.tracker import simulate_pairs
 
-    _check_outputs(args, args.out, args.write_transform)
+    _check_outputs(args, "--out", "--write-transform")
     settings = settings_from_args(args)
     robot = settings.to_robot()
     transform = _simulation_transform(args)

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from app.formats.numbers import parse_decimal
 from kinematics.registration import Registration, RigidTransform
 
 RECORDING_COLUMNS: tuple[str, ...] = ("t_s",) + tuple(f"q{i}_rad" for i in range(1, 7))
@@ -36,6 +37,16 @@ PAIR_COLUMNS: tuple[str, ...] = (
 )
 PAIR_OPTIONAL: tuple[str, ...] = ("id",)
 TRANSFORM_FORMAT = "augur-tracker-transform/1"
+# The largest exchange file read: an hour's recording at the e-Series' 500 Hz is about
+# 1.8 million rows of 7 numbers, some 270 MB; anything larger (or endless, like /dev/zero)
+# is not one of these files and would only exhaust the memory.
+MAX_FILE_BYTES = 512 * 1024 * 1024
+# A UR joint turns +-360 deg; a reading beyond (with a rounding margin) is not an angle in rad.
+MAX_JOINT_READING_RAD = 2.0 * math.pi * (1.0 + 1e-9)
+# The UR streams at most 500 Hz (RTDE on an e-Series); a time step below 1 us is not
+# the time of a reading and would make rates and drifts overflow.
+MIN_TIME_STEP_S = 1e-6
+MAX_JSON_BYTES = 16 * 1024 * 1024  # a transform file is a few hundred bytes
 
 
 class FileFormatError(ValueError):
@@ -93,20 +104,50 @@ class Pairs:
 def _lines(path: Path, text: str | None = None) -> Iterator[tuple[int, str]]:
     """Yield (line number, stripped line) of the data lines of ``path`` (or of ``text``)."""
     if text is None:
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except FileNotFoundError:
-            raise FileFormatError(f"{path}: no such file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise FileFormatError(f"{path}: cannot read: {exc}") from None
+        text = read_text_file(path)
+    if "\x00" in text:
+        raise FileFormatError(f"{path}: holds NUL bytes; not a text file")
     for number, line in enumerate(text.lstrip("\ufeff").splitlines(), start=1):
         stripped = line.strip()
         if stripped and not stripped.startswith("#"):
             yield number, stripped
 
 
-def _split(line: str) -> list[str]:
-    return [field.strip() for field in next(csv.reader([line]))]
+def read_text_file(path: Path, limit: int | None = None) -> str:
+    """Return the UTF-8 text of ``path``, refusing a file larger than ``limit`` bytes.
+
+    ``limit`` None is :data:`MAX_FILE_BYTES`.
+
+    Reads at most ``limit + 1`` bytes, so an endless input (``/dev/zero``, a pipe that
+    never closes its end) is refused instead of filling the memory.
+    """
+    limit = MAX_FILE_BYTES if limit is None else limit
+    try:
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+    except FileNotFoundError:
+        raise FileFormatError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise FileFormatError(f"{path}: is a folder, not a file") from None
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if len(data) > limit:
+        raise FileFormatError(
+            f"{path}: larger than {limit // 2**20} MiB; not an augur exchange file"
+        )
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(
+            f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from None
+
+
+def _split(path: Path, number: int, line: str) -> list[str]:
+    try:
+        return [field.strip() for field in next(csv.reader([line]))]
+    except csv.Error as exc:
+        raise FileFormatError(f"{path} line {number}: not a CSV row ({exc})") from None
 
 
 def _read_table(
@@ -118,7 +159,7 @@ def _read_table(
     if header is None:
         raise FileFormatError(f"{path}: empty file; expected a header {','.join(required)}")
     header_line, header_text = header
-    names = _split(header_text)
+    names = _split(path, header_line, header_text)
     allowed = tuple(required) + tuple(optional)
     index: dict[str, int] = {}
     for position, name in enumerate(names):
@@ -137,7 +178,7 @@ def _read_table(
         )
     rows: list[tuple[int, list[str]]] = []
     for number, text in lines:
-        fields = _split(text)
+        fields = _split(path, number, text)
         if len(fields) != len(names):
             raise FileFormatError(
                 f"{path} line {number}: expected {len(names)} fields ({','.join(names)}), "
@@ -151,14 +192,9 @@ def _read_table(
 
 def _number(path: Path, line: int, column: str, text: str) -> float:
     try:
-        value = float(text)
-    except ValueError:
-        raise FileFormatError(
-            f"{path} line {line}, column {column}: {text!r} is not a number"
-        ) from None
-    if not math.isfinite(value):
-        raise FileFormatError(f"{path} line {line}, column {column}: {text!r} is not finite")
-    return value
+        return parse_decimal(text)
+    except ValueError as exc:
+        raise FileFormatError(f"{path} line {line}, column {column}: {exc}") from None
 
 
 def _numbers(
@@ -180,6 +216,27 @@ def _check_increasing(
         raise FileFormatError(
             f"{path} line {rows[i][0]}, column t_s: {float(t[i])!r} does not increase on "
             f"the previous row's {float(t[i - 1])!r}"
+        )
+    small = np.flatnonzero(np.diff(t) < MIN_TIME_STEP_S)
+    if small.size:
+        i = int(small[0]) + 1
+        raise FileFormatError(
+            f"{path} line {rows[i][0]}, column t_s: {float(t[i])!r} is only "
+            f"{float(t[i] - t[i - 1]):.3g} s after the previous row; readings are at least "
+            f"{MIN_TIME_STEP_S:g} s apart (the UR streams at most 500 Hz)"
+        )
+
+
+def _check_joint_readings(
+    path: Path, rows: list[tuple[int, list[str]]], q_rad: NDArray[np.float64]
+) -> None:
+    bad = np.argwhere(np.abs(q_rad) > MAX_JOINT_READING_RAD)
+    if bad.size:
+        r, j = (int(v) for v in bad[0])
+        raise FileFormatError(
+            f"{path} line {rows[r][0]}, column q{j + 1}_rad: {float(q_rad[r, j])!r} is not a "
+            f"joint angle in rad; a UR joint reads within [-2 pi, 2 pi] = "
+            f"[{-2 * math.pi:.6g}, {2 * math.pi:.6g}] rad"
         )
 
 
@@ -214,6 +271,7 @@ def read_recording(path: str | Path, text: str | None = None) -> Recording:
     if len(rows) < 3:
         raise FileFormatError(f"{p}: {len(rows)} readings; a recording needs at least 3")
     _check_increasing(p, rows, values[:, 0])
+    _check_joint_readings(p, rows, values[:, 1:])
     return Recording(t_s=values[:, 0], q_rad=values[:, 1:])
 
 
@@ -256,40 +314,51 @@ def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
         text: The file's content, or None to read ``path``.
     """
     p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8") if text is None else text)
-    except FileNotFoundError:
-        raise FileFormatError(f"{p}: no such file") from None
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(
-            f"{p} line {exc.lineno}, column {exc.colno}: not valid JSON ({exc.msg})"
-        ) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise FileFormatError(f"{p}: cannot read: {exc}") from None
+    data = _json_document(p, read_text_file(p, MAX_JSON_BYTES) if text is None else text)
     if not isinstance(data, dict):
         raise FileFormatError(f"{p}: expected a JSON object with rotation and translation_m")
     for key in ("rotation", "translation_m"):
         if key not in data:
             raise FileFormatError(f"{p}: missing key {key!r}")
-    try:
-        rotation = np.array(data["rotation"], dtype=np.float64)
-        translation = np.array(data["translation_m"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise FileFormatError(
-            f"{p}: rotation and translation_m must be arrays of numbers"
-        ) from None
-    if rotation.shape != (3, 3):
-        raise FileFormatError(
-            f"{p}: rotation must be 3 rows of 3 numbers, got shape {rotation.shape}"
-        )
-    if translation.shape != (3,):
-        raise FileFormatError(
-            f"{p}: translation_m must be 3 numbers, got shape {translation.shape}"
-        )
+    rotation = np.array(
+        [_json_numbers(p, "rotation", row, 3) for row in _json_list(p, "rotation", data, 3)]
+    )
+    translation = np.array(_json_numbers(p, "translation_m", data["translation_m"], 3))
     try:
         return RigidTransform(rotation, translation)
     except ValueError as exc:
         raise FileFormatError(f"{p}: {exc}") from None
+
+
+def _json_document(path: Path, text: str) -> Any:
+    """Return the parsed JSON ``text`` of ``path``, or a FileFormatError naming the place."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(
+            f"{path} line {exc.lineno}, column {exc.colno}: not valid JSON ({exc.msg})"
+        ) from None
+    except RecursionError:
+        raise FileFormatError(f"{path}: JSON nested too deeply; not a transform file") from None
+
+
+def _json_list(path: Path, key: str, data: dict[str, Any], count: int) -> list[Any]:
+    value = data[key]
+    if not isinstance(value, list) or len(value) != count:
+        raise FileFormatError(f"{path}: {key} must be {count} rows of {count} numbers")
+    return value
+
+
+def _json_numbers(path: Path, key: str, value: Any, count: int) -> list[float]:
+    """Return ``value`` as ``count`` finite numbers; true/false and strings are refused."""
+    what = f"{path}: {key} must be {'3 rows of ' if key == 'rotation' else ''}{count} numbers"
+    if not isinstance(value, list) or len(value) != count:
+        raise FileFormatError(f"{what}, got {value!r:.60}")
+    for v in value:
+        # JSON true/false arrive as bool, a subclass of int: not a number here.
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise FileFormatError(f"{what}; {json.dumps(v)[:40]} is not a finite number")
+    return [float(v) for v in value]
 
 
 # --- writing ------------------------------------------------------------------------------
