@@ -18,16 +18,24 @@ import json
 import math
 import signal
 import sys
+import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from app.cli.arguments import decimal, optional_output, seed_type, write_figure_html
+from app.cli.arguments import (
+    decimal,
+    optional_output,
+    output_path,
+    seed_type,
+    write_figure_html,
+)
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
-from app.formats.tracker import read_recording, write_recording
+from app.formats.tracker import FileFormatError, read_recording, write_recording
 from app.workflows.encoders import MAX_SECONDS, record_joints
 from hardware.base import Backend, BackendError
 from kinematics.encoders import (
@@ -150,11 +158,36 @@ def _stderr_progress(elapsed: float, total: float, count: int) -> None:
         print(text, file=sys.stderr, flush=True)
 
 
+def _rescue_places(out: Path) -> list[Path]:
+    """Return where a recording that could not go to ``out`` is saved instead, in order."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    name = f"{out.stem or 'recording'}-rescued-{stamp}.csv"
+    return [out.parent / name, Path.cwd() / name, Path(tempfile.gettempdir()) / name]
+
+
+def save_recording(out: Path, t_s: np.ndarray, q_rad: np.ndarray, force: bool) -> Path:
+    """Write the recording to ``out``; if that fails, beside it, here or in the temp folder.
+
+    Returns where it was written. Readings are never thrown away: the UsageError raised
+    after a failed ``out`` names the file that holds them.
+    """
+    try:
+        write_recording(out, t_s, q_rad, force=force)
+        return out
+    except (FileFormatError, OSError) as exc:
+        problem = str(exc)
+    for place in _rescue_places(out):
+        try:
+            write_recording(place, t_s, q_rad, force=False)
+        except (FileFormatError, OSError):
+            continue
+        raise UsageError(f"{problem}; the {t_s.size} readings are saved in {place}")
+    raise UsageError(f"{problem}; no folder could take the {t_s.size} readings either")
+
+
 def run_record(args: argparse.Namespace) -> int:
     """Record the joints for ``--seconds`` and save the CSV."""
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise UsageError(f"{out} exists; pass --force to overwrite it")
+    out = output_path(args.out, "--out", force=args.force)
     if not (math.isfinite(args.seconds) and 0.0 < args.seconds <= MAX_SECONDS):
         raise UsageError(f"--seconds must be in (0, {MAX_SECONDS:g}], got {args.seconds}")
     backend = open_backend_from_args(args, allow_motion=False)
@@ -176,7 +209,7 @@ def run_record(args: argparse.Namespace) -> int:
                 print(file=sys.stderr)
     finally:
         backend.close()
-    write_recording(out, recording.t_s, recording.q_rad, force=args.force)
+    save_recording(out, recording.t_s, recording.q_rad, args.force)
     early = " (stopped early)" if stop.is_set() else ""
     print(f"wrote {recording.t_s.size} readings to {out}{early}", file=sys.stderr)
     return 0

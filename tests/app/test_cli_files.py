@@ -163,3 +163,43 @@ def test_overlong_ur_host_is_a_config_error(host: str) -> None:
     with pytest.raises(ConfigError, match="ur.host = .*expected a host name") as exc:
         config_from_mapping({"ur": {"host": host}}, "augur.toml")
     assert len(str(exc.value)) < 200
+
+
+# --- item 14: a recording is never lost --------------------------------------------------------
+
+
+def test_record_checks_the_output_before_recording(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def never(*args: object, **kwargs: object) -> None:
+        raise AssertionError("recorded although the output cannot be written")
+
+    monkeypatch.setattr("app.cli.encoders.record_joints", never)
+    out = tmp_path / "nodir" / "x.csv"
+    line = error_of(capsys, "encoders", "record", "--seconds", "60", "--out", str(out))
+    assert f"--out {out}: the folder" in line and "does not exist" in line
+
+
+def test_readings_are_saved_beside_when_the_output_fails(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import app.cli.encoders as encoders
+
+    real = encoders.write_recording
+    out = tmp_path / "x.csv"
+
+    def fails_on_out(path: Path, *args: object, **kwargs: object) -> None:
+        if Path(path) == out:
+            raise OSError(28, "No space left on device")
+        real(path, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(encoders, "write_recording", fails_on_out)
+    monkeypatch.chdir(tmp_path)
+    argv = ["encoders", "record", "--seconds", "0.3", "--seed", "1", "--out", str(out)]
+    assert main(argv) == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "No space left on device" in last and "readings are saved in" in last
+    saved = Path(last.rsplit("saved in ", 1)[1])
+    assert saved.parent == tmp_path and saved.name.startswith("x-rescued-")
+    count = int(last.split("; the ")[1].split()[0])
+    assert count > 10 and read_recording(saved).t_s.size == count
