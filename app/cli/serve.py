@@ -101,6 +101,31 @@ def lab_address() -> str | None:
     return None if address.startswith("127.") or address == "0.0.0.0" else address
 
 
+def check_listen_address(host: str) -> None:
+    """Raise UsageError unless ``host`` is an address this machine can listen on.
+
+    viser binds in a background thread and a failure there leaves the command silent
+    and never listening; binding a throw-away socket first turns it into one line.
+    """
+    try:
+        infos = socket.getaddrinfo(
+            host or None, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+        )
+    except (socket.gaierror, UnicodeError) as exc:
+        raise UsageError(
+            f"--host {host!r} is not an IP address or known host name ({exc})"
+        ) from None
+    family, kind, proto, _, address = infos[0]
+    with socket.socket(family, kind, proto) as probe:
+        try:
+            probe.bind(address)
+        except OSError as exc:
+            raise UsageError(
+                f"--host {host}: cannot listen there ({exc.strerror or exc}); use an address "
+                "of this machine, 127.0.0.1 or 0.0.0.0"
+            ) from None
+
+
 def backend_opener(args: argparse.Namespace) -> tuple[Callable[[str], Backend], bool]:
     """Return (a function opening a backend by kind, whether live hardware is configured)."""
     from hardware.config import ConfigError, config_from_args
@@ -136,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
+    check_listen_address(args.host)
     from app.dashboard.geometry import load_stage_geometry
 
     try:

@@ -91,3 +91,19 @@ def test_missing_stage_geometry_is_one_line(
     assert main(["serve", "--port", "0", "--assets", str(tmp_path)]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "xlsm050a.toml not found" in line and "--assets" in line
+
+
+@pytest.mark.parametrize(
+    ("host", "message"),
+    [
+        ("999.0.0.1", "--host '999.0.0.1' is not an IP address or known host name"),
+        ("192.0.2.77", "--host 192.0.2.77: cannot listen there"),  # TEST-NET-1, not ours
+    ],
+)
+def test_an_address_not_on_this_machine_is_one_line(
+    capsys: pytest.CaptureFixture[str], host: str, message: str
+) -> None:
+    # Before the check, viser failed to bind in its thread: nothing printed, never listening.
+    assert main(["serve", "--host", host, "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
