@@ -20,7 +20,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hardware.limits import STAGE_AXES, STAGE_TRAVEL_M, UR5_JOINT_LIMITS_RAD, as_limits
+from hardware.limits import (
+    STAGE_AXES,
+    STAGE_TRAVEL_M,
+    UR5_JOINT_LIMITS_RAD,
+    XLSM050A_TRAVEL_M,
+    as_limits,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -310,6 +316,15 @@ def config_from_mapping(data: Mapping[str, Any], source: str = "<config>") -> La
                 travel_m = as_limits(np.array(travel) * 1e-3, 3, "stage travel")
             except ValueError as exc:
                 raise zaber.fail("travel_mm", travel, f"lower < upper ({exc})") from exc
+            # The configuration may narrow the X-LSM050A's travel, never widen it.
+            if np.any(travel_m[:, 0] < -1e-12) or np.any(
+                travel_m[:, 1] > XLSM050A_TRAVEL_M + 1e-12
+            ):
+                raise zaber.fail(
+                    "travel_mm",
+                    travel,
+                    f"ranges within the X-LSM050A's travel [0, {XLSM050A_TRAVEL_M * 1e3:g}] mm",
+                )
             kwargs["stage_travel_m"] = tuple((float(lo), float(hi)) for lo, hi in travel_m)
         axes = zaber.table_("axes", set(STAGE_AXES))
         if axes is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 
 from app.cli.arguments import decimal
@@ -45,9 +46,11 @@ def _settled(health: DeviceHealth) -> bool:
 
 
 def _print_health(health: DeviceHealth) -> None:
+    """Print a device's state: on stdout when it answers, its error on stderr when not."""
     status = "connected" if health.connected else "NOT CONNECTED"
     message = health.message.removeprefix("connected; ").removeprefix("connected")
-    print(f"{health.name}: {status}" + (f"; {message}" if message else ""))
+    stream = sys.stdout if health.connected else sys.stderr
+    print(f"{health.name}: {status}" + (f"; {message}" if message else ""), file=stream)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
                         f"[{', '.join(f'{v:.3g}' for v in cal.delta_theta)}] rad"
                     )
                 except BackendError as exc:
-                    print(f"  calibration: not read: {exc}")
+                    print(f"  calibration: not read: {exc}", file=sys.stderr)
         if backend.stages is not None:
             _print_health(backend.stages.health())
             if state.stage_m is not None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,11 @@ M_TO_UM = 1e6
 
 
 # --- register -----------------------------------------------------------------------------
+
+
+def _print_notes(notes: tuple[str, ...]) -> None:
+    for note in notes:
+        print(f"warning: {note}", file=sys.stderr)
 
 
 def register_pairs_file(path: str | Path, robot_name: str = "ur5") -> tuple[Registration, Pairs]:
@@ -114,6 +120,7 @@ def run_register(args: argparse.Namespace) -> int:
     """Fit the tracker-to-base transform of a pairs file and print or save it."""
     out = optional_output(args.out, "--out", force=args.force)
     registration, pairs = register_pairs_file(args.pairs, args.robot)
+    _print_notes(pairs.notes)
     if out is not None:
         write_transform(
             out,
@@ -231,6 +238,7 @@ def run_compare(args: argparse.Namespace) -> int:
     html = optional_output(args.html, "--html", force=args.force)
     transform = read_transform(args.transform)
     measurements = read_measurements(args.measurements)
+    _print_notes(measurements.notes)
     mpe_const = _micrometres(args.tracker_mpe_um, "--tracker-mpe-um")
     mpe_per_m = _micrometres(args.tracker_mpe_um_per_m, "--tracker-mpe-um-per-m")
     settings = settings_from_args(args)

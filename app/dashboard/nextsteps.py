@@ -372,6 +372,10 @@ class NextStepsPanel:
             return
         self.measurements = measurements
         self.compare()
+        if measurements.notes:
+            self.tracker_status.content += "\n\n" + "\n".join(
+                f"**Warning:** {note}" for note in measurements.notes
+            )
 
     def simulate(self) -> None:
         """Simulate AT960 readings of repeated approaches to the current pose, and compare."""

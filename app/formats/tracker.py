@@ -47,6 +47,9 @@ MAX_JOINT_READING_RAD = 2.0 * math.pi * (1.0 + 1e-9)
 # the time of a reading and would make rates and drifts overflow.
 MIN_TIME_STEP_S = 1e-6
 MAX_JSON_BYTES = 16 * 1024 * 1024  # a transform file is a few hundred bytes
+# A laser tracker stands metres from what it measures (the AT960 from 1.5 m up); points
+# all within 10 mm of it are metres (or cm) written in an mm column.
+MIN_TRACKER_DISTANCE_MM = 10.0
 
 
 class FileFormatError(ValueError):
@@ -74,11 +77,13 @@ class Measurements:
         points_tracker_m: Shape (N, 3), in m.
         ids: N point names, or None when the file has no ``id`` column.
         t_s: Shape (N,), times (s), or None when the file has no ``t_s`` column.
+        notes: Warnings about implausible values (e.g. metres in an mm column).
     """
 
     points_tracker_m: NDArray[np.float64]
     ids: tuple[str, ...] | None
     t_s: NDArray[np.float64] | None
+    notes: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -90,12 +95,14 @@ class Pairs:
         inputs: Shape (N, 9), joint angles (rad) then stage displacements (m).
         ids: N point names, or None.
         lines: N line numbers of the rows in the file, for messages.
+        notes: Warnings about implausible values (e.g. metres in an mm column).
     """
 
     points_tracker_m: NDArray[np.float64]
     inputs: NDArray[np.float64]
     ids: tuple[str, ...] | None
     lines: tuple[int, ...] = ()
+    notes: tuple[str, ...] = ()
 
 
 # --- reading ------------------------------------------------------------------------------
@@ -258,6 +265,17 @@ def _ids(
     return ids
 
 
+def _unit_notes(path: Path, points_mm: NDArray[np.float64]) -> tuple[str, ...]:
+    """Return a warning when tracker points in mm are too close to the tracker to be mm."""
+    farthest = float(np.linalg.norm(points_mm, axis=1).max())
+    if farthest < MIN_TRACKER_DISTANCE_MM:
+        return (
+            f"{path}: every point is within {farthest:.3g} mm of the tracker; a tracker "
+            "measures from metres away: are the x_mm,y_mm,z_mm columns in metres?",
+        )
+    return ()
+
+
 def read_recording(path: str | Path, text: str | None = None) -> Recording:
     """Read an encoder recording ``t_s,q1_rad,...,q6_rad`` (at least 3 rows, t increasing).
 
@@ -284,12 +302,17 @@ def read_measurements(path: str | Path, text: str | None = None) -> Measurements
     """
     p = Path(path)
     index, rows = _read_table(p, POINT_COLUMNS, MEASUREMENT_OPTIONAL, text)
-    points = _numbers(p, index, rows, POINT_COLUMNS) * 1e-3
+    points_mm = _numbers(p, index, rows, POINT_COLUMNS)
     t_s = None
     if "t_s" in index:
         t_s = _numbers(p, index, rows, ("t_s",))[:, 0]
         _check_increasing(p, rows, t_s)
-    return Measurements(points_tracker_m=points, ids=_ids(p, index, rows), t_s=t_s)
+    return Measurements(
+        points_tracker_m=points_mm * 1e-3,
+        ids=_ids(p, index, rows),
+        t_s=t_s,
+        notes=_unit_notes(p, points_mm),
+    )
 
 
 def read_pairs(path: str | Path) -> Pairs:
@@ -303,6 +326,7 @@ def read_pairs(path: str | Path) -> Pairs:
         inputs=inputs,
         ids=_ids(p, index, rows),
         lines=tuple(line for line, _ in rows),
+        notes=_unit_notes(p, values[:, :3]),
     )
 
 

@@ -186,3 +186,48 @@ def test_bad_config_file_is_an_error_before_any_work(
     assert error_of(capsys, "analyze", "--config", str(tmp_path)).endswith(
         f"{str(tmp_path)!r} is not a file (see augur analyze --help)"
     )
+
+
+# --- item 16: file values and messages -------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "travel", ["[[0, 50.8], [0, 60], [0, 50.8]]", "[[-1, 50], [0, 50], [0, 50]]"]
+)
+def test_travel_beyond_the_stage_is_refused(tmp_path: Path, travel: str) -> None:
+    from hardware.config import ConfigError, load_config
+
+    path = tmp_path / "augur.toml"
+    path.write_text(f"[zaber]\ntravel_mm = {travel}\n")
+    with pytest.raises(ConfigError, match=r"travel \[0, 50.8\] mm"):
+        load_config(path)
+    path.write_text("[zaber]\ntravel_mm = [[0, 50.8], [5, 40], [0, 25]]\n")
+    assert load_config(path).stage_travel_m[1] == pytest.approx((0.005, 0.040))
+
+
+def test_metres_in_mm_columns_are_warned_about(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    from app.formats.tracker import read_measurements
+
+    assert main(["tracker", "simulate", "--out", str(tmp_path / "mm.csv"), "--count", "5"]) == 0
+    assert read_measurements(tmp_path / "mm.csv").notes == ()
+    metres = tmp_path / "m.csv"
+    metres.write_text("x_mm,y_mm,z_mm\n2.1,0.5,0.3\n2.1,0.5,0.30001\n")
+    (note,) = read_measurements(metres).notes
+    assert "are the x_mm,y_mm,z_mm columns in metres?" in note
+
+
+def test_empty_out_is_named(capsys: pytest.CaptureFixture[str]) -> None:
+    line = error_of(capsys, "encoders", "record", "--seconds", "1", "--out", "")
+    assert line.endswith("--out is empty; give a file name")
+    line = error_of(capsys, "tracker", "simulate", "--out", "")
+    assert line.endswith("--out is empty; give a file name")
+
+
+def test_status_puts_an_unreachable_device_on_stderr(capsys: pytest.CaptureFixture[str]) -> None:
+    # Nothing listens on 127.3.7.9 (loopback, never used by the emulators).
+    assert main(["status", "--ur-host", "127.3.7.9", "--zaber", "", "--timeout", "0.5"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "NOT CONNECTED" in captured.err
