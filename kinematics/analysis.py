@@ -16,7 +16,7 @@ from kinematics.model import AugmentedRobot, check_inputs
 from kinematics.results import METHODS, AxisPdf, Ellipsoid, UncertaintyResult, Validation
 from kinematics.second_order import second_order
 from kinematics.statistics import COVERAGE
-from kinematics.validation import validate_first_order
+from kinematics.validation import validate_first_order, validate_intervals
 
 # Below this many trials the coverage intervals rest on a handful of order statistics.
 MIN_SAMPLES = 100
@@ -35,6 +35,24 @@ def _triple(
 def _notes(std: NDArray[np.float64], floor: float) -> tuple[str | None, str | None, str | None]:
     n = [statistics.undefined_reason(float(s), floor) for s in std]
     return n[0], n[1], n[2]
+
+
+def _cornish_fisher_warnings(
+    skewness: NDArray[np.float64],
+    excess_kurtosis: NDArray[np.float64],
+    notes: tuple[str | None, str | None, str | None],
+) -> list[str]:
+    """Return a warning for each axis whose shape is beyond where Cornish-Fisher holds."""
+    outside = statistics.cornish_fisher_outside(skewness, excess_kurtosis)
+    return [
+        f"{axis}: skewness {skewness[a]:.2f}, excess kurtosis {excess_kurtosis[a]:.2f} are "
+        f"beyond where the Cornish-Fisher intervals hold (|skewness| <= "
+        f"{statistics.CORNISH_FISHER_MAX_SKEWNESS:g}, |excess kurtosis| <= "
+        f"{statistics.CORNISH_FISHER_MAX_EXCESS_KURTOSIS:g}): the second-order 95 % interval "
+        "may be far off; use mc, or --validate to compare"
+        for a, axis in enumerate("xyz")
+        if outside[a] and notes[a] is None
+    ]
 
 
 def _analytic_ellipsoid(
@@ -174,6 +192,7 @@ def analyze(
         skew = _triple(so.skewness, notes)
         kurt = _triple(so.excess_kurtosis, notes)
         intervals = statistics.cornish_fisher_intervals(mean, std, so.skewness, so.excess_kurtosis)
+        warnings.extend(_cornish_fisher_warnings(so.skewness, so.excess_kurtosis, notes))
         ell = _analytic_ellipsoid(mean, cov, floor, warnings)
         pdfs = statistics.gaussian_pdfs(mean, std)
     elif method == "mc":
@@ -216,14 +235,21 @@ def analyze(
         _, mc_co, _, _ = sample_kernels.mean_and_central_moments(mc_pos)
         mc_std = np.sqrt(np.diag(mc_co) / (mc_pos.shape[0] - 1))
         mc_sym, _ = statistics.sample_intervals(mc_pos)
-        k_first = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov_lin, floor))
-        validation = validate_first_order(
-            p0, cov_lin, mc_pos, mc_sym, mc_std, k_first, floor, ndig=ndig
-        )
+        if method == "second-order":
+            k_so = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov, floor))
+            validation = validate_intervals(
+                intervals, mean, cov, mc_pos, mc_sym, mc_std, k_so, floor, ndig, method
+            )
+        else:
+            k_first = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov_lin, floor))
+            validation = validate_first_order(
+                p0, cov_lin, mc_pos, mc_sym, mc_std, k_first, floor, ndig=ndig
+            )
         if not validation.passed:
             failed = [a for a, ok in zip("xyz", validation.axis_passed, strict=True) if not ok]
+            checked = "second order" if validation.method == "second-order" else "first order"
             warnings.append(
-                f"first order is not validated by Monte Carlo (JCGM 101 section 8) along "
+                f"{checked} is not validated by Monte Carlo (JCGM 101 section 8) along "
                 f"{', '.join(failed)}"
             )
     pdf_tuple: tuple[AxisPdf, AxisPdf, AxisPdf] = pdfs

@@ -68,7 +68,7 @@ class Budget:
 
 @dataclass(frozen=True)
 class Validation:
-    """First order checked against Monte Carlo (JCGM 101 section 8).
+    """A method's 95 % intervals checked against Monte Carlo (JCGM 101 section 8).
 
     Attributes:
         passed: Whether both end-point differences are within delta on every axis.
@@ -77,8 +77,9 @@ class Validation:
         d_high_m: Shape (3,), ``|y + U_p - y_high|``.
         axis_passed: Three booleans.
         mc_samples: Monte Carlo trials used.
-        fraction_inside_ellipsoid: Share of Monte Carlo points inside the first-order
-            95 % ellipsoid.
+        fraction_inside_ellipsoid: Share of Monte Carlo points inside the checked
+            method's 95 % ellipsoid.
+        method: The method checked: ``"linear"`` (first order) or ``"second-order"``.
     """
 
     passed: bool
@@ -88,6 +89,7 @@ class Validation:
     axis_passed: tuple[bool, bool, bool]
     mc_samples: int
     fraction_inside_ellipsoid: float
+    method: str = "linear"
 
 
 @dataclass(frozen=True)

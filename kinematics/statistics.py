@@ -322,6 +322,30 @@ def histogram_pdfs(
     return pdfs[0], pdfs[1], pdfs[2]
 
 
+# Where the four-term Cornish-Fisher expansion below is trusted. Against the exact
+# quantiles of two families that bracket the shapes met here, the gamma (skewed) and
+# Student's t (heavy-tailed), its 2.5 % and 97.5 % quantiles stay within 0.04 standard
+# deviations while |skewness| <= 1 (gamma k = 4: 0.012) and |excess kurtosis| <= 1
+# (t, 10 degrees of freedom: 0.036); at skewness 2.2, excess kurtosis 7.5 (gamma k = 0.8)
+# the error is 0.2 standard deviations, at excess kurtosis 6 (t, 5 dof) 0.38.
+CORNISH_FISHER_MAX_SKEWNESS = 1.0
+CORNISH_FISHER_MAX_EXCESS_KURTOSIS = 1.0
+
+
+def cornish_fisher_outside(
+    skewness: NDArray[np.float64], excess_kurtosis: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """Return shape (3,): True on the axes whose shape is beyond where the expansion holds.
+
+    Undefined (nan) shapes are not flagged: the intervals then are Gaussian.
+    """
+    g1 = np.nan_to_num(np.asarray(skewness, dtype=np.float64))
+    g2 = np.nan_to_num(np.asarray(excess_kurtosis, dtype=np.float64))
+    return (np.abs(g1) > CORNISH_FISHER_MAX_SKEWNESS) | (
+        np.abs(g2) > CORNISH_FISHER_MAX_EXCESS_KURTOSIS
+    )
+
+
 def cornish_fisher_intervals(
     mean: NDArray[np.float64],
     std: NDArray[np.float64],

@@ -1,4 +1,4 @@
-"""Validation of the first-order result against Monte Carlo (JCGM 101 section 8)."""
+"""Validation of the first- and second-order results against Monte Carlo (JCGM 101 section 8)."""
 
 from __future__ import annotations
 
@@ -43,18 +43,53 @@ def validate_first_order(
     """
     z = float(stats.norm.ppf(0.5 + p / 2))
     u_first = np.sqrt(np.clip(np.diag(cov_first), 0.0, None))
-    d_low = np.abs(y - z * u_first - mc_symmetric[:, 0])
-    d_high = np.abs(y + z * u_first - mc_symmetric[:, 1])
+    interval = np.stack([y - z * u_first, y + z * u_first], axis=1)
+    return validate_intervals(
+        interval, y, cov_first, mc_positions, mc_symmetric, mc_std, k_first, floor_m, ndig
+    )
+
+
+def validate_intervals(
+    interval: NDArray[np.float64],
+    center: NDArray[np.float64],
+    cov: NDArray[np.float64],
+    mc_positions: NDArray[np.float64],
+    mc_symmetric: NDArray[np.float64],
+    mc_std: NDArray[np.float64],
+    k: float,
+    floor_m: float,
+    ndig: int = 2,
+    method: str = "linear",
+) -> Validation:
+    """Compare a method's 95 % intervals with the Monte Carlo ones, per axis (JCGM 101 8.2).
+
+    ``d_low = |y_low - y_low,MC|`` and ``d_high = |y_high - y_high,MC|``, each within delta,
+    the numerical tolerance of the Monte Carlo u(y) to ``ndig`` significant digits.
+
+    Args:
+        interval: Shape (3, 2), the method's interval per axis, m.
+        center: Shape (3,), the method's estimate (centre of its ellipsoid), m.
+        cov: Shape (3, 3), the method's covariance, m^2.
+        mc_positions: Shape (M, 3), Monte Carlo positions.
+        mc_symmetric: Shape (3, 2), Monte Carlo probabilistically symmetric interval.
+        mc_std: Shape (3,), Monte Carlo standard deviations.
+        k: Coverage factor of the method's ellipsoid.
+        floor_m: Numerical floor of the spread, m.
+        method: Name of the method checked, kept in the result.
+    """
+    u = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    d_low = np.abs(interval[:, 0] - mc_symmetric[:, 0])
+    d_high = np.abs(interval[:, 1] - mc_symmetric[:, 1])
     delta = np.full(3, math.nan)
     passed = []
     for a in range(3):
-        if mc_std[a] <= floor_m and u_first[a] <= floor_m:
+        if mc_std[a] <= floor_m and u[a] <= floor_m:
             passed.append(True)
             continue
-        delta[a] = tolerance(float(max(mc_std[a], u_first[a])), ndig)
+        delta[a] = tolerance(float(max(mc_std[a], u[a])), ndig)
         passed.append(bool(d_low[a] <= delta[a] and d_high[a] <= delta[a]))
-    d2 = mahalanobis_squared(mc_positions, y, cov_first, floor_m)
-    inside = float(np.mean(d2 <= k_first**2))
+    d2 = mahalanobis_squared(mc_positions, center, cov, floor_m)
+    inside = float(np.mean(d2 <= k**2))
     return Validation(
         passed=all(passed),
         delta_m=delta,
@@ -63,4 +98,5 @@ def validate_first_order(
         axis_passed=(passed[0], passed[1], passed[2]),
         mc_samples=int(mc_positions.shape[0]),
         fraction_inside_ellipsoid=inside,
+        method=method,
     )

@@ -104,7 +104,8 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument(
         "--validate",
         action="store_true",
-        help="check first order against Monte Carlo (JCGM 101 section 8)",
+        help="check first order (with --method second-order: second order) against Monte "
+        "Carlo (JCGM 101 section 8)",
     )
 
 
@@ -326,7 +327,8 @@ def format_report(
         v = result.validation
         lines.append("")
         lines.append(
-            f"Validation of first order against {v.mc_samples} Monte Carlo trials "
+            f"Validation of {'second' if v.method == 'second-order' else 'first'} order "
+            f"against {v.mc_samples} Monte Carlo trials "
             f"(JCGM 101 section 8): {'PASSED' if v.passed else 'FAILED'}"
         )
         for a, axis in enumerate(AXIS_NAMES):
@@ -336,7 +338,7 @@ def format_report(
                 f"{'ok' if v.axis_passed[a] else 'exceeds delta'}"
             )
         lines.append(
-            f"  Monte Carlo points inside the first-order 95 % ellipsoid: "
+            f"  Monte Carlo points inside the {v.method} 95 % ellipsoid: "
             f"{100 * v.fraction_inside_ellipsoid:.2f} %"
         )
     if result.warnings:

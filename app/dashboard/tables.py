@@ -88,7 +88,8 @@ def summary_markdown(result: UncertaintyResult, exaggeration: float) -> str:
         v = result.validation
         verdict = "validated" if v.passed else "**not validated**"
         parts.append(
-            f"**First order vs Monte Carlo** (GUM S1 §8): {verdict}; "
+            f"**{'Second' if v.method == 'second-order' else 'First'} order vs Monte Carlo** "
+            f"(GUM S1 §8): {verdict}; "
             f"{100 * v.fraction_inside_ellipsoid:.1f} % of MC points inside its ellipsoid."
         )
     samples = "" if result.samples is None else f", {result.samples:,} samples"

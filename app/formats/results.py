@@ -85,6 +85,7 @@ def result_to_dict(
     if result.validation is not None:
         v = result.validation
         out["validation"] = {
+            "method": v.method,
             "passed": v.passed,
             "axis_passed": list(v.axis_passed),
             "delta_m": _floats(v.delta_m),
