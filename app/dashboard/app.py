@@ -28,14 +28,15 @@ from app.dashboard.compute import (
     robot_model,
 )
 from app.dashboard.controls import DEFAULT_SETTINGS, PRESETS, Controls, build_controls, on_any
-from app.dashboard.figures import budget_figure, pdf_figure, plot_config
+from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
 from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
-from app.dashboard.report import ReportBundle, save_report
+from app.dashboard.report import FIGURE_TITLES, ReportBundle, save_report
 from app.dashboard.scene import RobotScene
 from app.dashboard.tables import stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
+from app.formats.report_page import inputs_caption
 from app.formats.request import AnalysisSettings
 from hardware.base import Backend, BackendError
 from kinematics.chain import Chain, build_chain
@@ -50,8 +51,8 @@ CAMERA_FOV_RAD = 0.7
 """A 40 deg field of view: little perspective distortion, the arm fills the view."""
 RENDER_SIZE = (960, 1280)
 """(height, width) in px of the 3-D view saved in a report bundle."""
-REPORT_PDF_SIZE = (900, 680)
-REPORT_BUDGET_SIZE = (800, 300)
+REPORT_PDF_SIZE = (1000, 840)
+REPORT_BUDGET_SIZE = (1000, 400)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
 
 
@@ -355,12 +356,19 @@ class Dashboard:
         """
         index = INPUT_NAMES.index(str(self.controls.pdf_input.value))
         if for_report:
-            pdfs = pdf_figure(
-                computed.result, computed.first_order, index, columns=2, height=REPORT_PDF_SIZE[1]
+            caption = inputs_caption(computed.settings, computed.result.robot)
+            pdfs = report_figure(
+                pdf_figure(computed.result, computed.first_order, index, columns=2),
+                FIGURE_TITLES["pdfs"],
+                caption,
+                *REPORT_PDF_SIZE,
             )
-            pdfs.update_layout(width=REPORT_PDF_SIZE[0])
-            budget = budget_figure(computed.first_order, height=REPORT_BUDGET_SIZE[1])
-            budget.update_layout(width=REPORT_BUDGET_SIZE[0])
+            budget = report_figure(
+                budget_figure(computed.first_order),
+                FIGURE_TITLES["budget"],
+                caption,
+                *REPORT_BUDGET_SIZE,
+            )
             return {"pdfs": pdfs, "budget": budget}
         return {
             "pdfs": pdf_figure(computed.result, computed.first_order, index, columns=1),

@@ -184,9 +184,12 @@ def _axes_layout(
             "exponentformat": "power",
         },
         "_title": {
+            # Anchored in pixels above the panel, so that the top row's titles fit in the
+            # top margin whatever the figure height (a paper offset grows with it).
             "text": title,
             "x": (x0 + x1) / 2,
-            "y": y1 + 0.02,
+            "y": y1,
+            "yshift": 4,
             "xref": "paper",
             "yref": "paper",
             "showarrow": False,
@@ -355,7 +358,7 @@ def pdf_figure(
                     }
                 )
     layout.update(
-        margin={"l": 62, "r": 16, "t": 28, "b": 40},
+        margin={"l": 62, "r": 16, "t": 34, "b": 40},
         font=_FONT,
         paper_bgcolor="white",
         plot_bgcolor="white",
@@ -372,6 +375,52 @@ def pdf_figure(
     if height is not None:
         layout["height"] = height
     return _figure({"data": traces, "layout": layout})
+
+
+def wrap_caption(text: str, width: int = 130) -> str:
+    """Return ``text`` broken into lines of at most ``width`` characters with ``<br>``."""
+    import textwrap
+
+    return "<br>".join(textwrap.wrap(text, width=width, break_long_words=False))
+
+
+def report_figure(
+    figure: go.Figure, title: str, caption: str, width: int, height: int
+) -> go.Figure:
+    """Return ``figure`` laid out for a report: a title on top and a caption under it.
+
+    The plotting area keeps its panels; the margins grow to hold the title (top) and
+    the legend and caption (bottom), so that nothing is cut off at ``width`` x ``height``.
+    """
+    lines = wrap_caption(caption, width=max(40, width // 7))
+    caption_lines = lines.count("<br>") + 1
+    # From the bottom of the plotting area down: tick labels and axis title (48 px), the
+    # legend (one or two rows, 30 px), the caption (16 px a line), and 12 px of paper.
+    legend_px, caption_px = 48, 48 + 30 + (18 if figure.layout.barmode == "stack" else 0)
+    bottom = caption_px + 16 * caption_lines + 12
+    top = 80
+    plot_height = max(height - top - bottom, 1)
+    figure.update_layout(
+        width=width,
+        height=height,
+        title={"text": title, "x": 0.5, "xanchor": "center", "y": 0.985, "font": {"size": 15}},
+        margin={"l": 62, "r": 20, "t": top, "b": bottom},
+        legend={"y": -legend_px / plot_height, "yanchor": "top"},
+    )
+    figure.add_annotation(
+        text=lines,
+        x=0.0,
+        y=0.0,
+        xref="paper",
+        yref="paper",
+        xanchor="left",
+        yanchor="top",
+        yshift=-caption_px,
+        align="left",
+        showarrow=False,
+        font={"size": 11, "color": "#333"},
+    )
+    return figure
 
 
 def budget_figure(first_order: UncertaintyResult, height: int | None = None) -> go.Figure:

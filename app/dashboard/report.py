@@ -3,10 +3,15 @@
 One new folder per bundle, named by UTC time stamp (a suffix is added rather than ever
 overwriting), holding:
 
-- ``view.png``: the 3-D view as rendered by the requesting browser (when it could render);
+- ``report.html``: one page with inputs, results, the budget with sensitivity
+  coefficients, the figures and the 3-D view (``app.formats.report_page``), and
+  ``report.pdf`` of it where a Chrome or Chromium is installed;
+- ``view.png``: the 3-D view as rendered by the requesting browser (when it could render),
+  with its caption (inputs, method, DH model, magnification) and a scale bar;
 - ``pdfs.html``, ``budget.html``: the interactive figures (plotly.js written once beside
-  them), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
-  Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
+  them), and ``pdfs.png``, ``budget.png`` in the report layout (the paper's 2 x 2 PDFs,
+  title and caption) exported by kaleido through the installed Chrome/Chromium; where
+  there is none, NOTES.txt and the page say which files were skipped and why;
 - ``stats.csv``, ``stats.json``: the statistics table and the full result summary (SI);
 - ``inputs.json``: every input (robot, pose, sigmas, distributions, method, samples,
   seed) in user units, and ``command.txt``: the ``augur analyze`` line that reproduces
@@ -28,6 +33,8 @@ from numpy.typing import NDArray
 
 from app.dashboard.compute import Computed
 from app.dashboard.tables import stats_csv, stats_rows
+from app.formats.export import html_to_pdf, write_pngs
+from app.formats.report_page import ReportFigure, inputs_caption, report_html
 from kinematics.results import UncertaintyResult
 
 
@@ -111,6 +118,51 @@ def result_summary(result: UncertaintyResult) -> dict[str, Any]:
     return {k: _jsonable(v) for k, v in summary.items()}
 
 
+FIGURE_TITLES = {
+    "pdfs": "PDFs of one input and of the end point (paper Fig. 4)",
+    "budget": "Uncertainty budget (first order)",
+}
+
+
+def _write_report_page(
+    folder: Path,
+    computed: Computed,
+    figures: dict[str, go.Figure],
+    files: list[str],
+    notes: list[str],
+    command: str,
+    pdf: bool,
+) -> list[str]:
+    """Write ``report.html`` (and ``report.pdf``) from what is already in ``folder``."""
+    caption = inputs_caption(computed.settings, computed.result.robot)
+    page_figures = [
+        ReportFigure(
+            title=FIGURE_TITLES.get(stem, stem),
+            caption=caption,
+            png=f"{stem}.png" if f"{stem}.png" in files else None,
+            html=f"{stem}.html",
+        )
+        for stem in figures
+    ]
+    if "view.png" in files:
+        page_figures.append(
+            ReportFigure("3-D view", "As rendered by the browser; " + caption, "view.png", None)
+        )
+    page = report_html(
+        computed.settings, computed.result, computed.result.robot, page_figures, command, notes
+    )
+    html_path = folder / "report.html"
+    html_path.write_text(page, encoding="utf-8")
+    written = ["report.html"]
+    if pdf:
+        printed = html_to_pdf(html_path, folder / "report.pdf")
+        written += printed.files
+        notes += printed.notes
+    else:
+        notes.append("report.pdf skipped: augur serve --no-png-figures")
+    return written
+
+
 def save_report(
     reports_dir: Path,
     computed: Computed,
@@ -139,7 +191,7 @@ def save_report(
         Image.fromarray(np.asarray(view_rgb, dtype=np.uint8)).save(folder / "view.png")
         files.append("view.png")
     else:
-        notes.append(f"3-D view not saved: {view_note or 'no browser render'}")
+        notes.append(f"view.png skipped: {view_note or 'no browser render'}")
     for i, (stem, fig) in enumerate(figures.items()):
         # The first figure writes plotly.min.js beside itself; the others reuse it.
         fig.write_html(
@@ -149,13 +201,11 @@ def save_report(
         )
         files.append(f"{stem}.html")
     if png_figures:
-        for stem, fig in figures.items():
-            try:
-                fig.write_image(folder / f"{stem}.png", format="png", scale=2)
-            except Exception as exc:  # kaleido raises its own types when Chrome is missing
-                notes.append(f"{stem}.png not written (static export unavailable: {exc})")
-                break
-            files.append(f"{stem}.png")
+        pngs = write_pngs(figures, folder)
+        files += pngs.files
+        notes += pngs.notes
+    else:
+        notes += [f"{stem}.png skipped: augur serve --no-png-figures" for stem in figures]
     (folder / "stats.csv").write_text(stats_csv(computed.result), encoding="utf-8")
     files.append("stats.csv")
     stats = {
@@ -179,6 +229,7 @@ def save_report(
     (folder / "inputs.json").write_text(json.dumps(inputs, indent=2), encoding="utf-8")
     (folder / "command.txt").write_text(command + "\n", encoding="utf-8")
     files += ["inputs.json", "command.txt"]
+    files += _write_report_page(folder, computed, figures, files, notes, command, pdf=png_figures)
     if notes:
         (folder / "NOTES.txt").write_text("\n".join(notes) + "\n", encoding="utf-8")
         files.append("NOTES.txt")

@@ -1,0 +1,97 @@
+"""Static exports of reports: figure PNGs through kaleido, page PDFs through Chromium.
+
+Both need a Chrome or Chromium on the machine (kaleido 1.x drives the installed one; no
+browser is downloaded). :func:`chrome_path` finds it the way kaleido does; where there is
+none, the exports return a note saying what was skipped instead of raising.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import plotly.graph_objects as go
+
+PNG_SCALE = 2
+"""Pixel density of exported PNGs: 2 prints sharply at the figure's layout size."""
+PDF_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True)
+class Export:
+    """What an export wrote and what it skipped.
+
+    Attributes:
+        files: Names of the files written.
+        notes: One sentence per file skipped, saying why.
+    """
+
+    files: tuple[str, ...]
+    notes: tuple[str, ...]
+
+
+def chrome_path() -> str | None:
+    """Return the Chrome/Chromium kaleido would drive (the system one), None if none."""
+    try:
+        from choreographer.browsers.chromium import Chromium
+    except ImportError:
+        return None
+    return Chromium.find_browser(skip_local=False)
+
+
+def missing_reason() -> str | None:
+    """Return why static export cannot run here, None when it can."""
+    try:
+        import kaleido  # noqa: F401
+    except ImportError:
+        return "kaleido is not installed (pip install 'kaleido>=1')"
+    if chrome_path() is None:
+        return "no Chrome or Chromium found (install chromium, e.g. apt-get install chromium)"
+    return None
+
+
+def write_pngs(figures: Mapping[str, go.Figure], folder: Path) -> Export:
+    """Write ``folder/<name>.png`` of every figure in one kaleido session (one browser start).
+
+    Each figure is exported at its layout width and height, ``PNG_SCALE`` times denser.
+    """
+    names = [f"{name}.png" for name in figures]
+    reason = missing_reason()
+    if reason is not None:
+        return Export((), tuple(f"{name} skipped: {reason}" for name in names))
+    import plotly.io as pio
+
+    try:
+        pio.write_images(list(figures.values()), [folder / name for name in names], scale=PNG_SCALE)
+    except Exception as exc:  # kaleido and choreographer raise their own types
+        return Export(
+            (), tuple(f"{name} skipped: the static export failed ({exc})" for name in names)
+        )
+    return Export(tuple(names), ())
+
+
+def html_to_pdf(html: Path, pdf: Path) -> Export:
+    """Print the page ``html`` to ``pdf`` with headless Chromium (A4, backgrounds kept)."""
+    chrome = chrome_path()
+    if chrome is None:
+        return Export((), (f"{pdf.name} skipped: no Chrome or Chromium found to print it",))
+    command = [
+        chrome,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--no-pdf-header-footer",
+        "--run-all-compositor-stages-before-draw",
+        "--virtual-time-budget=10000",
+        f"--print-to-pdf={pdf}",
+        html.resolve().as_uri(),
+    ]
+    try:
+        subprocess.run(command, capture_output=True, timeout=PDF_TIMEOUT_S, check=True)  # noqa: S603 - a fixed argument list, no shell
+    except (OSError, subprocess.SubprocessError) as exc:
+        return Export((), (f"{pdf.name} skipped: Chromium could not print the page ({exc})",))
+    if not pdf.exists() or pdf.stat().st_size == 0:
+        return Export((), (f"{pdf.name} skipped: Chromium wrote no PDF",))
+    return Export((pdf.name,), ())

@@ -1,0 +1,91 @@
+"""The report bundle as a lab user gets it: PNG figures, report.html, report.pdf (issue 11, 1-2)."""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from app.dashboard.app import REPORT_PDF_SIZE, Dashboard
+from app.dashboard.compute import robot_model
+from app.formats.export import PNG_SCALE, Export, missing_reason, write_pngs
+from app.formats.report_page import sensitivity_rows
+from kinematics.chain import forward_pose
+from tests.app.conftest import LINEAR, settle
+
+needs_chromium = pytest.mark.skipif(
+    missing_reason() is not None, reason=f"static export unavailable: {missing_reason()}"
+)
+
+
+def test_sensitivity_coefficients_are_finite_differences_of_the_model(
+    dashboard: Dashboard,
+) -> None:
+    settle(dashboard, LINEAR)
+    shown = dashboard.shown
+    assert shown is not None
+    settings, result = shown.computed.settings, shown.computed.result
+    robot = robot_model(settings.robot)
+    x = settings.to_inputs(robot).nominal
+    rows = dict((name, cells) for name, _, cells in sensitivity_rows(settings, result))
+    # Central differences, h = 1e-6 rad / 1e-9 m: truncation ~h^2 * p''' ~ 1e-12, far below.
+    for j, name, h, per in ((1, "q2", 1e-6, math.pi / 180 * 1e6), (7, "sy", 1e-9, 1.0)):
+        step = np.zeros(9)
+        step[j] = h
+        dp = (forward_pose(robot, x + step)[1] - forward_pose(robot, x - step)[1]) / (2 * h)
+        for a in range(3):
+            assert rows[name][a][0] == pytest.approx(dp[a] * per, rel=1e-6, abs=1e-6)
+    # Shares of each axis sum to one, and contributions combine to the first-order std.
+    std_um = np.sqrt(np.diag(result.first_order.covariance_m2)) * 1e6
+    for a in range(3):
+        assert sum(cells[a][2] for cells in rows.values()) == pytest.approx(1.0)
+        combined = math.sqrt(sum(cells[a][1] ** 2 for cells in rows.values()))
+        assert combined == pytest.approx(std_um[a], rel=1e-9)
+
+
+def test_without_chromium_every_skipped_file_is_named(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import plotly.graph_objects as go
+
+    monkeypatch.setattr("app.formats.export.chrome_path", lambda: None)
+    out = write_pngs({"pdfs": go.Figure(), "budget": go.Figure()}, tmp_path)
+    assert out == Export(
+        (),
+        tuple(
+            f"{n}.png skipped: no Chrome or Chromium found (install chromium, e.g. "
+            "apt-get install chromium)"
+            for n in ("pdfs", "budget")
+        ),
+    )
+
+
+@needs_chromium
+def test_bundle_has_report_layout_pngs_a_report_page_and_its_pdf(dashboard: Dashboard) -> None:
+    settle(dashboard, LINEAR)
+    dashboard.png_figures = True
+    try:
+        start = time.perf_counter()
+        bundle = dashboard.save_report_for(None)
+        elapsed = time.perf_counter() - start
+    finally:
+        dashboard.png_figures = False
+    assert bundle is not None
+    names = set(bundle.files)
+    assert {"pdfs.png", "budget.png", "report.html", "report.pdf"} <= names, bundle.notes
+    with Image.open(bundle.folder / "pdfs.png") as image:
+        # The paper's 2 x 2 layout at the report size, not the side panel's 1-column strip.
+        assert image.size == (REPORT_PDF_SIZE[0] * PNG_SCALE, REPORT_PDF_SIZE[1] * PNG_SCALE)
+    assert (bundle.folder / "report.pdf").read_bytes().startswith(b"%PDF")
+    page = (bundle.folder / "report.html").read_text()
+    assert "<title>augur report" in page and "Uncertainty budget with sensitivity" in page
+    assert re.search(r"<td class=l>q1</td><td>0 deg</td><td>0.1 deg</td>", page)
+    assert '<img src="pdfs.png"' in page and "joints (0, -60, 90, -120, -90, 0) deg" in page
+    notes = " ".join(bundle.notes)
+    assert "png" not in notes.replace("view.png", "")  # only the browser-less view is skipped
+    print(f"bundle with PNGs and PDF in {elapsed:.1f} s")
