@@ -20,6 +20,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard import client_fixes
 from app.dashboard.compute import (
     Computed,
     check_settings,
@@ -150,6 +151,7 @@ class Dashboard:
                 go.Figure(), config=plot_config("augur-budget"), aspect=0.95
             )
         self.command = gui.add_markdown("")
+        client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
 
         self.worker: CoalescingWorker[AnalysisSettings, Computed] = CoalescingWorker(
             lambda settings: compute(settings, self._model), self._show

@@ -1,0 +1,79 @@
+"""Two fixes of the viser 1.1 browser client, sent to every browser as page scripts.
+
+viser runs ``RunJavascriptMessage`` sources in each browser (it loads plotly.js that way)
+and replays them to browsers that join later, so these run everywhere the dashboard is
+open. Each is a guard around one observed fault, not a change of behaviour:
+
+- **Arrow keys on a focused control moved the camera.** viser's keyboard camera
+  (WASD/QE and the arrow keys) listens on ``document`` and ignores only text inputs, so a
+  focused slider thumb (a ``div`` with ``role="slider"``), tab or dropdown both changed
+  its value and orbited the view. The guard stops those key events at ``document.body``
+  after the control (React listens on its root, inside ``body``) has handled them, so
+  the camera listener never sees them; on the 3-D canvas the keys still move the camera.
+- **plotly's "_redrawFromAutoMarginCount" console error (twice per page load).** viser
+  draws each plot with ``Plotly.react`` as soon as it mounts, then ``dock_right()``
+  re-mounts the panel about a second later and ``Plotly.purge`` empties the plot's
+  ``div`` while plotly's first, asynchronous draw is still running; when that draw ends
+  it reads ``gd._fullLayout._redrawFromAutoMarginCount`` of a purged ``div``. The guard
+  defers a purge until the pending draw of that ``div`` has settled.
+"""
+
+from __future__ import annotations
+
+import viser
+
+KEY_GUARD_JS = """
+(() => {
+  if (window.__augurKeyGuard) return;
+  window.__augurKeyGuard = true;
+  const cameraKeys = new Set(["KeyW", "KeyA", "KeyS", "KeyD", "KeyQ", "KeyE",
+    "ArrowUp", "ArrowDown", "ArrowLeft", "ArrowRight"]);
+  const control = '[role="slider"], [role="tab"], [role="combobox"], [role="listbox"], ' +
+    '[role="option"], [role="switch"], [role="checkbox"], button, select, input, textarea';
+  const guard = (event) => {
+    const target = event.target;
+    if (!cameraKeys.has(event.code) || !(target instanceof Element)) return;
+    if (target.closest("canvas")) return;
+    if (target.closest(control)) event.stopPropagation();
+  };
+  document.body.addEventListener("keydown", guard);
+  document.body.addEventListener("keyup", guard);
+})();
+"""
+
+PLOTLY_PURGE_GUARD_JS = """
+(() => {
+  const install = (P) => {
+    if (!P || P.__augurPurgeGuard) return;
+    P.__augurPurgeGuard = true;
+    const react = P.react, purge = P.purge;
+    P.react = function (gd, ...rest) {
+      const drawn = react.call(this, gd, ...rest);
+      gd.__augurPending = Promise.resolve(drawn).catch(() => undefined);
+      return drawn;
+    };
+    P.purge = function (gd) {
+      const pending = gd && gd.__augurPending;
+      if (pending) {
+        gd.__augurPending = undefined;
+        pending.then(() => purge.call(P, gd));
+        return gd;
+      }
+      return purge.call(this, gd);
+    };
+  };
+  if (window.Plotly) { install(window.Plotly); return; }
+  const wait = setInterval(() => {
+    if (window.Plotly) { clearInterval(wait); install(window.Plotly); }
+  }, 10);
+})();
+"""
+
+
+def install(server: viser.ViserServer) -> None:
+    """Send both guards to every browser (now and later); call after the first plot."""
+    from viser import _messages
+
+    gui = server.gui
+    for source in (KEY_GUARD_JS, PLOTLY_PURGE_GUARD_JS):
+        gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=source))

@@ -1,0 +1,71 @@
+"""Headless Chromium: keys on a focused control leave the camera alone, a clean console
+(issue 11, items 3 and 9). Skipped, with the reason, where Chromium or playwright is missing."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+from app.dashboard.app import Dashboard
+from hardware.sim import SimulatedBackend
+from tests.app.browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    chromium_missing_reason,
+    wait_for_stable_canvas,
+)
+from tests.app.conftest import LINEAR
+
+REASON = chromium_missing_reason()
+pytestmark = pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}")
+
+
+def _camera(server: viser.ViserServer) -> np.ndarray:
+    (client,) = server.get_clients().values()
+    return np.concatenate([client.camera.position, client.camera.look_at])
+
+
+def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    backend = SimulatedBackend(seed=3)
+    dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
+    errors: list[str] = []
+    try:
+        assert dash.wait_idle(60.0)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1920, "height": 1080})
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            wait_for_stable_canvas(page, timeout_s=90.0)
+            time.sleep(1.0)
+            before = _camera(server)
+            q4 = dash.controls.joints[3].value
+            page.locator('[role="slider"]').nth(3).focus()
+            for _ in range(3):
+                page.keyboard.press("ArrowLeft")
+                time.sleep(0.15)
+            time.sleep(1.5)  # camera updates reach the server within 50 ms of a frame
+            assert dash.controls.joints[3].value == pytest.approx(q4 - 0.3, abs=1e-9)
+            np.testing.assert_allclose(_camera(server), before, atol=1e-6)
+            # On the 3-D view the same keys still move the camera.
+            page.locator("canvas[data-engine]").click(position={"x": 400, "y": 400})
+            page.keyboard.down("ArrowLeft")
+            time.sleep(0.6)
+            page.keyboard.up("ArrowLeft")
+            time.sleep(1.0)
+            assert np.abs(_camera(server) - before).max() > 1e-3
+            browser.close()
+    finally:
+        dash.close()
+        server.stop()
+        backend.close()
+    # plotly's auto-margin redraw of a purged plot used to throw twice per page load.
+    assert not [e for e in errors if "_redrawFromAutoMarginCount" in e], errors
