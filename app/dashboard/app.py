@@ -30,7 +30,12 @@ from app.dashboard.compute import (
 )
 from app.dashboard.controls import DEFAULT_SETTINGS, PRESETS, Controls, build_controls, on_any
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
-from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
+from app.dashboard.geometry import (
+    URDF_ROBOT,
+    drawn_factor,
+    load_stage_geometry,
+    thickness_note,
+)
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.report import FIGURE_TITLES, ReportBundle, save_report
@@ -106,6 +111,7 @@ class Dashboard:
         self.shown: Shown | None = None
         self._reframe_at: int | None = None  # reframe the cameras once this version shows
         self.last_error: str | None = None
+        self.scene_note: str | None = None  # why the drawn magnification is not the one asked
 
         server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         server.gui.main_panel.dock_right()
@@ -342,13 +348,20 @@ class Dashboard:
             if self.shown is not None:
                 self._draw(self.shown.computed)
 
-    def exaggeration(self) -> float:
-        """Return the ellipsoid magnification (a bad entry falls back to 1 with a message)."""
+    def exaggeration(self, result: UncertaintyResult) -> float:
+        """Return the ellipsoid magnification to draw ``result`` at, bounded to the scene.
+
+        A bad entry falls back to 1 and a factor too large for the scene to the largest
+        that fits, each with a message.
+        """
         value = float(self.controls.exaggeration.value)
-        if not (np.isfinite(value) and value > 0):
-            self._set_message(f"exaggeration {value} must be a positive number; drawing ×1")
+        try:
+            factor, note = drawn_factor(result, value)
+        except ValueError as exc:
+            self._set_message(f"{exc}; drawing ×1")
             return 1.0
-        return value
+        self.scene_note = note
+        return factor
 
     def figures(self, computed: Computed, for_report: bool = False) -> dict[str, go.Figure]:
         """Return the PDF and budget figures of ``computed`` for the current controls.
@@ -378,7 +391,7 @@ class Dashboard:
         }
 
     def _draw(self, computed: Computed) -> None:
-        factor = self.exaggeration()
+        factor = self.exaggeration(computed.result)
         c = self.controls
         self.scene.show_frames(bool(c.show_frames.value))
         self.scene.show_cloud(bool(c.show_cloud.value))
@@ -397,6 +410,9 @@ class Dashboard:
             "drawn as its DH skeleton.*"
         )
         self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
+        for note in (self.scene_note, thickness_note(computed.result, factor)):
+            if note is not None:
+                self.summary.content += f"\n\n*3-D view: {note}.*"
         command = computed.settings.to_command()
         if self._model is not None:
             command += " --backend live --ur-host H --controller-dh"

@@ -15,6 +15,7 @@ nominal end point, and the factor is written next to the ellipsoid.
 from __future__ import annotations
 
 import importlib.metadata
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,8 +40,14 @@ ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
 """The repository's ``assets/`` folder (``augur serve --assets`` points elsewhere)."""
 STAGE_GEOMETRY_FILE = "xlsm050a.toml"
 MM = 1e-3
-MIN_AXIS_FRACTION = 0.02
-"""Smallest drawn semi-axis as a fraction of the largest (display only)."""
+MIN_AXIS_FRACTION = 0.08
+"""Smallest drawn semi-axis as a fraction of the largest drawn one (display only)."""
+MIN_DRAWN_SEMI_AXIS_M = 0.003
+"""Smallest drawn semi-axis in the scene (display only): 6 mm thick, as large as the
+end-point marker, so a flat (rank 2) or line-like (rank 1) region stays visible."""
+MAX_DRAWN_SEMI_AXIS_M = 0.25
+"""Largest drawn semi-axis in the scene: a quarter of the UR5's reach, so that the
+magnified ellipsoid never swallows the arm (x300 of a 4 mm ellipsoid is 1.2 m)."""
 
 
 def ur5_urdf_path() -> Path:
@@ -234,9 +241,11 @@ def ellipsoid_pose(result: UncertaintyResult, factor: float) -> EllipsoidPose:
 
     The centre's offset from the nominal end point is magnified like the semi-axes, so
     the drawing is the true picture scaled about the nominal point. The axes matrix is
-    made a proper rotation (``kinematics.statistics.proper_rotation``). A semi-axis below
-    2 % of the largest is drawn at 2 % (the Table 2 case
-    is flat in z): a flat disc seen edge-on would vanish; the numbers keep the true value.
+    made a proper rotation (``kinematics.statistics.proper_rotation``). A drawn semi-axis
+    is at least ``MIN_AXIS_FRACTION`` of the largest drawn one and at least
+    ``MIN_DRAWN_SEMI_AXIS_M`` (the Table 2 case is 4.04 mm x 0.005 mm x 0: a needle, then
+    nothing, at x30): a flat disc seen edge-on or a segment would vanish; the numbers keep
+    the true values.
     """
     ell = result.ellipsoid_95
     axes_dh = proper_rotation(np.asarray(ell.axes, dtype=np.float64))
@@ -246,7 +255,49 @@ def ellipsoid_pose(result: UncertaintyResult, factor: float) -> EllipsoidPose:
     return EllipsoidPose(
         position_m=dh_base_to_urdf_base(center_dh),
         wxyz=matrix_to_wxyz(rotation_dh_to_urdf(axes_dh)),
-        scale=np.maximum(factor * semi, max(MIN_AXIS_FRACTION * factor * float(semi.max()), 1e-9)),
+        scale=np.maximum(factor * semi, min_drawn_semi_axis(result, factor)),
+    )
+
+
+def min_drawn_semi_axis(result: UncertaintyResult, factor: float) -> float:
+    """Return the smallest semi-axis drawn for ``result`` at ``factor`` (m, in the scene)."""
+    largest = factor * float(np.max(result.ellipsoid_95.semi_axes_m))
+    return max(MIN_AXIS_FRACTION * largest, MIN_DRAWN_SEMI_AXIS_M)
+
+
+def thickness_note(result: UncertaintyResult, factor: float) -> str | None:
+    """Return the sentence saying which semi-axes are drawn thicker than true, or None."""
+    floor = min_drawn_semi_axis(result, factor)
+    thin = [s for s in np.asarray(result.ellipsoid_95.semi_axes_m) if factor * s < floor]
+    if not thin:
+        return None
+    shape = "line-like" if len(thin) == 2 else "flat"
+    return (
+        f"the region is {shape}: semi-axes below {floor / factor * 1e3:.3g} mm are drawn "
+        f"at {floor * 1e3:.3g} mm in the scene (the minimum drawn thickness is "
+        f"{2 * floor * 1e3:.3g} mm) so that it stays visible; the table gives the true values"
+    )
+
+
+def drawn_factor(result: UncertaintyResult, requested: float) -> tuple[float, str | None]:
+    """Return the magnification to draw at, and why it is below ``requested`` (or None).
+
+    The factor is bounded so that the largest drawn semi-axis is at most
+    ``MAX_DRAWN_SEMI_AXIS_M``; ``requested`` must be positive and finite.
+    """
+    if not (np.isfinite(requested) and requested > 0):
+        raise ValueError(f"magnification {requested} must be a positive number")
+    largest = float(np.max(result.ellipsoid_95.semi_axes_m))
+    if largest <= 0 or requested * largest <= MAX_DRAWN_SEMI_AXIS_M:
+        return requested, None
+    limit = MAX_DRAWN_SEMI_AXIS_M / largest
+    # A round factor below the limit, so the label reads well (x83, not x83.4412).
+    step = 10.0 ** (math.floor(math.log10(limit)) - 1)
+    shown = math.floor(limit / step) * step
+    return shown, (
+        f"magnification ×{requested:g} would draw the ellipsoid {requested * largest:.2g} m "
+        f"long; drawn at ×{shown:g}, the most that fits the scene "
+        f"(largest semi-axis ≤ {MAX_DRAWN_SEMI_AXIS_M:g} m)"
     )
 
 

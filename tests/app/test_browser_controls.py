@@ -41,6 +41,7 @@ def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> 
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1920, "height": 1080})
+            page.set_default_timeout(120_000)  # software WebGL on a loaded machine is slow
             page.on("pageerror", lambda exc: errors.append(str(exc)))
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.goto(f"http://127.0.0.1:{server.get_port()}")
