@@ -21,6 +21,7 @@ import plotly.graph_objects as go
 import viser
 
 from app.dashboard import client_fixes
+from app.dashboard.camera import BrowserView, ViewState
 from app.dashboard.compute import (
     Computed,
     check_settings,
@@ -171,7 +172,10 @@ class Dashboard:
         c.reset.on_click(lambda _e: self.apply_settings(DEFAULT_SETTINGS))
         c.report.on_click(lambda event: self.save_report_for(event.client))
         c.frame.on_click(lambda _e: self.frame_cameras())
+        self.views: dict[int, BrowserView] = {}
+        self._drawn_factor = 1.0
         server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
         self.request_update()
         self.machine.start()
 
@@ -336,8 +340,14 @@ class Dashboard:
         with self._display_lock:
             if self.shown is not None and outcome.version <= self.shown.version:
                 return
+            previous = self.shown
             self.shown = Shown(outcome.version, outcome.result)
             self._draw(outcome.result)
+            if previous is not None:
+                for view in self.views.values():
+                    view.follow_end_point(
+                        previous.computed.pose.end_point_m, outcome.result.pose.end_point_m
+                    )
             if self._reframe_at is not None and outcome.version >= self._reframe_at:
                 self._reframe_at = None
                 self.scene.frame_clients(outcome.result.pose)
@@ -392,6 +402,7 @@ class Dashboard:
 
     def _draw(self, computed: Computed) -> None:
         factor = self.exaggeration(computed.result)
+        self._drawn_factor = factor
         c = self.controls
         self.scene.show_frames(bool(c.show_frames.value))
         self.scene.show_cloud(bool(c.show_cloud.value))
@@ -424,6 +435,32 @@ class Dashboard:
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT
+        view = BrowserView(client, self.view_state, self.reports_dir, CAMERA_FOV_RAD)
+        with self._display_lock:
+            self.views[client.client_id] = view
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._display_lock:
+            self.views.pop(client.client_id, None)
+
+    def view_state(self) -> ViewState | None:
+        """Return what a browser's camera and screenshot need of the shown state."""
+        with self._display_lock:
+            shown, factor = self.shown, self._drawn_factor
+        if shown is None:
+            return None
+        computed = shown.computed
+        ell = computed.result.ellipsoid_95
+        axes = ", ".join(f"{s * 1e3:.4g}" for s in ell.semi_axes_m)
+        lines = [
+            inputs_caption(computed.settings, computed.result.robot) + ".",
+            f"95 % coverage ellipsoid (k = {ell.k:.4g}) semi-axes {axes} mm, drawn magnified "
+            f"×{factor:g} about the nominal end point; the UR5 and stages at true scale.",
+        ]
+        note = thickness_note(computed.result, factor)
+        if note is not None:
+            lines.append(note[0].upper() + note[1:] + ".")
+        return ViewState(np.asarray(computed.pose.end_point_m), factor, tuple(lines))
 
     def save_report_for(self, client: viser.ClientHandle | None) -> ReportBundle | None:
         """Save a report bundle of the last good state; tell ``client`` where it went."""

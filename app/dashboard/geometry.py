@@ -308,3 +308,95 @@ def cloud_points(result: UncertaintyResult, factor: float) -> NDArray[np.float32
     nominal = np.asarray(result.nominal_position_m)
     magnified = nominal + factor * (np.asarray(result.cloud_m) - nominal)
     return dh_base_to_urdf_base(magnified).astype(np.float32)
+
+
+# --- cameras --------------------------------------------------------------------------------
+
+CAMERA_DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    "iso": (1.0, -1.05, 0.62),
+    "front": (0.0, -1.0, 0.0),
+    "side": (1.0, 0.0, 0.0),
+    "top": (0.0, 0.0, 1.0),
+}
+"""Unit-less directions from the target to the camera, in the scene (URDF base_link)
+frame, z up: iso from the front left and above, front along -y, side along +x, top."""
+ORTHOGRAPHIC_FOV_RAD = math.radians(2.0)
+"""viser 1.1 has no orthographic camera; a 2 deg lens from far away is the closest: across
+a 1 m scene the scale then varies by under 4 % with depth (1 m / 28 m at this framing)."""
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """Where one browser's camera goes (scene frame, m).
+
+    Attributes:
+        position: Camera position.
+        look_at: The point it looks at.
+        up: The up direction (+y for the top view, +z otherwise).
+        fov_rad: Vertical field of view.
+        far: Far clipping distance, enough for the telephoto "orthographic" view.
+    """
+
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    up: tuple[float, float, float]
+    fov_rad: float
+    far: float
+
+
+def camera_view(
+    preset: str, end_point_m: NDArray[np.float64], fov_rad: float, orthographic: bool = False
+) -> CameraView:
+    """Return the camera that frames the arm (base to end point) from ``preset``.
+
+    Args:
+        preset: A key of ``CAMERA_DIRECTIONS``.
+        end_point_m: Shape (3,), the end point in the scene frame.
+        fov_rad: The perspective field of view (ignored when ``orthographic``).
+        orthographic: Use the 2 deg telephoto view instead.
+    """
+    if preset not in CAMERA_DIRECTIONS:
+        raise ValueError(f"unknown camera preset {preset!r}; valid: {', '.join(CAMERA_DIRECTIONS)}")
+    end = np.asarray(end_point_m, dtype=np.float64)
+    target = 0.5 * end
+    target[2] = max(target[2], 0.15)  # keep the base in view when the end point is low
+    extent = max(float(np.linalg.norm(end)), 0.3) + 0.25  # the arm, stage and a margin
+    fov = ORTHOGRAPHIC_FOV_RAD if orthographic else fov_rad
+    distance = 0.75 * extent / math.tan(fov / 2.0)
+    direction = np.asarray(CAMERA_DIRECTIONS[preset], dtype=np.float64)
+    direction /= np.linalg.norm(direction)
+    position = target + distance * direction
+    up = (0.0, 1.0, 0.0) if preset == "top" else (0.0, 0.0, 1.0)
+    return CameraView(
+        position=tuple(float(v) for v in position),  # type: ignore[arg-type]
+        look_at=tuple(float(v) for v in target),  # type: ignore[arg-type]
+        up=up,
+        fov_rad=fov,
+        far=max(100.0, 4.0 * distance),
+    )
+
+
+def scale_bar(
+    camera_position: NDArray[np.float64],
+    look_at: NDArray[np.float64],
+    fov_rad: float,
+    image_height_px: int,
+    factor: float,
+) -> tuple[float, str]:
+    """Return (bar length in px, its label) for a picture taken by this camera.
+
+    The bar is a round length in the scene at the depth of ``look_at``: with a vertical
+    field of view ``fov`` the picture spans ``2 d tan(fov / 2)`` there. The label also
+    says what the bar is on the magnified ellipsoid (the scene length / ``factor``).
+    """
+    depth = float(np.linalg.norm(np.asarray(look_at) - np.asarray(camera_position)))
+    px_per_m = image_height_px / (2.0 * depth * math.tan(fov_rad / 2.0))
+    target_m = 0.15 * image_height_px / px_per_m  # about a seventh of the picture
+    length_m = 10.0 ** math.floor(math.log10(target_m))
+    for step in (5.0, 2.0):
+        if step * length_m <= target_m:
+            length_m *= step
+            break
+    on_ellipsoid_um = length_m / factor * 1e6
+    label = f"{length_m * 1e3:g} mm (= {on_ellipsoid_um:.3g} µm on the ×{factor:g} ellipsoid)"
+    return length_m * px_per_m, label

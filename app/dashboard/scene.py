@@ -24,6 +24,9 @@ from app.dashboard.geometry import (
 from kinematics.frames import matrix_to_wxyz, rotation_dh_to_urdf
 from kinematics.results import UncertaintyResult
 
+BASE_AXES_LENGTH_M = 0.35
+TOOL_AXES_LENGTH_M = 0.12
+"""Frame axes drawn long enough to read beside the arm (the tool frame at the end point)."""
 ELLIPSOID_COLOR = (230, 80, 30)
 CLOUD_COLOR = (20, 90, 200)
 END_POINT_COLOR = (255, 200, 0)
@@ -70,17 +73,18 @@ class RobotScene:
             from viser.extras import ViserUrdf
 
             self.urdf = ViserUrdf(server, ur5_urdf_path(), root_node_name="/ur5")
+        # Axes long enough to leave the base mesh (radius 75 mm, shoulder up to 0.16 m).
         self.base_frame = scene.add_frame(
             "/dh_base",
-            axes_length=0.15,
-            axes_radius=0.004,
+            axes_length=BASE_AXES_LENGTH_M,
+            axes_radius=0.006,
             visible=False,
             wxyz=matrix_to_wxyz(rotation_dh_to_urdf(np.eye(3))),
         )
         self.base_label = scene.add_label(
             "/dh_base/label",
             "DH base (x, y, z of the statistics)",
-            position=(0.16, 0.0, 0.0),
+            position=(BASE_AXES_LENGTH_M + 0.02, 0.0, 0.0),
             visible=False,
         )
         self.skeleton = scene.add_line_segments(
@@ -105,7 +109,10 @@ class RobotScene:
             "/end_point", radius=0.004, color=END_POINT_COLOR, subdivisions=2
         )
         self.tool_frame = scene.add_frame(
-            "/end_point/frame", axes_length=0.06, axes_radius=0.002, visible=False
+            "/end_point/frame",
+            axes_length=TOOL_AXES_LENGTH_M,
+            axes_radius=0.004,
+            visible=False,
         )
         self.ellipsoid = scene.add_icosphere(
             "/ellipsoid",

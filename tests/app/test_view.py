@@ -68,3 +68,73 @@ def test_dashboard_states_the_limit_and_the_minimum_thickness(dashboard: Dashboa
     finally:
         dashboard.controls.exaggeration.value = 30.0
     settle(dashboard, PRESETS["dashboard default"].replace(method="linear"))
+
+
+# --- item 4: camera presets; item 2: the screenshot's scale bar and caption -------------------
+
+
+@pytest.mark.parametrize("preset", ["iso", "front", "side", "top"])
+def test_presets_look_from_their_direction_and_frame_the_same_width(preset: str) -> None:
+    import math
+
+    from app.dashboard.geometry import CAMERA_DIRECTIONS, ORTHOGRAPHIC_FOV_RAD, camera_view
+
+    end = np.array([0.45, -0.2, 0.35])
+    persp = camera_view(preset, end, math.radians(40.0))
+    ortho = camera_view(preset, end, math.radians(40.0), orthographic=True)
+    for view in (persp, ortho):
+        d = np.subtract(view.position, view.look_at)
+        expected = np.asarray(CAMERA_DIRECTIONS[preset]) / np.linalg.norm(CAMERA_DIRECTIONS[preset])
+        np.testing.assert_allclose(d / np.linalg.norm(d), expected, atol=1e-12)
+        assert view.far > np.linalg.norm(d)
+    assert ortho.fov_rad == ORTHOGRAPHIC_FOV_RAD
+    # Both lenses see the same width at the target: d tan(fov / 2) is the same.
+    width = [
+        np.linalg.norm(np.subtract(v.position, v.look_at)) * math.tan(v.fov_rad / 2)
+        for v in (persp, ortho)
+    ]
+    assert width[0] == pytest.approx(width[1], rel=1e-12)
+    assert persp.up == ((0.0, 1.0, 0.0) if preset == "top" else (0.0, 0.0, 1.0))
+
+
+def test_scale_bar_is_the_projected_length_at_the_target() -> None:
+    import math
+
+    from app.dashboard.geometry import scale_bar
+
+    # Camera 2 m from the target, 40 deg lens, 1000 px high: 1 m spans 1000 / (4 tan 20 deg).
+    px, label = scale_bar(np.array([2.0, 0, 0]), np.zeros(3), math.radians(40.0), 1000, 30.0)
+    length_mm = float(label.split(" mm")[0])
+    assert px == pytest.approx(length_mm * 1e-3 * 1000 / (4 * math.tan(math.radians(20))))
+    assert 0.05 * 1000 < px <= 0.15 * 1000
+    assert f"= {length_mm * 1e3 / 30:.3g} µm on the ×30 ellipsoid" in label
+
+
+def test_captioned_view_adds_a_caption_strip_and_a_dark_bar() -> None:
+    from app.formats.view_image import captioned_view
+
+    rgb = np.full((400, 600, 3), 200, np.uint8)
+    out = captioned_view(rgb, ["UR5, joints (0, 0, 0, 0, 0, 0) deg; Monte Carlo"], 120.0, "100 mm")
+    assert out.shape[1] == 600 and out.shape[0] > 400
+    bar_row = out[int(0.94 * 400) + 1, int(0.04 * 600) + 5 : int(0.04 * 600) + 115]
+    assert bar_row.max() < 60  # the bar is drawn
+    assert out[400:].min() < 100  # caption text is drawn in the strip
+    np.testing.assert_array_equal(captioned_view(rgb), rgb)
+
+
+def test_base_frame_axes_leave_the_base_and_shoulder_meshes(dashboard: Dashboard) -> None:
+    import trimesh
+
+    urdf = dashboard.scene.urdf._urdf
+    scene = urdf.scene
+    reach = 0.0
+    for node in scene.graph.nodes_geometry:
+        if not any(part in node for part in ("base", "shoulder")):
+            continue
+        transform, geometry = scene.graph[node]
+        corners = trimesh.bounds.corners(scene.geometry[geometry].bounds)
+        reach = max(reach, float(np.abs(trimesh.transform_points(corners, transform)).max()))
+    assert 0.1 < reach < 0.2  # the UR5 base is 75 mm in radius, the shoulder 0.16 m high
+    # Axes from the base origin must reach out of the meshes by a readable length.
+    assert dashboard.scene.base_frame.axes_length >= reach + 0.15
+    assert dashboard.scene.tool_frame.axes_length >= 0.1
