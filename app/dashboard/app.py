@@ -41,7 +41,7 @@ from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.report import FIGURE_TITLES, ReportBundle, save_report
 from app.dashboard.scene import RobotScene
-from app.dashboard.tables import stats_markdown, summary_markdown
+from app.dashboard.tables import STATS_UNITS, stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.report_page import inputs_caption
 from app.formats.request import AnalysisSettings
@@ -112,6 +112,7 @@ class Dashboard:
         self.shown: Shown | None = None
         self._reframe_at: int | None = None  # reframe the cameras once this version shows
         self.last_error: str | None = None
+        self._last_good: AnalysisSettings | None = None  # the last settings submitted
         self.scene_note: str | None = None  # why the drawn magnification is not the one asked
 
         server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
@@ -147,6 +148,7 @@ class Dashboard:
             )
         self.message = gui.add_markdown("")
         with gui.add_folder("Statistics (stage end point, DH base frame)"):
+            self.stats_unit = gui.add_dropdown("spreads in", tuple(STATS_UNITS), initial_value="µm")
             self.stats = gui.add_markdown("*computing…*")
             self.summary = gui.add_markdown("")
         with gui.add_folder("PDFs (paper Fig. 4)"):
@@ -165,7 +167,7 @@ class Dashboard:
         )
         c = self.controls
         on_any(c.analysis_handles, self.request_update)
-        on_any(c.display_handles, self.redraw)
+        on_any([*c.display_handles, self.stats_unit], self.redraw)
         c.same_sigma.on_update(lambda _e: self._mirror_sigma())
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())
         c.preset.on_update(lambda _e: self.apply_settings(PRESETS[str(c.preset.value)]))
@@ -193,7 +195,11 @@ class Dashboard:
                 self._suspended -= 1
 
     def request_update(self) -> int | None:
-        """Read the controls, check them and submit; return the version, None if rejected."""
+        """Read the controls, check them and submit; return the version, None if rejected.
+
+        A refused value is named in the message and the controls go back to the last
+        good state, so that what they show is what the results are for.
+        """
         with self._submit_lock:
             if self._suspended:
                 return None
@@ -202,11 +208,21 @@ class Dashboard:
             try:
                 check_settings(settings)
             except ValueError as exc:
-                self._set_message(f"{exc}. Showing the last good state.")
-                return None
-            self._set_message(None)
-            self._tell_backend(settings)
-            return self.worker.submit(settings)
+                refused = str(exc)
+            else:
+                self._set_message(None)
+                self._tell_backend(settings)
+                self._last_good = settings
+                return self.worker.submit(settings)
+        good = self._last_good
+        self._set_message(
+            f"{refused}: refused. "
+            + ("Showing the last good state; the controls are back at it." if good else "")
+        )
+        if good is not None:
+            with self._quiet():
+                self.controls.show(good)
+        return None
 
     def apply_settings(self, settings: AnalysisSettings) -> int | None:
         """Put ``settings`` into the controls (a preset or reset), analyse it once, reframe."""
@@ -323,6 +339,13 @@ class Dashboard:
             lines.append(f"*Not offered:* {reason}.")
         if settings.method == "mc":
             lines.append(f"Monte Carlo with {settings.samples:,} trials.")
+        if settings.method == "lotus":
+            lines.append(
+                "lotus evaluates a grid (20,001 points for one uncertain input, 801 × 801 "
+                "for two): the MC samples box does not apply."
+            )
+        # Trials matter to Monte Carlo and to the Monte Carlo check only.
+        self.controls.samples.disabled = settings.method != "mc" and not settings.validate
         self.controls.method_note.content = " ".join(lines)
 
     def _set_message(self, text: str | None) -> None:
@@ -413,7 +436,7 @@ class Dashboard:
         figs = self.figures(computed)
         self.pdf_plot.figure = figs["pdfs"]
         self.budget_plot.figure = figs["budget"]
-        self.stats.content = stats_markdown(computed.result)
+        self.stats.content = stats_markdown(computed.result, str(self.stats_unit.value))
         self.summary.content = summary_markdown(computed.result, factor) + (
             ""
             if meshes

@@ -1,4 +1,4 @@
-"""Two fixes of the viser 1.1 browser client, sent to every browser as page scripts.
+"""Three fixes of the viser 1.1 browser client, sent to every browser as page scripts.
 
 viser runs ``RunJavascriptMessage`` sources in each browser (it loads plotly.js that way)
 and replays them to browsers that join later, so these run everywhere the dashboard is
@@ -16,6 +16,11 @@ open. Each is a guard around one observed fault, not a change of behaviour:
   ``div`` while plotly's first, asynchronous draw is still running; when that draw ends
   it reads ``gd._fullLayout._redrawFromAutoMarginCount`` of a purged ``div``. The guard
   defers a purge until the pending draw of that ``div`` has settled.
+- **A number box left empty.** Typing "abc" into a number box: the box drops the letters
+  and stays empty, nothing reaches the server, and the box no longer shows the value the
+  results are for. When such a box loses focus (or Enter is pressed) with no number in
+  it, the guard puts back the value it had and says so beside it for a few seconds.
+  (Numbers that reach the server and are refused are put back by the dashboard.)
 """
 
 from __future__ import annotations
@@ -70,10 +75,48 @@ PLOTLY_PURGE_GUARD_JS = """
 """
 
 
+NUMBER_BOX_GUARD_JS = r"""
+(() => {
+  if (window.__augurNumberGuard) return;
+  window.__augurNumberGuard = true;
+  const isBox = (t) => t instanceof HTMLInputElement &&
+    t.classList.contains("mantine-NumberInput-input");
+  const number = /^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$/;
+  const setValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+  const restore = (box) => {
+    const text = box.value.trim();
+    if (number.test(text) || box.__augurLast === undefined) return;
+    const last = box.__augurLast;
+    setValue.call(box, last);
+    box.dispatchEvent(new Event("input", { bubbles: true }));
+    const note = document.createElement("div");
+    note.className = "augur-refused";
+    note.textContent = (text === "" ? "not a number" : `"${text}" is not a number`) +
+      `: back to ${last}`;
+    note.style.cssText = "position:fixed;z-index:10000;background:#fff3f3;color:#b00;" +
+      "border:1px solid #e99;border-radius:4px;padding:2px 6px;font-size:12px;";
+    const r = box.getBoundingClientRect();
+    note.style.left = `${Math.max(4, r.right - 220)}px`;
+    note.style.top = `${r.bottom + 2}px`;
+    document.body.appendChild(note);
+    setTimeout(() => note.remove(), 4000);
+  };
+  document.addEventListener("focusin", (e) => {
+    const box = e.target;
+    if (isBox(box) && number.test(box.value.trim())) box.__augurLast = box.value;
+  }, true);
+  document.addEventListener("focusout", (e) => { if (isBox(e.target)) restore(e.target); }, true);
+  document.addEventListener("keydown", (e) => {
+    if (e.key === "Enter" && isBox(e.target)) restore(e.target);
+  }, true);
+})();
+"""
+
+
 def install(server: viser.ViserServer) -> None:
-    """Send both guards to every browser (now and later); call after the first plot."""
+    """Send the guards to every browser (now and later); call after the first plot."""
     from viser import _messages
 
     gui = server.gui
-    for source in (KEY_GUARD_JS, PLOTLY_PURGE_GUARD_JS):
+    for source in (KEY_GUARD_JS, PLOTLY_PURGE_GUARD_JS, NUMBER_BOX_GUARD_JS):
         gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=source))

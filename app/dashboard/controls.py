@@ -213,7 +213,8 @@ def build_controls(
         initial: The state the handles start in.
     """
     tabs = gui.add_tab_group()
-    with tabs.add_tab("Pose", viser.Icon.ROBOT):
+    # Tabs without icons: with them the five labels wrapped onto two rows at 1366 x 768.
+    with tabs.add_tab("Pose"):
         gui.add_markdown("Joint angles (°) and stage displacements (mm).")
         joints = [
             gui.add_slider(
@@ -235,7 +236,10 @@ def build_controls(
             )
             for k, axis in enumerate("xyz")
         ]
-    with tabs.add_tab("σ", viser.Icon.WAVE_SINE):
+    with tabs.add_tab("σ"):
+        # Explained once here rather than in tooltips: a tooltip stays up while typing and
+        # covers the next box.
+        gui.add_markdown("Standard uncertainties: joints in degrees, stage axes in micrometres.")
         joint_dist = gui.add_dropdown(
             "joint distribution", DIST_CHOICES, initial_value=initial.joint_dist
         )
@@ -247,7 +251,6 @@ def build_controls(
                 f"σ q{i + 1} (°)",
                 initial.joint_sigma_deg[i],
                 step=0.001,
-                hint="standard uncertainty of the joint angle, degrees",
             )
             for i in range(N_JOINTS)
         ]
@@ -259,11 +262,10 @@ def build_controls(
                 f"σ s{axis} (µm)",
                 initial.stage_sigma_um[k],
                 step=0.1,
-                hint="standard uncertainty of the stage axis, micrometres",
             )
             for k, axis in enumerate("xyz")
         ]
-    with tabs.add_tab("Method", viser.Icon.CALCULATOR):
+    with tabs.add_tab("Method"):
         robot = gui.add_dropdown(
             "robot model",
             ROBOT_NAMES,
@@ -278,8 +280,8 @@ def build_controls(
             "MC samples",
             initial.samples,
             step=1000,
-            hint="Monte Carlo trials (JCGM 101: at least 2000 for 95 %)",
         )
+        gui.add_markdown("MC samples: Monte Carlo trials (JCGM 101: at least 2000 for 95 %).")
         seed = gui.add_number(
             "seed (−1: fresh)", -1 if initial.seed is None else initial.seed, step=1
         )
@@ -287,12 +289,11 @@ def build_controls(
         validate = gui.add_checkbox("validate first order (GUM S1 §8)", initial.validate)
         preset = gui.add_dropdown("preset", tuple(PRESETS), initial_value=tuple(PRESETS)[0])
         reset = gui.add_button("Reset to defaults", icon=viser.Icon.REFRESH)
-    with tabs.add_tab("View", viser.Icon.EYE):
+    with tabs.add_tab("View"):
         exaggeration = gui.add_number(
             "ellipsoid exaggeration ×",
             30.0,
             step=1.0,
-            hint="the ellipsoid and cloud are drawn magnified about the nominal end point",
         )
         frame = gui.add_button("Frame arm and end point", icon=viser.Icon.FOCUS_CENTERED)
         show_cloud = gui.add_checkbox("Monte Carlo cloud", False)

@@ -377,6 +377,35 @@ def pdf_figure(
     return _figure({"data": traces, "layout": layout})
 
 
+def empty_figure(text: str = "no data yet") -> go.Figure:
+    """Return a blank plot that says ``text`` (no default axes, grid or ticks)."""
+    hidden = {"visible": False}
+    return _figure(
+        {
+            "data": [],
+            "layout": {
+                "xaxis": hidden,
+                "yaxis": hidden,
+                "font": _FONT,
+                "paper_bgcolor": "white",
+                "plot_bgcolor": "white",
+                "margin": {"l": 10, "r": 10, "t": 10, "b": 10},
+                "annotations": [
+                    {
+                        "text": text,
+                        "x": 0.5,
+                        "y": 0.5,
+                        "xref": "paper",
+                        "yref": "paper",
+                        "showarrow": False,
+                        "font": {"size": 14, "color": "#888"},
+                    }
+                ],
+            },
+        }
+    )
+
+
 def wrap_caption(text: str, width: int = 130) -> str:
     """Return ``text`` broken into lines of at most ``width`` characters with ``<br>``."""
     import textwrap

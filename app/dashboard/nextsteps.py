@@ -30,9 +30,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import plotly.graph_objects as go
 import viser
 
+from app.dashboard.figures import empty_figure
 from app.formats.figures_nextsteps import (
     convergence_figure,
     encoder_histogram_figure,
@@ -187,7 +187,7 @@ class NextStepsPanel:
                     "Analyse a recording (CSV)…", mime_type="text/csv"
                 )
                 self.encoder_status = gui.add_markdown("")
-                self.encoder_plot = gui.add_plotly(go.Figure(), aspect=1.9)
+                self.encoder_plot = gui.add_plotly(empty_figure(), aspect=1.9)
                 self.use_sigmas = gui.add_button(
                     "Use the fitted sigmas", disabled=True, visible=apply_settings is not None
                 )
@@ -210,7 +210,7 @@ class NextStepsPanel:
                     f"Registration: simulated tracker "
                     f"{np.linalg.norm(tracker2base.translation_m):.2f} m from the base."
                 )
-                self.tracker_plot = gui.add_plotly(go.Figure(), aspect=2.2)
+                self.tracker_plot = gui.add_plotly(empty_figure(), aspect=2.2)
             with gui.add_folder("Closed-loop fine positioning"):
                 self.target = gui.add_vector3("Target (mm)", (-600.0, -200.0, 300.0), step=0.1)
                 self.tolerance = gui.add_number("Tolerance (µm)", 25.0, min=0.1, max=1e4, step=0.5)
@@ -229,7 +229,7 @@ class NextStepsPanel:
                     else "*Motion is off: start the server with motion "
                     "allowed to run the closed loop.*"
                 )
-                self.loop_plot = gui.add_plotly(go.Figure(), aspect=0.9)
+                self.loop_plot = gui.add_plotly(empty_figure(), aspect=0.9)
 
         self.measured_cloud = server.scene.add_point_cloud(
             "/next_steps/measured",

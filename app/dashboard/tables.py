@@ -48,23 +48,43 @@ def stats_rows(result: UncertaintyResult) -> list[dict[str, Any]]:
     return rows
 
 
-def stats_markdown(result: UncertaintyResult) -> str:
-    """Return the Table 2 style statistics table as markdown (units in the header)."""
+STATS_UNITS: dict[str, float] = {"µm": M_TO_UM, "mm": M_TO_MM}
+"""Units offered for the spreads in the statistics table: name -> factor from m."""
+
+
+def stats_markdown(result: UncertaintyResult, unit: str = "µm") -> str:
+    """Return the Table 2 style statistics table as markdown, spreads in one ``unit``.
+
+    Positions (nominal, mean) are in mm on their own lines; the table holds the mean's
+    offset from nominal, the standard deviation and the 95 % interval in ``unit`` (µm
+    or mm) and the shape numbers, with short headers so that the columns stay apart in
+    the narrow side panel.
+    """
+    scale = STATS_UNITS[unit]
+    nominal = ", ".join(
+        f"{axis} {v * M_TO_MM:.4f}"
+        for axis, v in zip(AXIS_NAMES, result.nominal_position_m, strict=True)
+    )
+    mean = ", ".join(
+        f"{axis} {v * M_TO_MM:.4f}" for axis, v in zip(AXIS_NAMES, result.mean_m, strict=True)
+    )
     lines = [
-        "| | mean (m) | std (µm) | skewness | kurtosis − 3 |",
-        "|:-|-:|-:|-:|-:|",
+        f"Nominal (mm): {nominal}.  ",
+        f"Mean (mm): {mean}.",
+        "",
+        f"| axis | Δmean ({unit}) | std ({unit}) | 95 % interval ({unit}) | skew. | ex. kurt. |",
+        "|:-:|-:|-:|-:|-:|-:|",
     ]
-    intervals = []
     for k, axis in enumerate(AXIS_NAMES):
-        nominal = float(result.nominal_position_m[k])
-        low, high = ((float(v) - nominal) * M_TO_UM for v in result.coverage_interval_95_m[k])
+        nom = float(result.nominal_position_m[k])
+        low, high = ((float(v) - nom) * scale for v in result.coverage_interval_95_m[k])
         lines.append(
-            f"| **{axis}** | {result.mean_m[k]:.6f} | {result.std_m[k] * M_TO_UM:.4g} "
+            f"| **{axis}** | {(result.mean_m[k] - nom) * scale:.4g} "
+            f"| {result.std_m[k] * scale:.4g} | [{low:.4g}, {high:.4g}] "
             f"| {_moment(result.skewness[k])} | {_moment(result.excess_kurtosis[k])} |"
         )
-        intervals.append(f"{axis} [{low:.4g}, {high:.4g}]")
     lines.append("")
-    lines.append(f"95 % intervals about the nominal point (µm): {', '.join(intervals)}.")
+    lines.append(f"Δmean and the interval are about the nominal point; units: {unit}.")
     return "\n".join(lines)
 
 
@@ -92,7 +112,8 @@ def summary_markdown(result: UncertaintyResult, exaggeration: float) -> str:
             f"(GUM S1 §8): {verdict}; "
             f"{100 * v.fraction_inside_ellipsoid:.1f} % of MC points inside its ellipsoid."
         )
-    samples = "" if result.samples is None else f", {result.samples:,} samples"
+    what = "grid points" if result.method == "lotus" else "trials"
+    samples = "" if result.samples is None else f", {result.samples:,} {what}"
     parts.append(f"Computed by **{result.method}**{samples} in {result.elapsed_s * 1e3:.1f} ms.")
     notes = [
         f"{axis}: {note}"

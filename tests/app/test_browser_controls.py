@@ -16,7 +16,6 @@ from tests.app.browser import (
     CHROMIUM,
     CHROMIUM_ARGS,
     chromium_missing_reason,
-    wait_for_stable_canvas,
 )
 from tests.app.conftest import LINEAR
 
@@ -45,24 +44,36 @@ def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> 
             page.on("pageerror", lambda exc: errors.append(str(exc)))
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.goto(f"http://127.0.0.1:{server.get_port()}")
-            wait_for_stable_canvas(page, timeout_s=90.0)
-            time.sleep(1.0)
+            # The key guard needs the page, not a finished frame: wait for the controls and
+            # for the browser's camera to reach the server, then let it settle.
+            page.wait_for_selector('[role="slider"]', timeout=180_000)
+            deadline = time.monotonic() + 120.0
+            while not server.get_clients() and time.monotonic() < deadline:
+                time.sleep(0.5)
+            time.sleep(5.0)
+            # Control: on the 3-D view the keys move the camera, and the browser reports it.
+            initial = _camera(server)
+            page.locator("canvas[data-engine]").click(position={"x": 400, "y": 400})
+            page.keyboard.down("ArrowLeft")
+            time.sleep(1.5)
+            page.keyboard.up("ArrowLeft")
+            deadline = time.monotonic() + 90.0
+            while np.abs(_camera(server) - initial).max() < 1e-3 and time.monotonic() < deadline:
+                time.sleep(0.5)
+            assert np.abs(_camera(server) - initial).max() > 1e-3, "keys on the view did nothing"
+            time.sleep(3.0)
             before = _camera(server)
             q4 = dash.controls.joints[3].value
             page.locator('[role="slider"]').nth(3).focus()
             for _ in range(3):
                 page.keyboard.press("ArrowLeft")
                 time.sleep(0.15)
-            time.sleep(1.5)  # camera updates reach the server within 50 ms of a frame
+            deadline = time.monotonic() + 60.0
+            while dash.controls.joints[3].value == q4 and time.monotonic() < deadline:
+                time.sleep(0.5)
+            time.sleep(5.0)  # as long again as the control needed to see a camera move
             assert dash.controls.joints[3].value == pytest.approx(q4 - 0.3, abs=1e-9)
             np.testing.assert_allclose(_camera(server), before, atol=1e-6)
-            # On the 3-D view the same keys still move the camera.
-            page.locator("canvas[data-engine]").click(position={"x": 400, "y": 400})
-            page.keyboard.down("ArrowLeft")
-            time.sleep(0.6)
-            page.keyboard.up("ArrowLeft")
-            time.sleep(1.0)
-            assert np.abs(_camera(server) - before).max() > 1e-3
             browser.close()
     finally:
         dash.close()

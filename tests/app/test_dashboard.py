@@ -38,7 +38,7 @@ def test_a_slider_change_runs_the_analysis_of_the_new_pose(dashboard: Dashboard)
     np.testing.assert_allclose(after.computed.result.mean_m, expected.mean_m, rtol=0, atol=1e-12)
     np.testing.assert_allclose(after.computed.result.std_m, expected.std_m, rtol=1e-12)
     # The statistics shown are those of the new pose.
-    assert f"{expected.mean_m[0]:.6f}" in dashboard.stats.content
+    assert f"x {expected.mean_m[0] * 1e3:.4f}" in dashboard.stats.content
 
 
 def test_the_rendered_end_point_is_the_computed_one(dashboard: Dashboard) -> None:
