@@ -30,6 +30,7 @@ from app.dashboard.compute import (
     robot_model,
 )
 from app.dashboard.controls import DEFAULT_SETTINGS, PRESETS, Controls, build_controls, on_any
+from app.dashboard.editors import SharedEdits
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
 from app.dashboard.geometry import (
     URDF_ROBOT,
@@ -147,6 +148,7 @@ class Dashboard:
                 lambda _e: self.controls.set_pose_editable(not self.machine.mirroring)
             )
         self.message = gui.add_markdown("")
+        self.edits = SharedEdits(gui.add_markdown(""), server.get_clients)
         with gui.add_folder("Statistics (stage end point, DH base frame)"):
             self.stats_unit = gui.add_dropdown("spreads in", tuple(STATS_UNITS), initial_value="µm")
             self.stats = gui.add_markdown("*computing…*")
@@ -167,6 +169,8 @@ class Dashboard:
         )
         c = self.controls
         on_any(c.analysis_handles, self.request_update)
+        for handle in c.analysis_handles:
+            handle.on_update(lambda event, h=handle: self.edits.record(event, str(h.label)))
         on_any([*c.display_handles, self.stats_unit], self.redraw)
         c.same_sigma.on_update(lambda _e: self._mirror_sigma())
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())

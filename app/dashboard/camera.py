@@ -71,6 +71,10 @@ class BrowserView:
         self._last_preset = "iso"
         gui = client.gui
         with gui.add_folder("3-D view (this browser)", expand_by_default=True):
+            gui.add_markdown(
+                f"You are **browser #{client.client_id}**. The camera and these settings are "
+                "this browser's; the inputs above are shared by every browser."
+            )
             self.preset = gui.add_button_group("camera", tuple(CAMERA_DIRECTIONS))
             self.orthographic = gui.add_checkbox(
                 "near-orthographic",
