@@ -34,6 +34,7 @@ from app.dashboard.editors import SharedEdits
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
 from app.dashboard.geometry import (
     URDF_ROBOT,
+    cloud_points,
     drawn_factor,
     load_stage_geometry,
     thickness_note,
@@ -430,13 +431,13 @@ class Dashboard:
     def _draw(self, computed: Computed) -> None:
         factor = self.exaggeration(computed.result)
         self._drawn_factor = factor
-        c = self.controls
-        self.scene.show_frames(bool(c.show_frames.value))
-        self.scene.show_cloud(bool(c.show_cloud.value))
         inputs = computed.settings.to_inputs(robot_model(computed.settings.robot))
         meshes = computed.settings.robot == URDF_ROBOT
         self.scene.set_pose(inputs.nominal[:6], computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
+        cloud = cloud_points(computed.result, factor)
+        for view in list(self.views.values()):
+            view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
         figs = self.figures(computed)
         self.pdf_plot.figure = figs["pdfs"]
         self.budget_plot.figure = figs["budget"]
@@ -465,6 +466,12 @@ class Dashboard:
         view = BrowserView(client, self.view_state, self.reports_dir, CAMERA_FOV_RAD)
         with self._display_lock:
             self.views[client.client_id] = view
+            shown, factor = self.shown, self._drawn_factor
+        if shown is not None:
+            pose = shown.computed.pose
+            view.update_scene(
+                pose.end_point_m, pose.end_wxyz, cloud_points(shown.computed.result, factor)
+            )
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._display_lock:

@@ -19,7 +19,9 @@ import viser
 from numpy.typing import NDArray
 
 from app.dashboard.geometry import CAMERA_DIRECTIONS, camera_view, scale_bar
+from app.dashboard.scene import BASE_AXES_LENGTH_M, CLOUD_COLOR, TOOL_AXES_LENGTH_M
 from app.formats.view_image import captioned_view
+from kinematics.frames import matrix_to_wxyz, rotation_dh_to_urdf
 
 SCREENSHOT_SIZES: dict[str, tuple[int, int]] = {
     "1280 x 720": (720, 1280),
@@ -76,6 +78,8 @@ class BrowserView:
                 "this browser's; the inputs above are shared by every browser."
             )
             self.preset = gui.add_button_group("camera", tuple(CAMERA_DIRECTIONS))
+            self.show_cloud = gui.add_checkbox("Monte Carlo cloud", False)
+            self.show_frames = gui.add_checkbox("base and tool frames", False)
             self.orthographic = gui.add_checkbox(
                 "near-orthographic",
                 False,
@@ -93,9 +97,61 @@ class BrowserView:
                 "caption and scale bar", True, hint="inputs, method, DH model, magnification"
             )
             self.screenshot = gui.add_button("Screenshot", icon=viser.Icon.CAMERA)
+        # This browser's own nodes: the frames and the cloud are display settings, so a
+        # browser that joins does not inherit another user's choice.
+        scene = client.scene
+        self.base_frame = scene.add_frame(
+            "/augur_view/dh_base",
+            axes_length=BASE_AXES_LENGTH_M,
+            axes_radius=0.006,
+            wxyz=matrix_to_wxyz(rotation_dh_to_urdf(np.eye(3))),
+            visible=False,
+        )
+        self.base_label = scene.add_label(
+            "/augur_view/dh_base/label",
+            "DH base (x, y, z of the statistics)",
+            position=(BASE_AXES_LENGTH_M + 0.02, 0.0, 0.0),
+            visible=False,
+        )
+        self.tool_frame = scene.add_frame(
+            "/augur_view/tool", axes_length=TOOL_AXES_LENGTH_M, axes_radius=0.004, visible=False
+        )
+        self.cloud = scene.add_point_cloud(
+            "/augur_view/cloud",
+            points=np.zeros((1, 3), np.float32),
+            colors=CLOUD_COLOR,
+            point_size=0.002,
+            point_shape="circle",
+            visible=False,
+        )
+        self._has_cloud = False
+        self.show_cloud.on_update(lambda _e: self._apply_visibility())
+        self.show_frames.on_update(lambda _e: self._apply_visibility())
         self.preset.on_click(lambda event: self.aim(str(event.target.value)))
         self.orthographic.on_update(lambda _e: self.aim(self._last_preset))
         self.screenshot.on_click(self._on_screenshot)
+
+    def update_scene(
+        self,
+        end_point_m: NDArray[np.float64],
+        end_wxyz: NDArray[np.float64],
+        cloud: NDArray[np.float32] | None,
+    ) -> None:
+        """Place this browser's tool frame and cloud for a new result (scene frame)."""
+        with self.client.atomic():
+            self.tool_frame.position = np.asarray(end_point_m, dtype=np.float64)
+            self.tool_frame.wxyz = np.asarray(end_wxyz, dtype=np.float64)
+            if cloud is not None:
+                self.cloud.points = cloud
+            self._has_cloud = cloud is not None
+            self._apply_visibility()
+
+    def _apply_visibility(self) -> None:
+        frames = bool(self.show_frames.value)
+        self.base_frame.visible = frames
+        self.base_label.visible = frames
+        self.tool_frame.visible = frames
+        self.cloud.visible = bool(self.show_cloud.value) and self._has_cloud
 
     def aim(self, preset: str) -> None:
         """Point this browser's camera at the arm from ``preset``."""

@@ -74,7 +74,6 @@ class Controls:
         preset, reset: Preset dropdown and reset button.
         pdf_input: Which input panel (a) of the PDF figure shows.
         exaggeration: Magnification of ellipsoid and cloud.
-        show_cloud, show_frames: Display toggles.
         report: The report-bundle button.
         frame: Points every browser's camera at the arm and end point.
         tabs: The tab group, for panels that add a tab of their own.
@@ -98,8 +97,6 @@ class Controls:
     reset: Any
     pdf_input: Any
     exaggeration: Any
-    show_cloud: Any
-    show_frames: Any
     report: Any
     frame: Any
     tabs: Any
@@ -125,7 +122,7 @@ class Controls:
     @property
     def display_handles(self) -> list[Any]:
         """Return the handles that only change how the last result is drawn."""
-        return [self.pdf_input, self.exaggeration, self.show_cloud, self.show_frames]
+        return [self.pdf_input, self.exaggeration]
 
     def read(self) -> AnalysisSettings:
         """Return the state the handles show, in user units (unchecked)."""
@@ -296,8 +293,7 @@ def build_controls(
             step=1.0,
         )
         frame = gui.add_button("Frame arm and end point", icon=viser.Icon.FOCUS_CENTERED)
-        show_cloud = gui.add_checkbox("Monte Carlo cloud", False)
-        show_frames = gui.add_checkbox("base and tool frames", False)
+        # Cloud, frames and the camera are per browser: app.dashboard.camera.BrowserView.
         pdf_input = gui.add_dropdown(
             "input in PDF panel (a)", PDF_INPUT_CHOICES, initial_value=PDF_INPUT_CHOICES[0]
         )
@@ -325,8 +321,6 @@ def build_controls(
         reset=reset,
         pdf_input=pdf_input,
         exaggeration=exaggeration,
-        show_cloud=show_cloud,
-        show_frames=show_frames,
         report=report,
         frame=frame,
         tabs=tabs,

@@ -15,18 +15,18 @@ from numpy.typing import NDArray
 from app.dashboard.geometry import (
     ScenePose,
     StageGeometry,
-    cloud_points,
     ellipsoid_pose,
     load_stage_geometry,
     stack_layout,
     ur5_urdf_path,
 )
-from kinematics.frames import matrix_to_wxyz, rotation_dh_to_urdf
 from kinematics.results import UncertaintyResult
 
 BASE_AXES_LENGTH_M = 0.35
+"""The DH base frame's axes: long enough to leave the base mesh (radius 75 mm) and the
+shoulder (up to 0.16 m high)."""
 TOOL_AXES_LENGTH_M = 0.12
-"""Frame axes drawn long enough to read beside the arm (the tool frame at the end point)."""
+"""The tool frame's axes at the end point: long enough to read beside the stage."""
 ELLIPSOID_COLOR = (230, 80, 30)
 CLOUD_COLOR = (20, 90, 200)
 END_POINT_COLOR = (255, 200, 0)
@@ -73,20 +73,6 @@ class RobotScene:
             from viser.extras import ViserUrdf
 
             self.urdf = ViserUrdf(server, ur5_urdf_path(), root_node_name="/ur5")
-        # Axes long enough to leave the base mesh (radius 75 mm, shoulder up to 0.16 m).
-        self.base_frame = scene.add_frame(
-            "/dh_base",
-            axes_length=BASE_AXES_LENGTH_M,
-            axes_radius=0.006,
-            visible=False,
-            wxyz=matrix_to_wxyz(rotation_dh_to_urdf(np.eye(3))),
-        )
-        self.base_label = scene.add_label(
-            "/dh_base/label",
-            "DH base (x, y, z of the statistics)",
-            position=(BASE_AXES_LENGTH_M + 0.02, 0.0, 0.0),
-            visible=False,
-        )
         self.skeleton = scene.add_line_segments(
             "/dh_skeleton",
             np.zeros((6, 2, 3), np.float32),
@@ -108,12 +94,6 @@ class RobotScene:
         self.end_marker = scene.add_icosphere(
             "/end_point", radius=0.004, color=END_POINT_COLOR, subdivisions=2
         )
-        self.tool_frame = scene.add_frame(
-            "/end_point/frame",
-            axes_length=TOOL_AXES_LENGTH_M,
-            axes_radius=0.004,
-            visible=False,
-        )
         self.ellipsoid = scene.add_icosphere(
             "/ellipsoid",
             radius=1.0,
@@ -125,15 +105,6 @@ class RobotScene:
         self.factor_label = scene.add_label(
             "/end_point/factor", "", position=(0.0, 0.0, 0.03), anchor="bottom-left"
         )
-        self.cloud = scene.add_point_cloud(
-            "/cloud",
-            points=np.zeros((1, 3), np.float32),
-            colors=CLOUD_COLOR,
-            point_size=0.002,
-            point_shape="circle",
-            visible=False,
-        )
-        self._show_cloud = False
 
     def set_pose(
         self, joints_rad: NDArray[np.float64], pose: ScenePose, meshes: bool = True
@@ -163,9 +134,12 @@ class RobotScene:
             self.end_marker.wxyz = pose.end_wxyz
 
     def set_result(self, result: UncertaintyResult, factor: float) -> None:
-        """Draw ``result``'s ellipsoid and cloud magnified ``factor`` times, and label it."""
+        """Draw ``result``'s ellipsoid magnified ``factor`` times, and label it.
+
+        The base and tool frames and the Monte Carlo cloud are each browser's own
+        (``app.dashboard.camera.BrowserView``).
+        """
         pose = ellipsoid_pose(result, factor)
-        points = cloud_points(result, factor)
         with self._server.atomic():
             self.ellipsoid.position = pose.position_m
             self.ellipsoid.wxyz = pose.wxyz
@@ -173,9 +147,6 @@ class RobotScene:
             self.ellipsoid.scale = (sx, sy, sz)
             self.ellipsoid.visible = True
             self.factor_label.text = f"end point · 95 % ellipsoid ×{factor:g}"
-            if points is not None:
-                self.cloud.points = points
-            self.cloud.visible = self._show_cloud and points is not None
 
     def frame_clients(self, pose: ScenePose) -> None:
         """Point every browser's camera at the arm: base to end point, from the front left."""
@@ -185,14 +156,3 @@ class RobotScene:
         for client in self._server.get_clients().values():
             client.camera.position = position
             client.camera.look_at = target
-
-    def show_frames(self, visible: bool) -> None:
-        """Show or hide the DH base frame and the end-point frame axes."""
-        self.base_frame.visible = visible
-        self.base_label.visible = visible
-        self.tool_frame.visible = visible
-
-    def show_cloud(self, visible: bool) -> None:
-        """Show or hide the Monte Carlo cloud (drawn only where the method gives one)."""
-        self._show_cloud = visible
-        self.cloud.visible = visible and self.cloud.points.shape[0] > 1

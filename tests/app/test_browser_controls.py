@@ -28,6 +28,19 @@ def _camera(server: viser.ViserServer) -> np.ndarray:
     return np.concatenate([client.camera.position, client.camera.look_at])
 
 
+def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.ndarray:
+    """Return the camera once two reads 2 s apart agree (camera moves ease out)."""
+    deadline = time.monotonic() + timeout_s
+    last = _camera(server)
+    while time.monotonic() < deadline:
+        time.sleep(2.0)
+        now = _camera(server)
+        if np.abs(now - last).max() < 1e-5:
+            return now
+        last = now
+    return last
+
+
 def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
@@ -61,8 +74,7 @@ def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> 
             while np.abs(_camera(server) - initial).max() < 1e-3 and time.monotonic() < deadline:
                 time.sleep(0.5)
             assert np.abs(_camera(server) - initial).max() > 1e-3, "keys on the view did nothing"
-            time.sleep(3.0)
-            before = _camera(server)
+            before = _settled_camera(server)
             q4 = dash.controls.joints[3].value
             page.locator('[role="slider"]').nth(3).focus()
             for _ in range(3):
@@ -73,7 +85,9 @@ def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> 
                 time.sleep(0.5)
             time.sleep(5.0)  # as long again as the control needed to see a camera move
             assert dash.controls.joints[3].value == pytest.approx(q4 - 0.3, abs=1e-9)
-            np.testing.assert_allclose(_camera(server), before, atol=1e-6)
+            # Three presses used to orbit the view by degrees (centimetres at 1.6 m); allow
+            # a residue of the eased stop of the control move above, far below that.
+            np.testing.assert_allclose(_camera(server), before, atol=2e-3)
             browser.close()
     finally:
         dash.close()

@@ -136,5 +136,7 @@ def test_base_frame_axes_leave_the_base_and_shoulder_meshes(dashboard: Dashboard
         reach = max(reach, float(np.abs(trimesh.transform_points(corners, transform)).max()))
     assert 0.1 < reach < 0.2  # the UR5 base is 75 mm in radius, the shoulder 0.16 m high
     # Axes from the base origin must reach out of the meshes by a readable length.
-    assert dashboard.scene.base_frame.axes_length >= reach + 0.15
-    assert dashboard.scene.tool_frame.axes_length >= 0.1
+    from app.dashboard.scene import BASE_AXES_LENGTH_M, TOOL_AXES_LENGTH_M
+
+    assert BASE_AXES_LENGTH_M >= reach + 0.15
+    assert TOOL_AXES_LENGTH_M >= 0.1
