@@ -13,17 +13,23 @@ import numpy as np
 from app.cli.arguments import integer_type, parse_numbers, seed_type
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.formats.budget import UncertaintyBudget
 from app.formats.request import (
     DIST_CHOICES,
     MAX_JOINT_SIGMA_DEG,
     MAX_STAGE_SIGMA_UM,
+    METHOD_LABELS,
+    AnalysisRequest,
     AnalysisSettings,
+    build_request,
 )
 from app.formats.results import result_to_dict
+from app.formats.units import M_TO_MM, M_TO_UM, RAD_TO_DEG
+from app.workflows.analysis import run_analysis
 from app.workflows.resources import check_monte_carlo_trials
-from kinematics.analysis import analyze
-from kinematics.model import AXIS_NAMES, INPUT_NAMES, AugmentedRobot
-from kinematics.results import METHODS, UncertaintyResult
+from kinematics.inputs import InputModel
+from kinematics.model import AXIS_NAMES, AugmentedRobot
+from kinematics.results import METHODS, Budget, UncertaintyResult
 from kinematics.robots import ROBOT_NAMES, controller_dh
 
 LIVE_TIMEOUT_S = 5.0
@@ -73,6 +79,7 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
         default="normal",
         help="stage error distribution [normal]",
     )
+    add_budget_arguments(parser)
     m = parser.add_argument_group("method")
     m.add_argument("--method", choices=METHODS, default="mc", help="propagation method [mc]")
     m.add_argument(
@@ -109,9 +116,89 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_budget_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the uncertainty-budget flags (any named input, correlations, budget file)."""
+    b = parser.add_argument_group(
+        "uncertainty budget",
+        "Every source beyond the nine pose inputs, by name: q1..q6, sx sy sz, theta1..6, "
+        "d1..6, a1..6, alpha1..6, beta2 beta3, mount_x/y/z, mount_rx/ry/rz, "
+        "square_xy/xz/yz, scale_x/y/z, quant1..6, dT. They take precedence over "
+        "--joint-sigma-deg and --stage-sigma-um.",
+    )
+    b.add_argument(
+        "--input",
+        action="append",
+        default=[],
+        metavar="NAME=SIGMA[UNIT][:DIST]",
+        help="standard uncertainty of one input, e.g. d1=0.1mm, theta2=0.01deg:uniform, "
+        "dT=1K:arcsine (units m mm um, rad mrad urad deg arcsec, ppm, K, counts; "
+        "DIST normal uniform triangular arcsine); repeatable",
+    )
+    b.add_argument(
+        "--correlate",
+        action="append",
+        default=[],
+        metavar="NAME1,NAME2=R",
+        help="correlation coefficient of two inputs, -1 to 1; repeatable",
+    )
+    b.add_argument(
+        "--budget",
+        default=None,
+        metavar="FILE",
+        help="budget file (TOML, units in the key names; see assets/budget.example.toml)",
+    )
+    b.add_argument(
+        "--cte-per-k",
+        type=float,
+        default=None,
+        metavar="C",
+        help="linear expansion coefficient of the links, 1/K, through which dT acts "
+        "on every DH a and d [23e-6, aluminium]",
+    )
+    b.add_argument(
+        "--group-scale",
+        action="append",
+        default=[],
+        metavar="GROUP=F",
+        help="multiply every uncertainty of a group (encoders, geometry, stage, mounting, "
+        "thermal) by F, 0 to 10; repeatable",
+    )
+
+
+def _group_scale(texts: Sequence[str]) -> tuple[tuple[str, float], ...]:
+    out = {}
+    for text in texts:
+        group, sep, number = text.partition("=")
+        try:
+            factor = float(number)
+        except ValueError:
+            factor = float("nan")
+        if not sep or not np.isfinite(factor):
+            raise UsageError(f"--group-scale {text!r}: expected GROUP=F, e.g. geometry=2")
+        out[group.strip()] = factor
+    return tuple(out.items())
+
+
+def budget_settings(args: argparse.Namespace) -> dict[str, object]:
+    """Return the budget fields of ``AnalysisSettings`` from parsed budget flags."""
+    from app.formats.budget import budget_from_flags, read_budget
+
+    cte = getattr(args, "cte_per_k", None)
+    file_budget = None
+    if getattr(args, "budget", None):
+        file_budget = read_budget(args.budget)
+    flags = budget_from_flags(getattr(args, "input", []), getattr(args, "correlate", []), cte)
+    return {
+        "budget_file": getattr(args, "budget", None),
+        "file_budget": file_budget,
+        "flag_budget": flags,
+        "group_scale": _group_scale(getattr(args, "group_scale", [])),
+    }
+
+
 def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
-    """Return the checked analysis settings of parsed ``add_analysis_arguments`` flags."""
-    settings = AnalysisSettings(
+    """Return the analysis settings of parsed ``add_analysis_arguments`` flags (unchecked)."""
+    return AnalysisSettings(
         robot=args.robot,
         joints_deg=parse_numbers(args.joints_deg, 6, "--joints-deg"),
         stage_mm=parse_numbers(args.stage_mm, 3, "--stage-mm"),
@@ -124,11 +211,27 @@ def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
         seed=args.seed,
         adaptive=args.adaptive,
         validate=args.validate,
+        **budget_settings(args),  # type: ignore[arg-type]
     )
-    settings.check()
-    if (settings.method == "mc" or settings.validate) and not settings.adaptive:
+
+
+def request_from_args(
+    args: argparse.Namespace, settings: AnalysisSettings | None = None
+) -> AnalysisRequest:
+    """Return the checked request of the analysis flags, on the nominal robot model.
+
+    ``settings`` replaces the settings read from ``args`` (e.g. with a live pose). A bad
+    value raises ``FieldError``, whose message names the flag.
+    """
+    request = build_request(settings if settings is not None else settings_from_args(args))
+    _check_trials(request.settings)
+    return request
+
+
+def _check_trials(settings: AnalysisSettings) -> None:
+    """Refuse more Monte Carlo trials than this machine's free memory holds."""
+    if settings.uses_monte_carlo and not settings.adaptive:
         check_monte_carlo_trials(settings.samples)
-    return settings
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -200,9 +303,9 @@ def live_pose(
     joints = settings.joints_deg
     stage = settings.stage_mm
     if state.joints_rad is not None:
-        joints = tuple(float(v) for v in np.degrees(state.joints_rad))
+        joints = tuple(float(v) for v in state.joints_rad * RAD_TO_DEG)
     if state.stage_m is not None:
-        stage = tuple(float(v) for v in state.stage_m * 1e3)
+        stage = tuple(float(v) for v in state.stage_m * M_TO_MM)
     return joints, stage
 
 
@@ -223,90 +326,141 @@ def controller_robot(args: argparse.Namespace, nominal: AugmentedRobot) -> Augme
     return AugmentedRobot(dh=dh, stage=nominal.stage)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the analysis and print it."""
+def _request(args: argparse.Namespace) -> AnalysisRequest:
+    """Return the request of the flags: the pose read live if asked, the DH table in use."""
     settings = settings_from_args(args)
+    request = build_request(settings)  # bad flags fail here, before any connection
+    _check_trials(settings)
     if args.backend == "live":
         joints, stage = live_pose(args, settings)
         settings = settings.replace(joints_deg=joints, stage_mm=stage)
-    robot = settings.to_robot()
-    if args.controller_dh:
-        robot = controller_robot(args, robot)
-    inputs = settings.to_inputs(robot)
+    if not args.controller_dh:
+        return build_request(settings) if args.backend == "live" else request
+    from hardware.config import config_from_args
+
+    robot = controller_robot(args, request.robot)
+    return build_request(
+        settings, robot, dh_source="controller", ur_host=config_from_args(args).ur_host
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the analysis and print it."""
+    request = _request(args)
     progress = None
-    if settings.adaptive and not args.json and sys.stderr.isatty():
+    if request.settings.adaptive and not args.json and sys.stderr.isatty():
 
         def progress(n: int) -> None:
             print(f"\r  adaptive Monte Carlo: {n} trials", end="", file=sys.stderr, flush=True)
 
-    result = analyze(
-        robot,
-        inputs,
-        settings.method,
-        samples=settings.samples,
-        seed=settings.seed,
-        adaptive=settings.adaptive,
-        ndig=args.ndig,
-        validate=settings.validate,
-        progress=progress,
-    )
+    result = run_analysis(request, ndig=args.ndig, progress=progress)
     if progress is not None:
         print(file=sys.stderr)
-    if result.seed is not None and settings.seed is None:
-        settings = settings.replace(seed=result.seed)
     if args.json:
-        print(json.dumps(result_to_dict(result, settings, robot.dh), indent=2))
+        print(json.dumps(result_to_dict(result, request), indent=2))
     else:
-        print(format_report(result, settings, robot.dh.name))
+        print(format_report(result, request))
     return 0
+
+
+def _shares(values: Sequence[float]) -> str:
+    return "".join(f"{100 * v:>8.2f}" for v in values)
+
+
+def budget_lines(
+    budget: Budget, inputs: InputModel, spec: UncertaintyBudget | None = None
+) -> list[str]:
+    """Return the text budget: uncertain inputs by total share, then the groups, in %."""
+    from app.formats.budget import display_unit, from_si
+
+    mc = budget.mc_shares
+    head = f"{'input':<10}{'group':<10}{'u':>14}{'x':>8}{'y':>8}{'z':>8}{'total':>8}"
+    if mc is not None:
+        head += f"   {'MC x':>8}{'MC y':>8}{'MC z':>8}"
+    lines = [
+        "Uncertainty budget (first order, JCGM 100): share of the variance [%], largest first",
+        head,
+    ]
+    total = budget.total_shares
+    exact = []
+    for j in budget.ranked():
+        name = budget.input_names[j]
+        if inputs.std[j] == 0.0:
+            exact.append(name)
+            continue
+        entry = spec.entry(name) if spec is not None else None
+        unit = entry.unit if entry is not None else display_unit(name)
+        u = f"{from_si(float(inputs.std[j]), unit):.4g} {unit}"
+        row = f"{name:<10}{budget.groups[j]:<10}{u:>14}"
+        row += _shares([*budget.shares[:, j], total[j]])
+        if mc is not None:
+            row += "   " + _shares(mc[:, j])
+        lines.append(row)
+    corr = budget.correlation_shares
+    if np.any(corr != 0.0):
+        trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
+        corr_total = float(np.sum(budget.correlation_m2) / trace) if trace > 0 else 0.0
+        lines.append(f"{'correlation terms':<34}" + _shares([*corr, corr_total]))
+    if exact:
+        lines.append(f"  exact (u = 0): {', '.join(exact)}")
+    lines.append("")
+    lines.append(f"{'group':<20}{'x':>8}{'y':>8}{'z':>8}{'total':>8}")
+    group_axis = budget.group_sum(budget.shares)
+    group_total = budget.group_sum(total)
+    for g in np.argsort(-group_total, kind="stable"):
+        lines.append(f"{budget.group_names[g]:<20}" + _shares([*group_axis[:, g], group_total[g]]))
+    if mc is not None:
+        lines.append(
+            "MC: Monte Carlo with each input alone, where first order failed validation "
+            "(interactions not attributed)"
+        )
+    return lines
 
 
 def _num(v: float | None, fmt: str) -> str:
     return "undefined" if v is None else format(v, fmt)
 
 
-def format_report(
-    result: UncertaintyResult, settings: AnalysisSettings, robot_label: str = "nominal"
-) -> str:
-    """Return the human-readable report: the paper's Table 2 layout, in mm and um."""
-    lines = []
-    what = {
-        "linear": "first order (JCGM 100)",
-        "second-order": "second order (JCGM 100 5.1.2)",
-        "mc": "Monte Carlo (JCGM 101)",
-        "lotus": "discrete LOTUS (paper eq. 7-9)",
-    }
-    head = f"augur analyze: {result.robot}, {what[result.method]}"
+def _header(result: UncertaintyResult) -> list[str]:
+    head = f"augur analyze: {result.robot}, {METHOD_LABELS[result.method]}"
     if result.samples is not None:
         head += f", {result.samples} {'trials' if result.method == 'mc' else 'grid points'}"
     if result.seed is not None:
         head += f", seed {result.seed}"
-    lines.append(head + f"  ({result.elapsed_s:.3g} s)")
-    lines.append(
-        f"Stage end point in the DH base frame of the paper's Table 1; DH model: {robot_label}."
-    )
-    lines.append("")
-    lines.append(
+    return [
+        head + f"  ({result.elapsed_s:.3g} s)",
+        f"Stage end point in the DH base frame of the paper's Table 1; DH model: {result.robot}.",
+        "",
+    ]
+
+
+def _statistics_table(result: UncertaintyResult) -> list[str]:
+    lines = [
         f"{'axis':<5}{'nominal [mm]':>14}{'mean [mm]':>14}{'std [um]':>12}"
         f"{'skewness':>11}{'ex. kurt.':>11}   95 % interval about nominal [um]"
-    )
+    ]
     for a, axis in enumerate(AXIS_NAMES):
-        lo, hi = (result.coverage_interval_95_m[a] - result.nominal_position_m[a]) * 1e6
+        lo, hi = (result.coverage_interval_95_m[a] - result.nominal_position_m[a]) * M_TO_UM
         lines.append(
-            f"{axis:<5}{result.nominal_position_m[a] * 1e3:>14.4f}{result.mean_m[a] * 1e3:>14.4f}"
-            f"{result.std_m[a] * 1e6:>12.4g}{_num(result.skewness[a], '.4f'):>11}"
+            f"{axis:<5}{result.nominal_position_m[a] * M_TO_MM:>14.4f}"
+            f"{result.mean_m[a] * M_TO_MM:>14.4f}"
+            f"{result.std_m[a] * M_TO_UM:>12.4g}{_num(result.skewness[a], '.4f'):>11}"
             f"{_num(result.excess_kurtosis[a], '.4f'):>11}   [{lo:+.4g}, {hi:+.4g}]"
         )
     for a, note in enumerate(result.moment_notes):
         if note is not None:
             lines.append(f"  {AXIS_NAMES[a]}: moments undefined, {note}")
+    return lines
+
+
+def _ellipsoid(result: UncertaintyResult) -> list[str]:
     ell = result.ellipsoid_95
-    lines.append("")
-    lines.append(
+    lines = [
+        "",
         f"95 % coverage ellipsoid (JCGM 102), k = {ell.k:.4f}: semi-axes "
-        + ", ".join(f"{s * 1e6:.4g}" for s in ell.semi_axes_m)
-        + " um along"
-    )
+        + ", ".join(f"{s * M_TO_UM:.4g}" for s in ell.semi_axes_m)
+        + " um along",
+    ]
     for i in range(3):
         lines.append(f"  ({ell.axes[0, i]:+.4f}, {ell.axes[1, i]:+.4f}, {ell.axes[2, i]:+.4f})")
     if result.orientation_std_deg is not None:
@@ -315,42 +469,44 @@ def format_report(
             + ", ".join(f"{s:.4g}" for s in result.orientation_std_deg)
             + " deg"
         )
-    if result.budget is not None:
-        lines.append("")
-        lines.append("Uncertainty budget: share of each axis' variance [%]")
-        lines.append("axis " + "".join(f"{n:>8}" for n in INPUT_NAMES))
-        for a, axis in enumerate(AXIS_NAMES):
-            lines.append(
-                f"{axis:<5}" + "".join(f"{100 * s:>8.2f}" for s in result.budget.shares[a])
-            )
-    if result.validation is not None:
-        v = result.validation
-        lines.append("")
+    return lines
+
+
+def _budget(result: UncertaintyResult, request: AnalysisRequest) -> list[str]:
+    if result.budget is None:
+        return []
+    return ["", *budget_lines(result.budget, result.inputs, request.settings.budget)]
+
+
+def _validation(result: UncertaintyResult) -> list[str]:
+    v = result.validation
+    if v is None:
+        return []
+    lines = [
+        "",
+        f"Validation of {'second' if v.method == 'second-order' else 'first'} order "
+        f"against {v.mc_samples} Monte Carlo trials "
+        f"(JCGM 101 section 8): {'PASSED' if v.passed else 'FAILED'}",
+    ]
+    for a, axis in enumerate(AXIS_NAMES):
         lines.append(
-            f"Validation of {'second' if v.method == 'second-order' else 'first'} order "
-            f"against {v.mc_samples} Monte Carlo trials "
-            f"(JCGM 101 section 8): {'PASSED' if v.passed else 'FAILED'}"
+            f"  {axis}: d_low {v.d_low_m[a] * M_TO_UM:.3g} um, d_high "
+            f"{v.d_high_m[a] * M_TO_UM:.3g} um, delta {v.delta_m[a] * M_TO_UM:.3g} um "
+            f"{'ok' if v.axis_passed[a] else 'exceeds delta'}"
         )
-        for a, axis in enumerate(AXIS_NAMES):
-            lines.append(
-                f"  {axis}: d_low {v.d_low_m[a] * 1e6:.3g} um, d_high "
-                f"{v.d_high_m[a] * 1e6:.3g} um, delta {v.delta_m[a] * 1e6:.3g} um "
-                f"{'ok' if v.axis_passed[a] else 'exceeds delta'}"
-            )
-        lines.append(
-            f"  Monte Carlo points inside the {v.method} 95 % ellipsoid: "
-            f"{100 * v.fraction_inside_ellipsoid:.2f} %"
-        )
+    lines.append(
+        f"  Monte Carlo points inside the {v.method} 95 % ellipsoid: "
+        f"{100 * v.fraction_inside_ellipsoid:.2f} %"
+    )
+    return lines
+
+
+def format_report(result: UncertaintyResult, request: AnalysisRequest) -> str:
+    """Return the human-readable report: the paper's Table 2 layout, in mm and um."""
+    lines = _header(result) + _statistics_table(result) + _ellipsoid(result)
+    lines += _budget(result, request) + _validation(result)
     if result.warnings:
         lines.append("")
         lines.extend(f"warning: {w}" for w in result.warnings)
-    lines.append("")
-    lines.append(f"Reproduce: {settings.to_command()}")
+    lines += ["", f"Reproduce: {request.to_command()}"]
     return "\n".join(lines)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``augur analyze`` alone (for tests)."""
-    from app.cli import main as cli_main
-
-    return cli_main(["analyze", *(argv or [])])

@@ -19,7 +19,7 @@ from collections.abc import Callable
 import numpy as np
 
 from app.cli.commands import help_of
-from app.formats.request import AnalysisSettings
+from app.formats.request import AnalysisSettings, build_request
 from kinematics.analysis import analyze
 from kinematics.batch import batch_deviated, batch_positions
 from kinematics.chain import build_chain, end_pose
@@ -65,9 +65,8 @@ def numpy_chain_positions(robot: AugmentedRobot, x: np.ndarray) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     """Measure and print."""
-    settings = BENCH_SETTINGS
-    robot = settings.to_robot()
-    inputs = settings.to_inputs(robot)
+    request = build_request(BENCH_SETTINGS)
+    settings, robot, inputs = request.settings, request.robot, request.inputs
     chain = build_chain(robot)
     data = chain.new_data()
     rng = np.random.default_rng(0)
@@ -130,6 +129,9 @@ def run(args: argparse.Namespace) -> int:
         print("\ndashboard (server side, slider change to every handle updated)")
         for name, seconds in bench_dashboard():
             print(f"  {name:<40} {seconds * 1e3:9.2f} ms   (target median < 50 ms)")
+        from app.dashboard.stopbench import print_stop_bench
+
+        print_stop_bench()
     sys.stdout.flush()
     return 0
 
@@ -145,6 +147,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument(
         "--dashboard",
         action="store_true",
-        help="also time the dashboard's update path (slider change to handles)",
+        help="also time the dashboard's update path (slider change to handles) and STOP "
+        "at the emulated device, quiet and under a flood of report clicks and uploads",
     )
     parser.set_defaults(func=run)

@@ -20,6 +20,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "app.cli.status",
         "show which hardware (UR5, Zaber stages) is connected and where it is",
     ),
+    "home": (
+        "app.cli.home",
+        "home the Zaber stages (moves them; needs --allow-motion)",
+    ),
     "serve": ("app.cli.serve", "open the 3-D uncertainty dashboard in a browser"),
     "encoders": (
         "app.cli.encoders",
@@ -28,6 +32,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tracker": (
         "app.cli.tracker",
         "laser-tracker registration and validation of the predicted PDF",
+    ),
+    "calibrate": (
+        "app.cli.calibrate",
+        "calibrate the arm from laser-tracker pairs: plan, collect, fit, validate",
     ),
     "finepos": (
         "app.cli.finepos",

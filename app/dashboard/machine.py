@@ -20,7 +20,8 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from hardware.base import Backend, BackendError, MachineState
+from app.dashboard.safety import on_stop, run_stop
+from hardware.base import Backend, BackendError, Homeable, MachineState, MotionNotAllowedError
 
 _LOG = logging.getLogger(__name__)
 
@@ -45,6 +46,12 @@ def status_markdown(state: MachineState, now: float, backend_name: str) -> str:
             mark = f"✓ {device.message}"
         lines.append(f"- {device.name}: {mark}")
     return "\n".join(lines)
+
+
+def one_line(exc: BaseException, limit: int = 300) -> str:
+    """Return an exception's message on one line, at most ``limit`` characters."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 BACKEND_LABELS = {"sim": "simulated", "live": "live hardware"}
@@ -82,6 +89,7 @@ class MachinePanel:
     ) -> None:
         self.backend = backend
         self.live = live
+        self.allow_motion = allow_motion
         self._on_pose = on_pose
         self._target = target
         self._last_pose: tuple[bytes, bytes] | None = None
@@ -112,6 +120,7 @@ class MachinePanel:
             self.dh.on_update(lambda _e: on_dh(self.selected_dh()))
         self.edit_target: Any = None
         self.move_button: Any = None
+        self.home_button: Any = None
         if allow_motion:
             self.edit_target = gui.add_checkbox(
                 "edit target pose",
@@ -122,8 +131,17 @@ class MachinePanel:
                 "Move machine to slider pose", color="orange", icon=viser.Icon.PLAYER_PLAY
             )
             self.move_button.on_click(lambda _e: self.move())
-        self.stop_button.on_click(lambda _e: self.stop())
+            self.home_button = gui.add_button(
+                "Home stages",
+                color="orange",
+                icon=viser.Icon.HOME,
+                hint="drive every Zaber stage to its home sensor (end of travel)",
+            )
+            self.home_button.on_click(lambda _e: self.home())
+        on_stop(self.stop_button, self.stop)  # never queued behind other callbacks
         self.message = ""
+        self._stop_unconfirmed = False
+        self._stop_retrying = False
         self._show_live_controls()
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="augur-machine", daemon=True)
@@ -139,7 +157,7 @@ class MachinePanel:
         return "controller" if label == DH_LABELS["controller"] else "nominal"
 
     def _show_live_controls(self) -> None:
-        for handle in (self.edit_target, self.move_button, self.dh):
+        for handle in (self.edit_target, self.move_button, self.home_button, self.dh):
             if handle is not None:
                 handle.visible = self.live
         if not self.live and self.edit_target is not None:
@@ -165,23 +183,52 @@ class MachinePanel:
         return self.live and not (self.edit_target is not None and self.edit_target.value)
 
     def stop(self) -> None:
-        """Stop every axis (always allowed) and say whether it was confirmed."""
+        """Stop every axis (always allowed) and say whether it was confirmed.
+
+        An unconfirmed stop is sent again as soon as every device answers again; the
+        warning stays until a stop is confirmed.
+        """
         try:
             self.backend.stop()
         except BackendError as exc:
-            self.message = f"**STOP NOT CONFIRMED**: {exc}"
+            self._stop_unconfirmed = True
+            self.message = f"**STOP NOT CONFIRMED**: {one_line(exc)}"
         else:
-            self.message = "STOP sent"
+            retried = self._stop_unconfirmed
+            self._stop_unconfirmed = False
+            self.message = "STOP sent" + (" again: the devices answer again" if retried else "")
+
+    def _retry_stop(self) -> None:
+        try:
+            self.stop()
+        finally:
+            self._stop_retrying = False
 
     def move(self) -> None:
-        """Send the target pose to the backend; a refusal is shown in the status."""
-        joints, stage = self._target()
+        """Send the target pose to the backend; a refusal is shown in one line."""
         try:
+            joints, stage = self._target()
             self.backend.move_to(joints, stage)
         except (ValueError, RuntimeError) as exc:
-            self.message = f"move refused: {exc}"
+            self.message = f"**move refused**: {one_line(exc)}"
         else:
             self.message = "moving to the slider pose"
+
+    def home(self) -> None:
+        """Home the stages: only with motion allowed and on a backend that has stages."""
+        backend = self.backend
+        if not self.allow_motion:
+            self.message = "**home refused**: the server was started without --allow-motion"
+            return
+        if not isinstance(backend, Homeable):
+            self.message = f"**home refused**: {backend.name} has no stages to home"
+            return
+        try:
+            backend.home_stages()
+        except (MotionNotAllowedError, BackendError) as exc:
+            self.message = f"**home refused**: {one_line(exc)}"
+        else:
+            self.message = "homing the stages"
 
     def poll_once(self) -> MachineState:
         """Read the backend once, refresh the status and forward a changed live pose."""
@@ -194,6 +241,10 @@ class MachinePanel:
                 f"\n\n⚠ **not read: {', '.join(lost)}**: the sliders and results show "
                 "the last known pose of that device."
             )
+        answering = bool(state.devices) and all(d.connected for d in state.devices)
+        if self._stop_unconfirmed and answering and not self._stop_retrying:
+            self._stop_retrying = True
+            run_stop(self._retry_stop)
         if self.message:
             text += f"\n\n{self.message}"
         if self.status.content != text:

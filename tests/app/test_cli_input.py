@@ -118,16 +118,16 @@ def test_the_help_states_the_sigma_bounds(capsys: pytest.CaptureFixture[str]) ->
 def test_no_numpy_warning_reaches_the_user(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import kinematics.analysis
+    import app.cli.analyze
 
-    real = kinematics.analysis.analyze
+    real = app.cli.analyze.run_analysis
 
-    def warning_analyze(*args: object, **kwargs: object) -> object:
+    def warning_analysis(*args: object, **kwargs: object) -> object:
         with np.errstate(all="warn"):
             np.ones(2) / np.zeros(2)
-        return real(*args, **kwargs)
+        return real(*args, **kwargs)  # type: ignore[arg-type]
 
-    monkeypatch.setattr("app.cli.analyze.analyze", warning_analyze)
+    monkeypatch.setattr("app.cli.analyze.run_analysis", warning_analysis)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a RuntimeWarning leaking out of main would raise
         assert main(["analyze", "--method", "linear"]) == 0

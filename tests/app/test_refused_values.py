@@ -14,7 +14,7 @@ from tests.app.conftest import LINEAR, settle
     [
         ("stage", 0, 60.0, "sx = 60 mm is outside its valid range [0, 50.8] mm"),
         ("joints", 0, 400.0, "q1 = 400 deg is outside"),
-        ("joint_sigma", 1, -0.1, "σ q2 (°) is -0.1; a standard uncertainty must be >= 0"),
+        ("joint_sigma", 1, -0.1, "σ q2 (°): -0.1 is negative"),
         ("stage_sigma", 2, float("nan"), "sz"),
     ],
 )
