@@ -462,6 +462,7 @@ class Dashboard:
         that fits, each with a message.
         """
         value = float(self.controls.exaggeration.value)
+        self.scene_note = None
         try:
             factor, note = drawn_factor(result, value)
         except ValueError as exc:

@@ -122,9 +122,13 @@ class MessageGuard:
         async def gated(client_id: infra.ClientId, message: infra.Message) -> None:
             reason = self.check(client_id, message) if server_wide else None
             if not server_wide and not isinstance(message, _ALWAYS_ALLOWED):
-                # A browser's own connection only takes the replies it owns; every GUI
-                # message was judged (and logged) by the server-wide gate already.
-                return
+                # A browser's own connection takes the replies it owns and the values of
+                # its own controls (client.gui); every GUI message was judged (and
+                # logged) by the server-wide gate already, so a refusal here is silent.
+                if not self._own_control(client_id, message):
+                    return
+                if self.check(client_id, message) is not None:
+                    return
             if reason is not None:
                 self._log_drop(client_id, message, reason)
                 return
@@ -149,26 +153,70 @@ class MessageGuard:
             return self._check_upload_part(client_id, message)
         return f"message type {type(message).__name__} is not accepted from browsers"
 
+    def _find(self, client_id: int, uuid: str) -> tuple[Any, Any] | None:
+        """Return (handle, its GUI) of control ``uuid``: shared, or the browser's own."""
+        handle = self.gui._gui_input_handle_from_uuid.get(uuid)
+        if handle is not None:
+            return handle, self.gui
+        client = self.server.get_clients().get(client_id)
+        if client is not None:
+            handle = client.gui._gui_input_handle_from_uuid.get(uuid)
+            if handle is not None:
+                return handle, client.gui
+        return None
+
+    def _own_control(self, client_id: int, message: infra.Message) -> bool:
+        """Return True for a value sent to one of the browser's own (client.gui) controls."""
+        if not isinstance(message, vm.GuiUpdateMessage):
+            return False
+        found = self._find(client_id, message.uuid)
+        return found is not None and found[1] is not self.gui
+
     def _check_update(self, client_id: int, message: vm.GuiUpdateMessage) -> str | None:
-        handle = self.gui._gui_input_handle_from_uuid.get(message.uuid)
-        if handle is None or handle._impl.removed:
+        found = self._find(client_id, message.uuid)
+        if found is None or found[0]._impl.removed:
             return f"no control {message.uuid!r}"
+        handle, gui = found
         label = getattr(handle._impl.props, "label", message.uuid)
         if set(message.updates) != {"value"}:
             names = ", ".join(sorted(map(str, message.updates)))
             return f"{label!r}: only 'value' may be set, not {names}"
         if self.role_of(client_id) != EDITOR and message.uuid not in self._stop_uuids:
             return f"{label!r}: read-only viewer"
-        if not self._usable(handle):
+        if not self._usable(handle, gui):
             return f"{label!r} is disabled or hidden"
         problem = value_problem(handle, message.updates["value"])
-        return None if problem is None else f"{label!r}: {problem}"
+        if problem is None:
+            return None
+        self._put_back(client_id, handle, f"{label}: {problem}")
+        return f"{label!r}: {problem}"
+
+    def _put_back(self, client_id: int, handle: Any, text: str) -> None:
+        """Tell an editor their typed value was refused and show the control's value again.
+
+        The browser box would otherwise keep showing the refused value (e.g. sx = 60 on a
+        0-50.8 slider) while the results are for the value the server kept.
+        """
+        client = self.server.get_clients().get(client_id)
+        if client is None or self.role_of(client_id) != EDITOR:
+            return
+        client.add_notification(
+            "Value refused",
+            f"{text}; kept {handle.value!r}",
+            color="yellow",
+            auto_close_seconds=8.0,
+        )
+        client._websock_connection.queue_message(
+            vm.GuiUpdateMessage(handle._impl.uuid, {"value": handle.value})
+        )
 
     def _check_upload_start(
         self, client_id: int, message: vm.FileTransferStartUpload
     ) -> str | None:
         handle = self.gui._gui_input_handle_from_uuid.get(message.source_component_uuid)
-        if not isinstance(handle, viser.GuiUploadButtonHandle) or not self._usable(handle):
+        if not isinstance(handle, viser.GuiUploadButtonHandle) or not self._usable(
+            handle, self.gui
+        ):
             return "upload to no enabled upload button"
         if self.role_of(client_id) != EDITOR:
             return "upload from a read-only viewer"
@@ -209,14 +257,17 @@ class MessageGuard:
                 del self._uploads[message.transfer_uuid]
         return None
 
-    def _usable(self, handle: Any) -> bool:
-        """Return True when ``handle`` is enabled and it and every folder around it visible."""
+    def _usable(self, handle: Any, gui: Any) -> bool:
+        """Return True when ``handle`` is enabled and it and every folder around it visible.
+
+        ``gui`` is the GUI the handle belongs to (the shared one or a browser's own).
+        """
         props = handle._impl.props
         if getattr(props, "disabled", False) or not getattr(props, "visible", True):
             return False
         container_id = handle._impl.parent_container_id
         for _ in range(64):  # nesting depth bound: a cycle cannot hang the event loop
-            container = self.gui._container_handle_from_uuid.get(container_id)
+            container = gui._container_handle_from_uuid.get(container_id)
             if container is None or container_id == "root":
                 return True
             impl = getattr(container, "_impl", None)
