@@ -270,5 +270,8 @@ def scale_bar(
             length_m *= step
             break
     on_ellipsoid_um = length_m / factor * 1e6
-    label = f"{length_m * 1e3:g} mm (= {on_ellipsoid_um:.3g} µm on the ×{factor:g} ellipsoid)"
+    on_ellipsoid = (
+        f"{on_ellipsoid_um:.3g} µm" if on_ellipsoid_um < 1000 else f"{on_ellipsoid_um / 1e3:.3g} mm"
+    )
+    label = f"{length_m * 1e3:g} mm (= {on_ellipsoid} on the ×{factor:g} ellipsoid)"
     return length_m * px_per_m, label

@@ -11,8 +11,9 @@ from kinematics.model import AXIS_NAMES
 from kinematics.results import UncertaintyResult
 
 
-def _moment(value: float | None) -> str:
-    return "undefined" if value is None else f"{value:.4g}"
+def _shape(value: float | None) -> str:
+    """Skewness or excess kurtosis in the narrow table: three decimals, a sign, no run-on."""
+    return "undefined" if value is None else f"{value:+.3f}"
 
 
 STATS_UNITS: dict[str, float] = {"µm": M_TO_UM, "mm": M_TO_MM}
@@ -39,19 +40,21 @@ def stats_markdown(result: UncertaintyResult, unit: str = "µm") -> str:
         f"Nominal (mm): {nominal}.  ",
         f"Mean (mm): {mean}.",
         "",
-        f"| axis | Δmean ({unit}) | std ({unit}) | 95 % interval ({unit}) | skew. | ex. kurt. |",
-        "|:-:|-:|-:|-:|-:|-:|",
+        f"| axis | Δmean ({unit}) | std ({unit}) | skew. | ex. kurt. |",
+        "|:-:|-:|-:|-:|-:|",
     ]
+    intervals = []
     for k, axis in enumerate(AXIS_NAMES):
         nom = float(result.nominal_position_m[k])
         low, high = ((float(v) - nom) * scale for v in result.coverage_interval_95_m[k])
         lines.append(
             f"| **{axis}** | {(result.mean_m[k] - nom) * scale:.4g} "
-            f"| {result.std_m[k] * scale:.4g} | [{low:.4g}, {high:.4g}] "
-            f"| {_moment(result.skewness[k])} | {_moment(result.excess_kurtosis[k])} |"
+            f"| {result.std_m[k] * scale:.4g} "
+            f"| {_shape(result.skewness[k])} | {_shape(result.excess_kurtosis[k])} |"
         )
+        intervals.append(f"{axis} [{low:.4g}, {high:.4g}]")
     lines.append("")
-    lines.append(f"Δmean and the interval are about the nominal point; units: {unit}.")
+    lines.append(f"95 % intervals about the nominal point ({unit}): {', '.join(intervals)}.")
     return "\n".join(lines)
 
 

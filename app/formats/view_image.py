@@ -4,12 +4,32 @@ from __future__ import annotations
 
 import textwrap
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 CAPTION_FONT_FRACTION = 0.022
 """Caption text height as a fraction of the picture height (readable at any resolution)."""
+FONT_FILES = (
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",  # Debian fonts-dejavu-core
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "DejaVuSans.ttf",
+)
+"""Fonts with σ, µ and × tried in order; Pillow's own font (without them) is the fallback."""
+_ASCII = str.maketrans({"σ": "sigma ", "µ": "u", "×": "x", "°": " deg", "≤": "<="})
+
+
+def _font(size: int) -> tuple[Any, bool]:
+    """Return (a font of ``size`` px, whether it has the Greek and math signs)."""
+    from PIL import ImageFont
+
+    for name in FONT_FILES:
+        try:
+            return ImageFont.truetype(name, size), True
+        except OSError:
+            continue
+    return ImageFont.load_default(size=size), False
 
 
 def captioned_view(
@@ -29,18 +49,25 @@ def captioned_view(
     Returns:
         Shape (H + caption height, W, 3).
     """
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
-    image = Image.fromarray(np.asarray(rgb, dtype=np.uint8)).convert("RGB")
+    source = Image.fromarray(np.asarray(rgb, dtype=np.uint8))
+    # The browser renders a transparent background: put it on white, as on screen.
+    image = Image.new("RGB", source.size, (255, 255, 255))
+    image.paste(source, mask=source.getchannel("A") if source.mode == "RGBA" else None)
     width, height = image.size
     size = max(12, int(CAPTION_FONT_FRACTION * height))
-    font = ImageFont.load_default(size=size)
+    font, unicode_ok = _font(size)
+    if not unicode_ok:
+        caption = [line.translate(_ASCII) for line in caption]
+        bar_label = bar_label.translate(_ASCII)
     if bar_px is not None and bar_px > 0:
         draw = ImageDraw.Draw(image)
         x0, y0 = int(0.04 * width), int(0.94 * height)
         x1 = x0 + int(round(bar_px))
         thick = max(3, size // 4)
-        draw.rectangle([x0 - 4, y0 - 2 * size - 8, x1 + 4, y0 + thick + 4], fill=(255, 255, 255))
+        right = max(x1, x0 + int(draw.textlength(bar_label, font=font)))
+        draw.rectangle([x0 - 6, y0 - 2 * size - 8, right + 6, y0 + thick + 6], fill=(255, 255, 255))
         draw.rectangle([x0, y0, x1, y0 + thick], fill=(20, 20, 20))
         for x in (x0, x1):
             draw.rectangle([x, y0 - size // 2, x + thick // 2, y0 + thick], fill=(20, 20, 20))
