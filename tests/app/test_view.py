@@ -107,7 +107,11 @@ def test_scale_bar_is_the_projected_length_at_the_target() -> None:
     length_mm = float(label.split(" mm")[0])
     assert px == pytest.approx(length_mm * 1e-3 * 1000 / (4 * math.tan(math.radians(20))))
     assert 0.05 * 1000 < px <= 0.15 * 1000
-    assert f"= {length_mm * 1e3 / 30:.3g} µm on the ×30 ellipsoid" in label
+    on_ellipsoid_um = length_mm * 1e3 / 30
+    shown = (
+        f"{on_ellipsoid_um:.3g} µm" if on_ellipsoid_um < 1000 else f"{on_ellipsoid_um / 1e3:.3g} mm"
+    )
+    assert f"= {shown} on the ×30 ellipsoid" in label
 
 
 def test_captioned_view_adds_a_caption_strip_and_a_dark_bar() -> None:
