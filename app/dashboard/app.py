@@ -81,6 +81,8 @@ CAMERA_FOV_RAD = 0.7
 """A 40 deg field of view: little perspective distortion, the arm fills the view."""
 RENDER_SIZE = (960, 1280)
 """(height, width) in px of the 3-D view saved in a report bundle."""
+PANEL_WIDTH_PX = 400
+"""Width of the docked control panel (and the figure panel under it), px."""
 RENDER_TIMEOUT_S = 20.0
 """How long a report waits for the browser's render of the 3-D view."""
 REPORT_PDF_SIZE = (1000, 840)
@@ -147,6 +149,9 @@ class Dashboard:
 
         server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         server.gui.main_panel.dock_right()
+        # A fixed width: the docked panel's width otherwise followed its content and
+        # changed between page loads at the same viewport.
+        server.gui.main_panel.set_width(PANEL_WIDTH_PX)
         robot = robot_model(initial.robot)
         self.scene = RobotScene(
             server, travel_m=robot.stage.travel_m, geometry=load_stage_geometry(assets_dir)
@@ -184,15 +189,19 @@ class Dashboard:
             self.stats_unit = gui.add_dropdown("spreads in", tuple(STATS_UNITS), initial_value="µm")
             self.stats = gui.add_markdown("*computing…*")
             self.summary = gui.add_markdown("")
-        with gui.add_folder("PDFs (paper Fig. 4)"):
-            self.pdf_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-pdfs"), aspect=3.0
-            )
-        with gui.add_folder("Uncertainty budget"):
-            self.budget_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-budget"), aspect=0.95
-            )
         self.command = gui.add_markdown("")
+        # The figures get a panel of their own under the controls, so that they are on
+        # screen at 1366 x 768 without scrolling past the controls.
+        self.results_panel = gui.add_panel()
+        with self.results_panel.add_tab("PDFs (paper Fig. 4)"):
+            self.pdf_plot = gui.add_plotly(
+                go.Figure(), config=plot_config("augur-pdfs"), aspect=1.35
+            )
+        with self.results_panel.add_tab("Uncertainty budget"):
+            self.budget_plot = gui.add_plotly(
+                go.Figure(), config=plot_config("augur-budget"), aspect=0.9
+            )
+        self.results_panel.dock_below(gui.main_panel)
         client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
 
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
@@ -474,8 +483,8 @@ class Dashboard:
     def figures(self, computed: Computed, for_report: bool = False) -> dict[str, go.Figure]:
         """Return the PDF and budget figures of ``computed`` for the current controls.
 
-        The side panel gets the four PDF panels in one column; a report the paper's
-        2 x 2 grid at a fixed print size.
+        The figure panel and a report both get the paper's 2 x 2 grid; a report at a fixed
+        print size with a title and a caption.
         """
         index = INPUT_NAMES.index(str(self.controls.pdf_input.value))
         if for_report:
@@ -494,7 +503,7 @@ class Dashboard:
             )
             return {"pdfs": pdfs, "budget": budget}
         return {
-            "pdfs": pdf_figure(computed.result, index, columns=1),
+            "pdfs": pdf_figure(computed.result, index, columns=2),
             "budget": budget_figure(computed.budget),
         }
 

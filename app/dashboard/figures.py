@@ -61,7 +61,7 @@ def panel_domains(columns: int) -> tuple[tuple[float, float, float, float], ...]
         raise ValueError(f"columns must be 1, 2 or 4, got {columns}")
     rows = 4 // columns
     x_gap = 0.12 if columns > 1 else 0.0
-    y_gap = {1: 0.0, 2: 0.2, 4: 0.14}[rows]
+    y_gap = {1: 0.0, 2: 0.26, 4: 0.14}[rows]
     width = (1.0 - x_gap * (columns - 1)) / columns
     height = (1.0 - y_gap * (rows - 1)) / rows
     out: list[tuple[float, float, float, float]] = []
