@@ -159,7 +159,7 @@ def test_status_prints_each_device(
 def test_status_exits_2_when_nothing_is_reachable(capsys: pytest.CaptureFixture[str]) -> None:
     host = unused_ur_host()
     assert _status(["--ur-host", host, "--zaber", "/dev/ttyAUGUR_NO_SUCH_PORT"]) == 2
-    out = capsys.readouterr().out.splitlines()
+    out = capsys.readouterr().err.splitlines()  # an unreachable device is an error: stderr
     assert out == [
         f"UR5 (RTDE {host}): NOT CONNECTED; {host}: RTDE: nothing listens on {host}:30004 "
         "(connection refused)",
