@@ -78,7 +78,8 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
                 "the typed joint value to be analysed",
             )
             assert (dash.shown.computed.result.mean_m != before).any()
-            new_mean = f"{dash.shown.computed.result.mean_m[0]:.6f}"
+            # The statistics give positions in mm (4 decimals) on their own line.
+            new_mean = f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
             page.get_by_text(new_mean).first.wait_for(timeout=15000)
             assert dash.stats.content != stats_before
 
