@@ -6,13 +6,14 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
 from app.cli.arguments import integer_type, parse_numbers, seed_type
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.cli.warming import announce_compiling
 from app.formats.budget import UncertaintyBudget
 from app.formats.request import (
     DIST_CHOICES,
@@ -39,6 +40,12 @@ __all__ = ["add_analysis_arguments", "parse_numbers", "register", "settings_from
 
 def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the pose, uncertainty and method flags shared by analysis commands."""
+    add_uncertainty_arguments(parser)
+    add_method_arguments(parser)
+
+
+def add_uncertainty_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the robot, pose, sigma and distribution flags (``augur analyze``, ``augur plan``)."""
     g = parser.add_argument_group("pose and uncertainty")
     g.add_argument("--robot", choices=ROBOT_NAMES, default="ur5", help="arm model [ur5]")
     g.add_argument(
@@ -80,6 +87,10 @@ def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
         help="stage error distribution [normal]",
     )
     add_budget_arguments(parser)
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the propagation method flags of ``augur analyze``."""
     m = parser.add_argument_group("method")
     m.add_argument("--method", choices=METHODS, default="mc", help="propagation method [mc]")
     m.add_argument(
@@ -331,6 +342,8 @@ def _request(args: argparse.Namespace) -> AnalysisRequest:
     settings = settings_from_args(args)
     request = build_request(settings)  # bad flags fail here, before any connection
     _check_trials(settings)
+    if settings.method == "mc" or settings.validate:
+        announce_compiling("analyze")
     if args.backend == "live":
         joints, stage = live_pose(args, settings)
         settings = settings.replace(joints_deg=joints, stage_mm=stage)
@@ -363,7 +376,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shares(values: Sequence[float]) -> str:
+def _shares(values: Iterable[float]) -> str:
     return "".join(f"{100 * v:>8.2f}" for v in values)
 
 
@@ -399,7 +412,8 @@ def budget_lines(
     corr = budget.correlation_shares
     if np.any(corr != 0.0):
         trace = budget.variance_m2.sum() if budget.variance_m2 is not None else 0.0
-        corr_total = float(np.sum(budget.correlation_m2) / trace) if trace > 0 else 0.0
+        corr_m2 = budget.correlation_m2 if budget.correlation_m2 is not None else np.zeros(3)
+        corr_total = float(np.sum(corr_m2) / trace) if trace > 0 else 0.0
         lines.append(f"{'correlation terms':<34}" + _shares([*corr, corr_total]))
     if exact:
         lines.append(f"  exact (u = 0): {', '.join(exact)}")

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from app.cli.arguments import whole_number
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
+from app.cli.warming import start_warming
 
 if TYPE_CHECKING:
     from app.dashboard.access import Access
@@ -221,6 +222,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
     check_listen_address(args.host)
+    warming = start_warming("serve")  # alongside the imports and checks below
     from app.dashboard.geometry import load_stage_geometry
 
     try:
@@ -236,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
 
     server = dashboard = None
     try:
+        warming.join()  # no first analysis, and no URL, before the kernels are ready
         server, dashboard = open_dashboard(
             args.host,
             args.port,
@@ -254,6 +257,10 @@ def run(args: argparse.Namespace) -> int:
         for line in access_lines(access, args.host, port):
             print(line, flush=True)
         print(f"reports go to {args.reports_dir.resolve()}; Ctrl+C stops.", flush=True)
+        if dashboard.wait_idle(60.0) and dashboard.shown is not None:
+            result = dashboard.shown.computed.result
+            ms = result.elapsed_s * 1e3
+            print(f"first analysis ({result.method}) computed in {ms:.0f} ms", flush=True)
         while not stopping.wait(1.0):
             pass
     except KeyboardInterrupt:

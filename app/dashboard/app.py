@@ -52,7 +52,8 @@ from app.dashboard.geometry import (
 )
 from app.dashboard.machine import BACKEND_LABELS, DH_LABELS, MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
-from app.dashboard.scene import RobotScene
+from app.dashboard.plan_panel import PlanPanel
+from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import STATS_UNITS, stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.report import FIGURE_TITLES, ReportBundle, save_report
@@ -67,7 +68,6 @@ from app.formats.request import (
 )
 from app.formats.units import M_TO_MM, RAD_TO_DEG
 from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
-from hardware.live import LiveBackend
 from hardware.ur_calibration import UrCalibration
 from kinematics.chain import Chain, build_chain
 from kinematics.model import INPUT_NAMES, AugmentedRobot
@@ -179,6 +179,14 @@ class Dashboard:
             apply_settings=self.apply_settings,
             files=self.files,
         )
+        # The least-uncertain configurations for a target (issue 13) as one more tab.
+        self.plan = PlanPanel(
+            server,
+            lambda: self._current()[0],  # the AnalysisRequest on screen
+            self.apply_settings,
+            tab_group=self.controls.tabs,
+            machine=self.machine,
+        )
         if self.machine.edit_target is not None:
             self.machine.edit_target.on_update(
                 lambda _e: self.controls.set_pose_editable(not self.machine.mirroring)
@@ -282,8 +290,8 @@ class Dashboard:
             self._update_method_note(settings)
             try:
                 request = self.build(settings)
-            except FieldError as exc:
-                refused = box_label(exc)
+            except ValueError as exc:  # FieldError names its box; a budget error is its own
+                refused = box_label(exc) if isinstance(exc, FieldError) else str(exc)
             else:
                 self._set_message(None)
                 self.request = request
@@ -372,7 +380,12 @@ class Dashboard:
                 self.machine.message = f"**controller DH table not read**: {exc}"
                 self.machine.dh.value = DH_LABELS["nominal"]
                 return
-            host = self.backend.config.ur_host if isinstance(self.backend, LiveBackend) else None
+            # The host goes into the reproducing command line (--ur-host H --controller-dh).
+            # Imported here: a calibration source is live, so ur_rtde is loaded already,
+            # and the simulated dashboard never loads it.
+            from hardware.live import LiveBackend
+
+            host = backend.config.ur_host if isinstance(backend, LiveBackend) else None
             self._use_calibration(cal, host)
             robot, _, _ = self._model_in_use(self.request.settings.robot)
             self.machine.message = f"DH model: {robot.dh.name}"
@@ -448,7 +461,10 @@ class Dashboard:
                 return
             previous = self.shown
             self.shown = Shown(outcome.version, outcome.result)
-            self._draw(outcome.result)
+            # A newer request is already queued (a slider being dragged): show the numbers
+            # and the scene, leave the figures, the browser's most expensive redraw, to
+            # the last result.
+            self._draw(outcome.result, figures=outcome.version >= self.worker.latest_version)
             if previous is not None:
                 for view in self.views.values():
                     view.follow_end_point(
@@ -496,7 +512,7 @@ class Dashboard:
                 *REPORT_PDF_SIZE,
             )
             budget = report_figure(
-                budget_figure(computed.budget),
+                budget_figure(computed.result.budget),
                 FIGURE_TITLES["budget"],
                 caption,
                 *REPORT_BUDGET_SIZE,
@@ -504,29 +520,42 @@ class Dashboard:
             return {"pdfs": pdfs, "budget": budget}
         return {
             "pdfs": pdf_figure(computed.result, index, columns=2),
-            "budget": budget_figure(computed.budget),
+            "budget": budget_figure(computed.result.budget),
         }
 
-    def _draw(self, computed: Computed) -> None:
+    def _draw(self, computed: Computed, figures: bool = True) -> None:
         factor = self.exaggeration(computed.result)
         self._drawn_factor = factor
+        figs = self.figures(computed) if figures else None
+        # One batch for every browser: the scene and the panel change in one render
+        # (a software-WebGL browser pays each render); viser drops unchanged values.
+        with self.server.atomic():
+            self._draw_batch(computed, figs, factor)
+
+    def _draw_batch(
+        self, computed: Computed, figs: dict[str, go.Figure] | None, factor: float
+    ) -> None:
         meshes = computed.settings.robot == URDF_ROBOT
         self.scene.set_pose(computed.request.joints_rad, computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
         cloud = cloud_points(computed.result, factor)
         for view in list(self.views.values()):
             view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
-        figs = self.figures(computed)
-        self.pdf_plot.figure = figs["pdfs"]
-        self.budget_plot.figure = figs["budget"]
+        if figs is not None:
+            self.pdf_plot.figure = figs["pdfs"]
+            self.budget_plot.figure = figs["budget"]
         self.stats.content = stats_markdown(computed.result, str(self.stats_unit.value))
-        self.summary.content = summary_markdown(computed.result, factor) + (
+        skeleton = (
             ""
             if meshes
             else f"\n\n*3-D view: no meshes for the {computed.settings.robot}; "
             "drawn as its DH skeleton.*"
         )
-        self.summary.content += f"\n\nDH model: **{computed.result.robot}**."
+        self.summary.content = (
+            summary_markdown(computed.result, factor)
+            + skeleton
+            + f"\n\nDH model: **{computed.result.robot}**."
+        )
         for note in (self.scene_note, thickness_note(computed.result, factor)):
             if note is not None:
                 self.summary.content += f"\n\n*3-D view: {note}.*"
@@ -543,6 +572,7 @@ class Dashboard:
         return record
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        offer_light_rendering(client)
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT

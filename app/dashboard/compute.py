@@ -13,12 +13,11 @@ from dataclasses import dataclass
 
 from app.dashboard.geometry import ScenePose, scene_pose
 from app.formats.request import AnalysisRequest, AnalysisSettings
-from app.formats.results import first_order_budget
 from app.workflows.analysis import run_analysis
 from kinematics.chain import Chain, build_chain
 from kinematics.model import AugmentedRobot, make_robot
 from kinematics.montecarlo import MIN_TRIALS
-from kinematics.results import Budget, UncertaintyResult
+from kinematics.results import UncertaintyResult
 
 DASHBOARD_SAMPLES = 30_000
 """Default Monte Carlo trials in the dashboard: std to ~0.4 % (1/sqrt(2M)) and a smooth
@@ -49,15 +48,13 @@ class Computed:
         request: The request it was computed for.
         pose: Scene poses (URDF base_link) for the nominal inputs.
         result: The analysis by ``request.settings.method``; it carries the first-order
-            propagation the overlays use (``result.first_order``).
-        budget: The first-order budget, for every method (the analysis reports one for
-            the first- and second-order methods only).
+            propagation the overlays use and its budget (``result.first_order``,
+            ``result.budget``).
     """
 
     request: AnalysisRequest
     pose: ScenePose
     result: UncertaintyResult
-    budget: Budget
 
     @property
     def settings(self) -> AnalysisSettings:
@@ -69,4 +66,4 @@ def compute(request: AnalysisRequest) -> Computed:
     """Run the analysis of ``request``; return everything the dashboard shows of it."""
     result = run_analysis(request, cloud_points=CLOUD_POINTS)
     pose = scene_pose(request.robot, request.inputs.nominal, request.chain)
-    return Computed(request=request, pose=pose, result=result, budget=first_order_budget(result))
+    return Computed(request=request, pose=pose, result=result)

@@ -71,6 +71,8 @@ BOX_LABELS: dict[str, Callable[[int], str]] = {
     "method": lambda _i: "method",
     "samples": lambda _i: "MC samples",
     "seed": lambda _i: "seed (−1: fresh)",
+    "group_scale": lambda _i: "group scale",
+    "budget": lambda _i: "uncertainty budget",
 }
 """The label of the box of each settings field (element ``i`` of a vector field)."""
 

@@ -464,8 +464,7 @@ def budget_figure(budget: Budget | None, height: int | None = None) -> go.Figure
     """Return the first-order uncertainty budget as stacked horizontal bars.
 
     Args:
-        budget: The first-order budget (``app.dashboard.compute.Computed.budget`` has one
-            for every method).
+        budget: The first-order budget (every method's result carries one).
         height: Figure height in px, None to fill the container.
 
     One bar per axis (x, y, z), split into the nine inputs' shares of that axis'

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from app.formats.numbers import parse_decimal
+from app.formats.units import DEG_TO_RAD, M_TO_MM, MM_TO_M, RAD_TO_DEG
 from kinematics.registration import Registration, RigidTransform
 
 RECORDING_COLUMNS: tuple[str, ...] = ("t_s",) + tuple(f"q{i}_rad" for i in range(1, 7))
@@ -310,7 +311,7 @@ def read_measurements(path: str | Path, text: str | None = None) -> Measurements
         t_s = _numbers(p, index, rows, ("t_s",))[:, 0]
         _check_increasing(p, rows, t_s)
     return Measurements(
-        points_tracker_m=points_mm * 1e-3,
+        points_tracker_m=points_mm * MM_TO_M,
         ids=_ids(p, index, rows),
         t_s=t_s,
         notes=_unit_notes(p, points_mm),
@@ -329,7 +330,7 @@ def read_pairs(path: str | Path, text: str | None = None) -> Pairs:
     values = _numbers(p, index, rows, PAIR_COLUMNS)
     inputs = _pose_inputs(values[:, 3:])
     return Pairs(
-        points_tracker_m=values[:, :3] * 1e-3,
+        points_tracker_m=values[:, :3] * MM_TO_M,
         inputs=inputs,
         ids=_ids(p, index, rows),
         lines=tuple(line for line, _ in rows),
@@ -339,7 +340,7 @@ def read_pairs(path: str | Path, text: str | None = None) -> Pairs:
 
 def _pose_inputs(values: NDArray[np.float64]) -> NDArray[np.float64]:
     """Return (N, 9) rad/m from (N, 9) columns q1_deg..q6_deg, sx_mm..sz_mm."""
-    return np.concatenate([np.radians(values[:, :6]), values[:, 6:] * 1e-3], axis=1)
+    return np.concatenate([values[:, :6] * DEG_TO_RAD, values[:, 6:] * MM_TO_M], axis=1)
 
 
 def read_poses(path: str | Path, text: str | None = None) -> tuple[NDArray[np.float64], Pairs]:
@@ -356,15 +357,13 @@ def read_poses(path: str | Path, text: str | None = None) -> tuple[NDArray[np.fl
     return poses, rows_info
 
 
-def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
-    """Read a tracker-to-base transform JSON (``rotation`` 3 x 3, ``translation_m`` 3).
+def _load_json(p: Path, text: str | None) -> object:
+    """Return the parsed JSON of ``p`` (or of ``text``); a bad file is a FileFormatError."""
+    return _json_document(p, read_text_file(p, MAX_JSON_BYTES) if text is None else text)
 
-    Args:
-        path: The file, or only its name for messages when ``text`` is given.
-        text: The file's content, or None to read ``path``.
-    """
-    p = Path(path)
-    data = _json_document(p, read_text_file(p, MAX_JSON_BYTES) if text is None else text)
+
+def _transform_arrays(p: Path, data: object) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return (rotation (3, 3), translation (3,)) of a transform document, shapes checked."""
     if not isinstance(data, dict):
         raise FileFormatError(f"{p}: expected a JSON object with rotation and translation_m")
     for key in ("rotation", "translation_m"):
@@ -374,6 +373,18 @@ def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
         [_json_numbers(p, "rotation", row, 3) for row in _json_list(p, "rotation", data, 3)]
     )
     translation = np.array(_json_numbers(p, "translation_m", data["translation_m"], 3))
+    return rotation, translation
+
+
+def read_transform(path: str | Path, text: str | None = None) -> RigidTransform:
+    """Read a tracker-to-base transform JSON (``rotation`` 3 x 3, ``translation_m`` 3).
+
+    Args:
+        path: The file, or only its name for messages when ``text`` is given.
+        text: The file's content, or None to read ``path``.
+    """
+    p = Path(path)
+    rotation, translation = _transform_arrays(p, _load_json(p, text))
     try:
         return RigidTransform(rotation, translation)
     except ValueError as exc:
@@ -469,7 +480,7 @@ def write_measurements(
         writer.writerow(header)
         for i in range(n):
             row = [ids[i]] if ids is not None else []
-            row += [_fmt(v * 1e3) for v in pts[i]]
+            row += [_fmt(v * M_TO_MM) for v in pts[i]]
             row += [_fmt(times[i])] if times is not None else []
             writer.writerow(row)
 
@@ -495,9 +506,9 @@ def write_pairs(
         writer.writerow(header)
         for i in range(pts.shape[0]):
             row = [ids[i]] if ids is not None else []
-            row += [_fmt(v * 1e3) for v in pts[i]]
-            row += [_fmt(v) for v in np.degrees(x[i, :6])]
-            row += [_fmt(v * 1e3) for v in x[i, 6:]]
+            row += [_fmt(v * M_TO_MM) for v in pts[i]]
+            row += [_fmt(v * RAD_TO_DEG) for v in x[i, :6]]
+            row += [_fmt(v * M_TO_MM) for v in x[i, 6:]]
             writer.writerow(row)
 
 
@@ -513,7 +524,11 @@ def write_poses(
         writer.writerow(POSE_COLUMNS)
         for name, row in zip(ids, x, strict=True):
             writer.writerow(
-                [name, *(_fmt(v) for v in np.degrees(row[:6])), *(_fmt(v * 1e3) for v in row[6:])]
+                [
+                    name,
+                    *(_fmt(v * RAD_TO_DEG) for v in row[:6]),
+                    *(_fmt(v * M_TO_MM) for v in row[6:]),
+                ]
             )
 
 
