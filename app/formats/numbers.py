@@ -15,6 +15,7 @@ import re
 
 _DECIMAL = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 _INTEGER = re.compile(r"[+-]?[0-9]+")
+_NON_FINITE = {"nan", "inf", "infinity"}
 # Numbers longer than this are refused before conversion: int('9' * 10**6) is slow and
 # Python 3.11 refuses it with its own message; no physical value needs 64 characters.
 MAX_NUMBER_CHARS = 64
@@ -33,6 +34,8 @@ def parse_decimal(text: str) -> float:
             message quotes the text.
     """
     stripped = text.strip()
+    if stripped.lower().lstrip("+-") in _NON_FINITE:
+        raise ValueError(f"{_shown(text)} is not a finite number")
     if len(stripped) > MAX_NUMBER_CHARS or not _DECIMAL.fullmatch(stripped):
         raise ValueError(f"{_shown(text)} is not a number (ASCII digits, e.g. -1.5 or 2e-3)")
     value = float(stripped)

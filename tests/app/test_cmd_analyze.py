@@ -106,7 +106,7 @@ def test_readable_table(capsys: pytest.CaptureFixture[str]) -> None:
     "args, message",
     [
         (["--joints-deg", "0,0,0"], "--joints-deg needs 6 comma-separated numbers, got 3"),
-        (["--joints-deg", "0,0,nan,0,0,0"], "--joints-deg: 'nan' is not a number"),
+        (["--joints-deg", "0,0,nan,0,0,0"], "--joints-deg: 'nan' is not a finite number"),
         (
             ["--joints-deg", "0,0,200,0,0,0"],
             "q3 = 200 deg is outside its valid range [-180, 180] deg",

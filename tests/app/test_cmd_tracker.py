@@ -95,7 +95,7 @@ def test_comments_blank_lines_and_column_order_are_accepted(tmp_path: Path) -> N
         ("x_mm,y_mm,z_mm,x_mm\n1,2,3,4\n", "line 1: column 'x_mm' appears twice"),
         ("x_mm,y_mm,z_mm\n1,2,3\n1,2\n", "line 3: expected 3 fields"),
         ("x_mm,y_mm,z_mm\n1,2,3\n1,abc,3\n", "line 3, column y_mm: 'abc' is not a number"),
-        ("x_mm,y_mm,z_mm\n1,2,nan\n", "line 2, column z_mm: 'nan' is not a number"),
+        ("x_mm,y_mm,z_mm\n1,2,nan\n", "line 2, column z_mm: 'nan' is not a finite number"),
         ("id,x_mm,y_mm,z_mm\nA,1,2,3\nA,1,2,3\n", "line 3, column id: 'A' already used on line 2"),
         ("x_mm,y_mm,z_mm,t_s\n1,2,3,0.2\n1,2,3,0.1\n", "line 3, column t_s: 0.1 does not increase"),
     ],

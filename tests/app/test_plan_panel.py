@@ -112,7 +112,7 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
             np.testing.assert_allclose(
                 after.nominal_position_m, dash.plan.result.target_m, atol=1e-8
             )
-            page.get_by_text(f"{after.mean_m[0]:.6f}").first.wait_for(timeout=30_000)
+            page.get_by_text(f"{after.mean_m[0] * 1e3:.4f}").first.wait_for(timeout=30_000)  # mm
             page.screenshot(path=str(shots / "plan-1920x1080.png"))
             page.set_viewport_size({"width": 1366, "height": 768})
             page.wait_for_timeout(2000)
