@@ -13,6 +13,7 @@ without recomputing.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -56,6 +57,7 @@ from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import STATS_UNITS, stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
+from app.formats.budget import UncertaintyBudget
 from app.formats.report import FIGURE_TITLES, ReportBundle, save_report
 from app.formats.report_page import inputs_caption
 from app.formats.request import (
@@ -86,7 +88,7 @@ PANEL_WIDTH_PX = 400
 RENDER_TIMEOUT_S = 20.0
 """How long a report waits for the browser's render of the 3-D view."""
 REPORT_PDF_SIZE = (1000, 840)
-REPORT_BUDGET_SIZE = (1000, 400)
+REPORT_BUDGET_SIZE = (1000, 720)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
 
 
@@ -143,6 +145,8 @@ class Dashboard:
         self._submit_lock = threading.Lock()
         self._suspended = 0
         self.shown: Shown | None = None
+        # Each browser's own light-rendering box, by client id (see scene.offer_light_rendering).
+        self.light_boxes: dict[int, viser.GuiCheckboxHandle] = {}
         self._reframe_at: int | None = None  # reframe the cameras once this version shows
         self.last_error: str | None = None
         self.scene_note: str | None = None  # why the drawn magnification is not the one asked
@@ -177,6 +181,7 @@ class Dashboard:
             self._current,
             tab_group=self.controls.tabs,
             apply_settings=self.apply_settings,
+            use_budget=self.load_budget_file,
             files=self.files,
         )
         # The least-uncertain configurations for a target (issue 13) as one more tab.
@@ -207,7 +212,7 @@ class Dashboard:
             )
         with self.results_panel.add_tab("Uncertainty budget"):
             self.budget_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-budget"), aspect=0.9
+                go.Figure(), config=plot_config("augur-budget"), aspect=1.4
             )
         self.results_panel.dock_below(gui.main_panel)
         client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
@@ -228,6 +233,7 @@ class Dashboard:
         c.frame.on_click(lambda _e: self.frame_cameras())
         self.views: dict[int, BrowserView] = {}
         self._drawn_factor = 1.0
+        c.budget.upload.on_upload(lambda event: self.load_budget(event.target.value))
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self.request_update()
@@ -289,6 +295,7 @@ class Dashboard:
             settings = self.controls.read()
             self._update_method_note(settings)
             try:
+                self.controls.check_boxes()
                 request = self.build(settings)
             except ValueError as exc:  # FieldError names its box; a budget error is its own
                 refused = box_label(exc) if isinstance(exc, FieldError) else str(exc)
@@ -311,6 +318,30 @@ class Dashboard:
         """Put ``settings`` into the controls (a preset or reset), analyse it once, reframe."""
         with self._quiet():
             self.controls.show(settings)
+        version = self.request_update()
+        if version is not None:
+            self._reframe_at = version
+        return version
+
+    def load_budget(self, uploaded: object) -> int | None:
+        """Load an uploaded budget file into the σ tab and analyse it; errors go to the panel."""
+        name = str(getattr(uploaded, "name", "budget file"))
+        return self.load_budget_file(bytes(getattr(uploaded, "content", b"")), name)
+
+    def load_budget_file(self, content: bytes, name: str) -> int | None:
+        """Load a budget file's bytes (an upload, the calibrated model) and analyse it."""
+        try:
+            budget = self.controls.budget.load(bytes(content), name)
+        except ValueError:
+            return None  # the panel shows why; the last good state stays on screen
+        return self.use_budget(budget)
+
+    def use_budget(self, budget: UncertaintyBudget, name: str | None = None) -> int | None:
+        """Put ``budget`` (a file read by ``augur serve --budget``) into the σ tab, analyse it."""
+        if name is not None:
+            self.controls.budget.accept(budget, name)
+        with self._quiet():
+            self.controls.show_budget_file(budget)
         version = self.request_update()
         if version is not None:
             self._reframe_at = version
@@ -559,7 +590,20 @@ class Dashboard:
         for note in (self.scene_note, thickness_note(computed.result, factor)):
             if note is not None:
                 self.summary.content += f"\n\n*3-D view: {note}.*"
-        self.command.content = f"Reproduce: `{computed.request.to_command()}`"
+        request = computed.request
+        settings = request.settings
+        note = ""
+        if settings.budget.entries or settings.budget.correlations or settings.group_scale:
+            # Dozens of --input flags help nobody: the bundle's budget.toml holds them all.
+            plain = settings.replace(
+                budget_file="budget.toml",
+                flag_budget=UncertaintyBudget(),
+                file_budget=None,
+                group_scale=(),
+            )
+            request = dataclasses.replace(request, settings=plain)
+            note = " (budget.toml: written by *Save report bundle*)"
+        self.command.content = f"Reproduce: `{request.to_command()}`{note}"
 
     # --- clients and reports -------------------------------------------------------------
 
@@ -572,7 +616,7 @@ class Dashboard:
         return record
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        offer_light_rendering(client)
+        self.light_boxes[client.client_id] = offer_light_rendering(client)
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT

@@ -16,7 +16,9 @@ from typing import Any, TypeVar
 import numpy as np
 import viser
 
+from app.dashboard.budget_panel import BudgetPanel, build_budget_panel
 from app.dashboard.compute import DASHBOARD_SAMPLES
+from app.formats.budget import UncertaintyBudget, from_si
 from app.formats.request import (
     DIST_CHOICES,
     METHOD_LABELS,
@@ -113,6 +115,7 @@ class Controls:
         report: The report-bundle button.
         frame: Points every browser's camera at the arm and end point.
         tabs: The tab group, for panels that add a tab of their own.
+        budget: The group folders, scale sliders and budget-file upload of the σ tab.
     """
 
     robot: viser.GuiDropdownHandle[str]
@@ -136,6 +139,7 @@ class Controls:
     report: viser.GuiButtonHandle
     frame: viser.GuiButtonHandle
     tabs: viser.GuiTabGroupHandle
+    budget: BudgetPanel
 
     @property
     def analysis_handles(self) -> list[viser.GuiInputHandle[Any]]:
@@ -153,6 +157,7 @@ class Controls:
             self.seed,
             self.adaptive,
             self.validate,
+            *self.budget.handles,
         ]
 
     @property
@@ -160,8 +165,13 @@ class Controls:
         """Return the handles that only change how the last result is drawn."""
         return [self.pdf_input, self.exaggeration]
 
+    def check_boxes(self) -> None:
+        """Raise ValueError naming a budget box that is not a standard uncertainty."""
+        self.budget.read(strict=True)
+
     def read(self) -> AnalysisSettings:
         """Return the state the handles show, in user units (unchecked)."""
+        budget, scales = self.budget.read()
         sigma = [float(h.value) for h in self.joint_sigma]
         if self.same_sigma.value:
             sigma = [sigma[0]] * N_JOINTS
@@ -179,6 +189,8 @@ class Controls:
             seed=None if seed < 0 else seed,
             adaptive=bool(self.adaptive.value),
             validate=bool(self.validate.value),
+            flag_budget=budget,
+            group_scale=scales,
         )
 
     def show_pose(self, settings: AnalysisSettings) -> None:
@@ -205,6 +217,30 @@ class Controls:
         set_value(self.seed, -1 if settings.seed is None else int(settings.seed))
         set_value(self.adaptive, settings.adaptive)
         set_value(self.validate, settings.validate)
+        budget = settings.budget
+        self.budget.loaded = budget if budget.entries or budget.correlations else None
+        self.budget.show(budget, settings.group_scale)
+        self.mirror_same_sigma()
+
+    def show_budget_file(self, budget: UncertaintyBudget) -> None:
+        """Put a loaded budget into the boxes: its q and s sigmas into the pose boxes.
+
+        The caller suppresses the update callbacks. Where all six joints (all three stage
+        axes) share one distribution in the file, the distribution dropdown follows.
+        """
+        for handles, names, unit, dist in (
+            (self.joint_sigma, INPUT_NAMES[:6], "deg", self.joint_dist),
+            (self.stage_sigma, INPUT_NAMES[6:], "um", self.stage_dist),
+        ):
+            entries = [budget.entry(n) for n in names]
+            for handle, entry in zip(handles, entries, strict=True):
+                if entry is not None:
+                    set_value(handle, round(from_si(entry.sigma, unit), 9))
+            kinds = {e.distribution for e in entries if e is not None}
+            if len(kinds) == 1 and (kind := kinds.pop()) in DIST_CHOICES:
+                set_value(dist, kind)
+        set_value(self.same_sigma, len({float(h.value) for h in self.joint_sigma}) == 1)
+        self.budget.show(budget, ())
         self.mirror_same_sigma()
 
     def mirror_same_sigma(self) -> None:
@@ -295,6 +331,10 @@ def build_controls(
             )
             for k in range(len(STAGE_AXES))
         ]
+        gui.add_markdown("**Whole budget**: one folder per group, with its σ scale.")
+        budget = build_budget_panel(gui, initial.budget)
+        if initial.budget.entries:
+            budget.loaded = initial.budget
     with tabs.add_tab("Method"):
         robot = gui.add_dropdown(
             BOX_LABELS["robot"](0),
@@ -359,6 +399,7 @@ def build_controls(
         report=report,
         frame=frame,
         tabs=tabs,
+        budget=budget,
     )
 
 

@@ -121,7 +121,7 @@ class PlanPanel:
         self._busy = False
         gui = server.gui
         group = tab_group if tab_group is not None else gui.add_tab_group()
-        with group.add_tab("Plan", viser.Icon.ROUTE):
+        with group.add_tab("Plan"):  # no icon: six tabs must fit one row at 1366 px
             with gui.add_folder("Target"):
                 self.target = [
                     gui.add_number(f"{a} (mm)", v, step=1.0)
