@@ -144,6 +144,22 @@ def _notes(std: NDArray[np.float64], floor: float) -> Notes:
     return n[0], n[1], n[2]
 
 
+def _cornish_fisher_warnings(
+    skewness: NDArray[np.float64], excess_kurtosis: NDArray[np.float64], notes: Notes
+) -> list[str]:
+    """Return a warning for each axis whose shape is beyond where Cornish-Fisher holds."""
+    outside = statistics.cornish_fisher_outside(skewness, excess_kurtosis)
+    return [
+        f"{axis}: skewness {skewness[a]:.2f}, excess kurtosis {excess_kurtosis[a]:.2f} are "
+        f"beyond where the Cornish-Fisher intervals hold (|skewness| <= "
+        f"{statistics.CORNISH_FISHER_MAX_SKEWNESS:g}, |excess kurtosis| <= "
+        f"{statistics.CORNISH_FISHER_MAX_EXCESS_KURTOSIS:g}): the second-order 95 % interval "
+        "may be far off; use mc, or --validate to compare"
+        for a, axis in enumerate("xyz")
+        if outside[a] and notes[a] is None
+    ]
+
+
 def _analytic_ellipsoid(
     ctx: Context, center: NDArray[np.float64], cov: NDArray[np.float64]
 ) -> Ellipsoid:
@@ -228,6 +244,7 @@ def second_order_spread(ctx: Context) -> Spread:
     mean, cov = ctx.p0 + so.mean_shift_m, so.covariance_m2
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     notes = _notes(std, ctx.floor)
+    ctx.warnings.extend(_cornish_fisher_warnings(so.skewness, so.excess_kurtosis, notes))
     return Spread(
         mean=mean,
         cov=cov,
@@ -303,24 +320,38 @@ SPREADS: dict[str, Callable[[Context], Spread]] = {
 """Method name -> the function that runs it; the keys are ``results.METHODS``."""
 
 
-def validation_of(ctx: Context) -> Validation:
-    """Check first order against Monte Carlo (JCGM 101 section 8), reusing ``mc``'s draws."""
-    from kinematics.validation import validate_first_order
+def validation_of(ctx: Context, spread: Spread | None = None) -> Validation:
+    """Check a method against Monte Carlo (JCGM 101 section 8), reusing ``mc``'s draws.
+
+    Args:
+        ctx: The shared context.
+        spread: The second-order result to check; None checks first order.
+    """
+    from kinematics.validation import validate_first_order, validate_intervals
 
     draws = ctx.draws()
     mc_pos = draws.positions_m
     _, mc_co, _, _ = draws.sums.central()
     mc_std = np.sqrt(np.diag(mc_co) / (mc_pos.shape[0] - 1))
     mc_sym, _ = ctx.sample_intervals()
-    cov_lin = ctx.first.covariance_m2
-    k_first = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov_lin, ctx.floor))
-    validation = validate_first_order(
-        ctx.p0, cov_lin, mc_pos, mc_sym, mc_std, k_first, ctx.floor, ndig=ctx.options.ndig
-    )
+    ndig = ctx.options.ndig
+    if spread is not None:
+        k = statistics.chi2_k(COVERAGE, statistics.covariance_rank(spread.cov, ctx.floor))
+        validation = validate_intervals(
+            spread.intervals, spread.mean, spread.cov, mc_pos, mc_sym, mc_std, k, ctx.floor,
+            ndig, "second-order",
+        )  # fmt: skip
+    else:
+        cov_lin = ctx.first.covariance_m2
+        k_first = statistics.chi2_k(COVERAGE, statistics.covariance_rank(cov_lin, ctx.floor))
+        validation = validate_first_order(
+            ctx.p0, cov_lin, mc_pos, mc_sym, mc_std, k_first, ctx.floor, ndig=ndig
+        )
     if not validation.passed:
         failed = [a for a, ok in zip("xyz", validation.axis_passed, strict=True) if not ok]
+        checked = "second order" if spread is not None else "first order"
         ctx.warnings.append(
-            "first order is not validated by Monte Carlo (JCGM 101 section 8) along "
+            f"{checked} is not validated by Monte Carlo (JCGM 101 section 8) along "
             f"{', '.join(failed)}"
         )
     return validation
@@ -420,7 +451,8 @@ def analyze(
         seed: Random seed; None draws fresh entropy and reports the seed used.
         adaptive: Run JCGM 101 7.9's adaptive procedure to ``ndig`` significant digits.
         ndig: 1 or 2 significant digits for the numerical tolerance.
-        validate: Also check first order against Monte Carlo (JCGM 101 section 8).
+        validate: Also check first order (second order for ``second-order``) against
+            Monte Carlo (JCGM 101 section 8).
         lotus_points: Grid points per uncertain input for lotus (default 20001 for one
             input, 801 for two).
         cloud_points: Monte Carlo points kept for display.
@@ -445,7 +477,8 @@ def analyze(
     # where Monte Carlo rejects first order, one-at-a-time Monte Carlo shares stand beside it.
     result_budget = budget(ctx.first.jacobian[:3], inputs)
     spread = SPREADS[method](ctx)
-    validation = validation_of(ctx) if validate else None
+    checked = spread if method == "second-order" else None
+    validation = validation_of(ctx, checked) if validate else None
     if validation is not None and not validation.passed and inputs.uncertain.size:
         result_budget = dataclasses.replace(
             result_budget, mc_variance_m2=one_at_a_time_variances(ctx)

@@ -11,12 +11,15 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from app.cli.arguments import integer_type, parse_numbers, seed_type
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.cli.warming import announce_compiling
 from app.formats.budget import UncertaintyBudget
 from app.formats.request import (
     DIST_CHOICES,
+    MAX_JOINT_SIGMA_DEG,
+    MAX_STAGE_SIGMA_UM,
     METHOD_LABELS,
     AnalysisRequest,
     AnalysisSettings,
@@ -25,6 +28,7 @@ from app.formats.request import (
 from app.formats.results import result_to_dict
 from app.formats.units import M_TO_MM, M_TO_UM, RAD_TO_DEG
 from app.workflows.analysis import run_analysis
+from app.workflows.resources import check_monte_carlo_trials
 from kinematics.inputs import InputModel
 from kinematics.model import AXIS_NAMES, AugmentedRobot
 from kinematics.results import METHODS, Budget, UncertaintyResult
@@ -32,27 +36,7 @@ from kinematics.robots import ROBOT_NAMES, controller_dh
 
 LIVE_TIMEOUT_S = 5.0
 
-
-def parse_numbers(text: str, count: int, flag: str) -> tuple[float, ...]:
-    """Return ``count`` comma-separated numbers of ``text``, or a UsageError naming ``flag``."""
-    parts = [p.strip() for p in text.split(",")]
-    if len(parts) == 1 and count > 1 and parts[0] != "":
-        # One value for all, e.g. --joint-sigma-deg 0.05
-        parts = parts * count
-    if len(parts) != count:
-        raise UsageError(
-            f"{flag} needs {count} comma-separated numbers, got {len(parts)}: {text!r}"
-        )
-    values = []
-    for p in parts:
-        try:
-            v = float(p)
-        except ValueError:
-            raise UsageError(f"{flag}: {p!r} is not a number") from None
-        if not np.isfinite(v):
-            raise UsageError(f"{flag}: {p!r} is not a finite number")
-        values.append(v)
-    return tuple(values)
+__all__ = ["add_analysis_arguments", "parse_numbers", "register", "settings_from_args"]
 
 
 def add_analysis_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,13 +65,15 @@ def add_uncertainty_arguments(parser: argparse.ArgumentParser) -> None:
         "--joint-sigma-deg",
         metavar="S1,...,S6",
         default="0.1",
-        help="joint standard uncertainties in degrees, one value or six [0.1]",
+        help="joint standard uncertainties in degrees, one value or six, each in "
+        f"[0, {MAX_JOINT_SIGMA_DEG:g}] [0.1]",
     )
     g.add_argument(
         "--stage-sigma-um",
         metavar="SX,SY,SZ",
         default="15",
-        help="stage standard uncertainties in micrometres, one value or three [15]",
+        help="stage standard uncertainties in micrometres, one value or three, each in "
+        f"[0, {MAX_STAGE_SIGMA_UM:g}] [15]",
     )
     g.add_argument(
         "--joint-dist",
@@ -109,7 +95,11 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     m = parser.add_argument_group("method")
     m.add_argument("--method", choices=METHODS, default="mc", help="propagation method [mc]")
     m.add_argument(
-        "--samples", type=int, default=1_000_000, metavar="N", help="Monte Carlo trials [1000000]"
+        "--samples",
+        type=integer_type(1, 10**15),
+        default=1_000_000,
+        metavar="N",
+        help="Monte Carlo trials, at most what this machine's memory holds [1000000]",
     )
     m.add_argument(
         "--adaptive",
@@ -118,14 +108,14 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     )
     m.add_argument(
         "--ndig",
-        type=int,
+        type=integer_type(1, 2),
         choices=(1, 2),
         default=2,
         help="significant digits of the adaptive tolerance [2]",
     )
     m.add_argument(
         "--seed",
-        type=int,
+        type=seed_type,
         default=None,
         metavar="S",
         help="random seed (printed when not given, to reproduce the run)",
@@ -133,7 +123,8 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument(
         "--validate",
         action="store_true",
-        help="check first order against Monte Carlo (JCGM 101 section 8)",
+        help="check first order (with --method second-order: second order) against Monte "
+        "Carlo (JCGM 101 section 8)",
     )
 
 
@@ -244,7 +235,15 @@ def request_from_args(
     ``settings`` replaces the settings read from ``args`` (e.g. with a live pose). A bad
     value raises ``FieldError``, whose message names the flag.
     """
-    return build_request(settings if settings is not None else settings_from_args(args))
+    request = build_request(settings if settings is not None else settings_from_args(args))
+    _check_trials(request.settings)
+    return request
+
+
+def _check_trials(settings: AnalysisSettings) -> None:
+    """Refuse more Monte Carlo trials than this machine's free memory holds."""
+    if settings.uses_monte_carlo and not settings.adaptive:
+        check_monte_carlo_trials(settings.samples)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -343,6 +342,7 @@ def _request(args: argparse.Namespace) -> AnalysisRequest:
     """Return the request of the flags: the pose read live if asked, the DH table in use."""
     settings = settings_from_args(args)
     request = build_request(settings)  # bad flags fail here, before any connection
+    _check_trials(settings)
     if settings.method == "mc" or settings.validate:
         announce_compiling("analyze")
     if args.backend == "live":
@@ -499,7 +499,8 @@ def _validation(result: UncertaintyResult) -> list[str]:
         return []
     lines = [
         "",
-        f"Validation of first order against {v.mc_samples} Monte Carlo trials "
+        f"Validation of {'second' if v.method == 'second-order' else 'first'} order "
+        f"against {v.mc_samples} Monte Carlo trials "
         f"(JCGM 101 section 8): {'PASSED' if v.passed else 'FAILED'}",
     ]
     for a, axis in enumerate(AXIS_NAMES):
@@ -509,7 +510,7 @@ def _validation(result: UncertaintyResult) -> list[str]:
             f"{'ok' if v.axis_passed[a] else 'exceeds delta'}"
         )
     lines.append(
-        f"  Monte Carlo points inside the first-order 95 % ellipsoid: "
+        f"  Monte Carlo points inside the {v.method} 95 % ellipsoid: "
         f"{100 * v.fraction_inside_ellipsoid:.2f} %"
     )
     return lines

@@ -24,6 +24,8 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard import client_fixes
+from app.dashboard.camera import BrowserView, ViewState
 from app.dashboard.compute import (
     DASHBOARD_MIN_SAMPLES,
     Computed,
@@ -39,17 +41,25 @@ from app.dashboard.controls import (
     build_controls,
     on_any,
 )
-from app.dashboard.figures import budget_figure, pdf_figure, plot_config
+from app.dashboard.editors import SharedEdits
+from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
 from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_download
-from app.dashboard.geometry import URDF_ROBOT, load_stage_geometry
+from app.dashboard.geometry import (
+    URDF_ROBOT,
+    cloud_points,
+    drawn_factor,
+    load_stage_geometry,
+    thickness_note,
+)
 from app.dashboard.machine import MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
-from app.dashboard.tables import stats_markdown, summary_markdown
+from app.dashboard.tables import STATS_UNITS, stats_markdown, summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.budget import UncertaintyBudget
-from app.formats.report import ReportBundle, save_report
+from app.formats.report import FIGURE_TITLES, ReportBundle, save_report
+from app.formats.report_page import inputs_caption
 from app.formats.request import (
     AnalysisRequest,
     AnalysisSettings,
@@ -73,10 +83,12 @@ CAMERA_FOV_RAD = 0.7
 """A 40 deg field of view: little perspective distortion, the arm fills the view."""
 RENDER_SIZE = (960, 1280)
 """(height, width) in px of the 3-D view saved in a report bundle."""
+PANEL_WIDTH_PX = 400
+"""Width of the docked control panel (and the figure panel under it), px."""
 RENDER_TIMEOUT_S = 20.0
 """How long a report waits for the browser's render of the 3-D view."""
-REPORT_PDF_SIZE = (900, 680)
-REPORT_BUDGET_SIZE = (800, 620)
+REPORT_PDF_SIZE = (1000, 840)
+REPORT_BUDGET_SIZE = (1000, 720)
 """(width, height) in px of the report figures (PNG exported at scale 2)."""
 
 
@@ -137,9 +149,13 @@ class Dashboard:
         self.light_boxes: dict[int, viser.GuiCheckboxHandle] = {}
         self._reframe_at: int | None = None  # reframe the cameras once this version shows
         self.last_error: str | None = None
+        self.scene_note: str | None = None  # why the drawn magnification is not the one asked
 
         server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         server.gui.main_panel.dock_right()
+        # A fixed width: the docked panel's width otherwise followed its content and
+        # changed between page loads at the same viewport.
+        server.gui.main_panel.set_width(PANEL_WIDTH_PX)
         robot = robot_model(initial.robot)
         self.scene = RobotScene(
             server, travel_m=robot.stage.travel_m, geometry=load_stage_geometry(assets_dir)
@@ -181,33 +197,45 @@ class Dashboard:
                 lambda _e: self.controls.set_pose_editable(not self.machine.mirroring)
             )
         self.message = gui.add_markdown("")
+        self.edits = SharedEdits(gui.add_markdown(""), server.get_clients)
         with gui.add_folder("Statistics (stage end point, DH base frame)"):
+            self.stats_unit = gui.add_dropdown("spreads in", tuple(STATS_UNITS), initial_value="µm")
             self.stats = gui.add_markdown("*computing…*")
             self.summary = gui.add_markdown("")
-        with gui.add_folder("PDFs (paper Fig. 4)"):
-            self.pdf_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-pdfs"), aspect=3.0
-            )
-        with gui.add_folder("Uncertainty budget"):
-            self.budget_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-budget"), aspect=1.6
-            )
         self.command = gui.add_markdown("")
+        # The figures get a panel of their own under the controls, so that they are on
+        # screen at 1366 x 768 without scrolling past the controls.
+        self.results_panel = gui.add_panel()
+        with self.results_panel.add_tab("PDFs (paper Fig. 4)"):
+            self.pdf_plot = gui.add_plotly(
+                go.Figure(), config=plot_config("augur-pdfs"), aspect=1.35
+            )
+        with self.results_panel.add_tab("Uncertainty budget"):
+            self.budget_plot = gui.add_plotly(
+                go.Figure(), config=plot_config("augur-budget"), aspect=1.4
+            )
+        self.results_panel.dock_below(gui.main_panel)
+        client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
 
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
             compute, self._show
         )
         c = self.controls
         on_any(c.analysis_handles, self.request_update)
-        on_any(c.display_handles, self.redraw)
+        for handle in c.analysis_handles:
+            handle.on_update(self._edit_recorder(str(handle.label)))
+        on_any([*c.display_handles, self.stats_unit], self.redraw)
         c.same_sigma.on_update(lambda _e: self._mirror_sigma())
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())
         c.preset.on_update(lambda _e: self._apply(PRESETS[str(c.preset.value)]))
         c.reset.on_click(lambda _e: self._apply(DEFAULT_SETTINGS))
         c.report.on_click(self._report)
         c.frame.on_click(lambda _e: self.frame_cameras())
+        self.views: dict[int, BrowserView] = {}
+        self._drawn_factor = 1.0
         c.budget.upload.on_upload(self._on_budget_upload)
         server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
         self.request_update()
         self.machine.start()
 
@@ -256,7 +284,11 @@ class Dashboard:
         return model[0], model[1], "controller"
 
     def request_update(self) -> int | None:
-        """Read the controls into a request and submit it; return the version, None if rejected."""
+        """Read the controls into a request and submit it; return the version, None if rejected.
+
+        A refused value is named in the message and the controls go back to the last
+        good state, so that what they show is what the results are for.
+        """
         with self._submit_lock:
             if self._suspended:
                 return None
@@ -266,13 +298,21 @@ class Dashboard:
                 self.controls.check_boxes()
                 request = self.build(settings)
             except ValueError as exc:  # FieldError names its box; a budget error is its own
-                text = box_label(exc) if isinstance(exc, FieldError) else str(exc)
-                self._set_message(f"{text}. Showing the last good state.")
-                return None
-            self._set_message(None)
-            self.request = request
-            self._tell_backend(request)
-            return self.worker.submit(request)
+                refused = box_label(exc) if isinstance(exc, FieldError) else str(exc)
+            else:
+                self._set_message(None)
+                self.request = request
+                self._tell_backend(request)
+                return self.worker.submit(request)
+        good = self.request.settings if self.request is not None else None
+        self._set_message(
+            f"{refused}: refused. "
+            + ("Showing the last good state; the controls are back at it." if good else "")
+        )
+        if good is not None:
+            with self._quiet():
+                self.controls.show(good)
+        return None
 
     def apply_settings(self, settings: AnalysisSettings) -> int | None:
         """Put ``settings`` into the controls (a preset or reset), analyse it once, reframe."""
@@ -429,6 +469,13 @@ class Dashboard:
             lines.append(f"*Not offered:* {reason}.")
         if settings.method == "mc":
             lines.append(f"Monte Carlo with {settings.samples:,} trials.")
+        if settings.method == "lotus":
+            lines.append(
+                "lotus evaluates a grid (20,001 points for one uncertain input, 801 × 801 "
+                "for two): the MC samples box does not apply."
+            )
+        # Trials matter to Monte Carlo and to the Monte Carlo check only.
+        self.controls.samples.disabled = settings.method != "mc" and not settings.validate
         self.controls.method_note.content = " ".join(lines)
 
     def _set_message(self, text: str | None) -> None:
@@ -446,11 +493,17 @@ class Dashboard:
         with self._display_lock:
             if self.shown is not None and outcome.version <= self.shown.version:
                 return
+            previous = self.shown
             self.shown = Shown(outcome.version, outcome.result)
             # A newer request is already queued (a slider being dragged): show the numbers
             # and the scene, leave the figures, the browser's most expensive redraw, to
             # the last result.
             self._draw(outcome.result, figures=outcome.version >= self.worker.latest_version)
+            if previous is not None:
+                for view in self.views.values():
+                    view.follow_end_point(
+                        previous.computed.pose.end_point_m, outcome.result.pose.end_point_m
+                    )
             if self._reframe_at is not None and outcome.version >= self._reframe_at:
                 self._reframe_at = None
                 self.scene.frame_clients(outcome.result.pose)
@@ -461,34 +514,52 @@ class Dashboard:
             if self.shown is not None:
                 self._draw(self.shown.computed)
 
-    def exaggeration(self) -> float:
-        """Return the ellipsoid magnification (a bad entry falls back to 1 with a message)."""
+    def exaggeration(self, result: UncertaintyResult) -> float:
+        """Return the ellipsoid magnification to draw ``result`` at, bounded to the scene.
+
+        A bad entry falls back to 1 and a factor too large for the scene to the largest
+        that fits, each with a message.
+        """
         value = float(self.controls.exaggeration.value)
-        if not (np.isfinite(value) and value > 0):
-            self._set_message(f"exaggeration {value} must be a positive number; drawing ×1")
+        self.scene_note = None
+        try:
+            factor, note = drawn_factor(result, value)
+        except ValueError as exc:
+            self._set_message(f"{exc}; drawing ×1")
             return 1.0
-        return value
+        self.scene_note = note
+        return factor
 
     def figures(self, computed: Computed, for_report: bool = False) -> dict[str, go.Figure]:
         """Return the PDF and budget figures of ``computed`` for the current controls.
 
-        The side panel gets the four PDF panels in one column; a report the paper's
-        2 x 2 grid at a fixed print size.
+        The figure panel and a report both get the paper's 2 x 2 grid; a report at a fixed
+        print size with a title and a caption.
         """
         index = INPUT_NAMES.index(str(self.controls.pdf_input.value))
         if for_report:
-            pdfs = pdf_figure(computed.result, index, columns=2, height=REPORT_PDF_SIZE[1])
-            pdfs.update_layout(width=REPORT_PDF_SIZE[0])
-            budget = budget_figure(computed.result.budget, height=REPORT_BUDGET_SIZE[1])
-            budget.update_layout(width=REPORT_BUDGET_SIZE[0])
+            caption = inputs_caption(computed.settings, computed.result.robot)
+            pdfs = report_figure(
+                pdf_figure(computed.result, index, columns=2),
+                FIGURE_TITLES["pdfs"],
+                caption,
+                *REPORT_PDF_SIZE,
+            )
+            budget = report_figure(
+                budget_figure(computed.result.budget),
+                FIGURE_TITLES["budget"],
+                caption,
+                *REPORT_BUDGET_SIZE,
+            )
             return {"pdfs": pdfs, "budget": budget}
         return {
-            "pdfs": pdf_figure(computed.result, index, columns=1),
+            "pdfs": pdf_figure(computed.result, index, columns=2),
             "budget": budget_figure(computed.result.budget),
         }
 
     def _draw(self, computed: Computed, figures: bool = True) -> None:
-        factor = self.exaggeration()
+        factor = self.exaggeration(computed.result)
+        self._drawn_factor = factor
         figs = self.figures(computed) if figures else None
         # One batch for every browser: the scene and the panel change in one render
         # (a software-WebGL browser pays each render); viser drops unchanged values.
@@ -498,16 +569,16 @@ class Dashboard:
     def _draw_batch(
         self, computed: Computed, figs: dict[str, go.Figure] | None, factor: float
     ) -> None:
-        c = self.controls
-        self.scene.show_frames(bool(c.show_frames.value))
-        self.scene.show_cloud(bool(c.show_cloud.value))
         meshes = computed.settings.robot == URDF_ROBOT
         self.scene.set_pose(computed.request.joints_rad, computed.pose, meshes=meshes)
         self.scene.set_result(computed.result, factor)
+        cloud = cloud_points(computed.result, factor)
+        for view in list(self.views.values()):
+            view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
         if figs is not None:
             self.pdf_plot.figure = figs["pdfs"]
             self.budget_plot.figure = figs["budget"]
-        self.stats.content = stats_markdown(computed.result)
+        self.stats.content = stats_markdown(computed.result, str(self.stats_unit.value))
         skeleton = (
             ""
             if meshes
@@ -519,6 +590,9 @@ class Dashboard:
             + skeleton
             + f"\n\nDH model: **{computed.result.robot}**."
         )
+        for note in (self.scene_note, thickness_note(computed.result, factor)):
+            if note is not None:
+                self.summary.content += f"\n\n*3-D view: {note}.*"
         request = computed.request
         settings = request.settings
         note = ""
@@ -536,11 +610,51 @@ class Dashboard:
 
     # --- clients and reports -------------------------------------------------------------
 
+    def _edit_recorder(self, label: str) -> Callable[[viser.GuiEvent], None]:  # type: ignore[type-arg]
+        """Return the callback that records a browser's change of the input ``label``."""
+
+        def record(event: viser.GuiEvent) -> None:  # type: ignore[type-arg]
+            self.edits.record(event, label)
+
+        return record
+
     def _on_connect(self, client: viser.ClientHandle) -> None:
         self.light_boxes[client.client_id] = offer_light_rendering(client)
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT
+        view = BrowserView(client, self.view_state, self.reports_dir, CAMERA_FOV_RAD)
+        with self._display_lock:
+            self.views[client.client_id] = view
+            shown, factor = self.shown, self._drawn_factor
+        if shown is not None:
+            pose = shown.computed.pose
+            view.update_scene(
+                pose.end_point_m, pose.end_wxyz, cloud_points(shown.computed.result, factor)
+            )
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._display_lock:
+            self.views.pop(client.client_id, None)
+
+    def view_state(self) -> ViewState | None:
+        """Return what a browser's camera and screenshot need of the shown state."""
+        with self._display_lock:
+            shown, factor = self.shown, self._drawn_factor
+        if shown is None:
+            return None
+        computed = shown.computed
+        ell = computed.result.ellipsoid_95
+        axes = ", ".join(f"{s * 1e3:.4g}" for s in ell.semi_axes_m)
+        lines = [
+            inputs_caption(computed.settings, computed.result.robot) + ".",
+            f"95 % coverage ellipsoid (k = {ell.k:.4g}) semi-axes {axes} mm, drawn magnified "
+            f"×{factor:g} about the nominal end point; the UR5 and stages at true scale.",
+        ]
+        note = thickness_note(computed.result, factor)
+        if note is not None:
+            lines.append(note[0].upper() + note[1:] + ".")
+        return ViewState(np.asarray(computed.pose.end_point_m), factor, tuple(lines))
 
     def save_report_for(self, client: viser.ClientHandle | None) -> ReportBundle | None:
         """Save a report bundle of the last good state; tell ``client`` where it went."""

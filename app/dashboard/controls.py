@@ -104,7 +104,6 @@ class Controls:
         preset, reset: Preset dropdown and reset button.
         pdf_input: Which input panel (a) of the PDF figure shows.
         exaggeration: Magnification of ellipsoid and cloud.
-        show_cloud, show_frames: Display toggles.
         report: The report-bundle button.
         frame: Points every browser's camera at the arm and end point.
         tabs: The tab group, for panels that add a tab of their own.
@@ -129,8 +128,6 @@ class Controls:
     reset: viser.GuiButtonHandle
     pdf_input: viser.GuiDropdownHandle[str]
     exaggeration: viser.GuiNumberHandle[float]
-    show_cloud: viser.GuiCheckboxHandle
-    show_frames: viser.GuiCheckboxHandle
     report: viser.GuiButtonHandle
     frame: viser.GuiButtonHandle
     tabs: viser.GuiTabGroupHandle
@@ -158,7 +155,7 @@ class Controls:
     @property
     def display_handles(self) -> list[viser.GuiInputHandle[Any]]:
         """Return the handles that only change how the last result is drawn."""
-        return [self.pdf_input, self.exaggeration, self.show_cloud, self.show_frames]
+        return [self.pdf_input, self.exaggeration]
 
     def check_boxes(self) -> None:
         """Raise ValueError naming a budget box that is not a standard uncertainty."""
@@ -274,7 +271,8 @@ def build_controls(
         initial: The state the handles start in.
     """
     tabs = gui.add_tab_group()
-    with tabs.add_tab("Pose", viser.Icon.ROBOT):
+    # Tabs without icons: with them the five labels wrapped onto two rows at 1366 x 768.
+    with tabs.add_tab("Pose"):
         gui.add_markdown("Joint angles (°) and stage displacements (mm).")
         joints = [
             gui.add_slider(
@@ -296,7 +294,10 @@ def build_controls(
             )
             for k in range(len(STAGE_AXES))
         ]
-    with tabs.add_tab("σ", viser.Icon.WAVE_SINE):
+    with tabs.add_tab("σ"):
+        # Explained once here rather than in tooltips: a tooltip stays up while typing and
+        # covers the next box.
+        gui.add_markdown("Standard uncertainties: joints in degrees, stage axes in micrometres.")
         joint_dist = gui.add_dropdown(
             BOX_LABELS["joint_dist"](0), DIST_CHOICES, initial_value=initial.joint_dist
         )
@@ -308,7 +309,6 @@ def build_controls(
                 BOX_LABELS["joint_sigma_deg"](i),
                 initial.joint_sigma_deg[i],
                 step=0.001,
-                hint="standard uncertainty of the joint angle, degrees",
             )
             for i in range(N_JOINTS)
         ]
@@ -320,7 +320,6 @@ def build_controls(
                 BOX_LABELS["stage_sigma_um"](k),
                 initial.stage_sigma_um[k],
                 step=0.1,
-                hint="standard uncertainty of the stage axis, micrometres",
             )
             for k in range(len(STAGE_AXES))
         ]
@@ -328,7 +327,7 @@ def build_controls(
         budget = build_budget_panel(gui, initial.budget)
         if initial.budget.entries:
             budget.loaded = initial.budget
-    with tabs.add_tab("Method", viser.Icon.CALCULATOR):
+    with tabs.add_tab("Method"):
         robot = gui.add_dropdown(
             BOX_LABELS["robot"](0),
             ROBOT_NAMES,
@@ -345,8 +344,8 @@ def build_controls(
             BOX_LABELS["samples"](0),
             initial.samples,
             step=1000,
-            hint="Monte Carlo trials (JCGM 101: at least 2000 for 95 %)",
         )
+        gui.add_markdown("MC samples: Monte Carlo trials (JCGM 101: at least 2000 for 95 %).")
         seed = gui.add_number(
             BOX_LABELS["seed"](0), -1 if initial.seed is None else initial.seed, step=1
         )
@@ -354,16 +353,14 @@ def build_controls(
         validate = gui.add_checkbox("validate first order (GUM S1 §8)", initial.validate)
         preset = gui.add_dropdown("preset", tuple(PRESETS), initial_value=tuple(PRESETS)[0])
         reset = gui.add_button("Reset to defaults", icon=viser.Icon.REFRESH)
-    with tabs.add_tab("View", viser.Icon.EYE):
+    with tabs.add_tab("View"):
         exaggeration = gui.add_number(
             "ellipsoid exaggeration ×",
             30.0,
             step=1.0,
-            hint="the ellipsoid and cloud are drawn magnified about the nominal end point",
         )
         frame = gui.add_button("Frame arm and end point", icon=viser.Icon.FOCUS_CENTERED)
-        show_cloud = gui.add_checkbox("Monte Carlo cloud", False)
-        show_frames = gui.add_checkbox("base and tool frames", False)
+        # Cloud, frames and the camera are per browser: app.dashboard.camera.BrowserView.
         pdf_input = gui.add_dropdown(
             "input in PDF panel (a)", PDF_INPUT_CHOICES, initial_value=PDF_INPUT_CHOICES[0]
         )
@@ -391,8 +388,6 @@ def build_controls(
         reset=reset,
         pdf_input=pdf_input,
         exaggeration=exaggeration,
-        show_cloud=show_cloud,
-        show_frames=show_frames,
         report=report,
         frame=frame,
         tabs=tabs,

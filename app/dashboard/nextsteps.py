@@ -31,10 +31,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-import plotly.graph_objects as go
 import viser
 
 from app.dashboard.calibration_panel import CalibrationSection, UseBudget
+from app.dashboard.figures import empty_figure
 from app.dashboard.files import ReportsFolder, send_download
 from app.dashboard.safety import on_stop
 from app.formats.encoders import (
@@ -200,7 +200,7 @@ class NextStepsPanel:
                     "Analyse a recording (CSV)…", mime_type="text/csv"
                 )
                 self.encoder_status = gui.add_markdown("")
-                self.encoder_plot = gui.add_plotly(go.Figure(), aspect=1.9)
+                self.encoder_plot = gui.add_plotly(empty_figure(), aspect=1.9)
                 self.use_sigmas = gui.add_button(
                     "Use the fitted sigmas", disabled=True, visible=apply_settings is not None
                 )
@@ -225,7 +225,7 @@ class NextStepsPanel:
                     f"Registration: simulated tracker "
                     f"{np.linalg.norm(tracker2base.translation_m):.2f} m from the base."
                 )
-                self.tracker_plot = gui.add_plotly(go.Figure(), aspect=2.2)
+                self.tracker_plot = gui.add_plotly(empty_figure(), aspect=2.2)
             with gui.add_folder("Calibration from tracker pairs", expand_by_default=False):
                 self.calibration = CalibrationSection(
                     gui, lambda: self.current()[0], self._start, use_budget, self.rng, tracker2base
@@ -248,7 +248,7 @@ class NextStepsPanel:
                     else "*Motion is off: start the server with motion "
                     "allowed to run the closed loop.*"
                 )
-                self.loop_plot = gui.add_plotly(go.Figure(), aspect=0.9)
+                self.loop_plot = gui.add_plotly(empty_figure(), aspect=0.9)
 
         self.measured_cloud = server.scene.add_point_cloud(
             "/next_steps/measured",
@@ -401,6 +401,10 @@ class NextStepsPanel:
             return
         self.measurements = measurements
         self.compare()
+        if measurements.notes:
+            self.tracker_status.content += "\n\n" + "\n".join(
+                f"**Warning:** {note}" for note in measurements.notes
+            )
 
     def simulate(self) -> None:
         """Simulate AT960 readings of repeated approaches to the current pose, and compare."""

@@ -11,27 +11,50 @@ from kinematics.model import AXIS_NAMES
 from kinematics.results import UncertaintyResult
 
 
-def _moment(value: float | None) -> str:
-    return "undefined" if value is None else f"{value:.4g}"
+def _shape(value: float | None) -> str:
+    """Skewness or excess kurtosis in the narrow table: three decimals, a sign, no run-on."""
+    return "undefined" if value is None else f"{value:+.3f}"
 
 
-def stats_markdown(result: UncertaintyResult) -> str:
-    """Return the Table 2 style statistics table as markdown (units in the header)."""
+STATS_UNITS: dict[str, float] = {"µm": M_TO_UM, "mm": M_TO_MM}
+"""Units offered for the spreads in the statistics table: name -> factor from m."""
+
+
+def stats_markdown(result: UncertaintyResult, unit: str = "µm") -> str:
+    """Return the Table 2 style statistics table as markdown, spreads in one ``unit``.
+
+    Positions (nominal, mean) are in mm on their own lines; the table holds the mean's
+    offset from nominal, the standard deviation and the 95 % interval in ``unit`` (µm
+    or mm) and the shape numbers, with short headers so that the columns stay apart in
+    the narrow side panel.
+    """
+    scale = STATS_UNITS[unit]
+    nominal = ", ".join(
+        f"{axis} {v * M_TO_MM:.4f}"
+        for axis, v in zip(AXIS_NAMES, result.nominal_position_m, strict=True)
+    )
+    mean = ", ".join(
+        f"{axis} {v * M_TO_MM:.4f}" for axis, v in zip(AXIS_NAMES, result.mean_m, strict=True)
+    )
     lines = [
-        "| | mean (m) | std (µm) | skewness | kurtosis − 3 |",
-        "|:-|-:|-:|-:|-:|",
+        f"Nominal (mm): {nominal}.  ",
+        f"Mean (mm): {mean}.",
+        "",
+        f"| axis | Δmean ({unit}) | std ({unit}) | skew. | ex. kurt. |",
+        "|:-:|-:|-:|-:|-:|",
     ]
     intervals = []
     for k, axis in enumerate(AXIS_NAMES):
-        nominal = float(result.nominal_position_m[k])
-        low, high = ((float(v) - nominal) * M_TO_UM for v in result.coverage_interval_95_m[k])
+        nom = float(result.nominal_position_m[k])
+        low, high = ((float(v) - nom) * scale for v in result.coverage_interval_95_m[k])
         lines.append(
-            f"| **{axis}** | {result.mean_m[k]:.6f} | {result.std_m[k] * M_TO_UM:.4g} "
-            f"| {_moment(result.skewness[k])} | {_moment(result.excess_kurtosis[k])} |"
+            f"| **{axis}** | {(result.mean_m[k] - nom) * scale:.4g} "
+            f"| {result.std_m[k] * scale:.4g} "
+            f"| {_shape(result.skewness[k])} | {_shape(result.excess_kurtosis[k])} |"
         )
         intervals.append(f"{axis} [{low:.4g}, {high:.4g}]")
     lines.append("")
-    lines.append(f"95 % intervals about the nominal point (µm): {', '.join(intervals)}.")
+    lines.append(f"95 % intervals about the nominal point ({unit}): {', '.join(intervals)}.")
     return "\n".join(lines)
 
 
@@ -55,10 +78,12 @@ def summary_markdown(result: UncertaintyResult, exaggeration: float) -> str:
         v = result.validation
         verdict = "validated" if v.passed else "**not validated**"
         parts.append(
-            f"**First order vs Monte Carlo** (GUM S1 §8): {verdict}; "
+            f"**{'Second' if v.method == 'second-order' else 'First'} order vs Monte Carlo** "
+            f"(GUM S1 §8): {verdict}; "
             f"{100 * v.fraction_inside_ellipsoid:.1f} % of MC points inside its ellipsoid."
         )
-    samples = "" if result.samples is None else f", {result.samples:,} samples"
+    what = "grid points" if result.method == "lotus" else "trials"
+    samples = "" if result.samples is None else f", {result.samples:,} {what}"
     parts.append(
         f"Computed by **{result.method}**{samples} in {result.elapsed_s * S_TO_MS:.1f} ms."
     )

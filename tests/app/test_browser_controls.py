@@ -1,0 +1,97 @@
+"""Headless Chromium: keys on a focused control leave the camera alone, a clean console
+(issue 11, items 3 and 9). Skipped, with the reason, where Chromium or playwright is missing."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+from app.dashboard.app import Dashboard
+from hardware.sim import SimulatedBackend
+from tests.app.browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    chromium_missing_reason,
+)
+from tests.app.conftest import LINEAR
+
+REASON = chromium_missing_reason()
+pytestmark = pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}")
+
+
+def _camera(server: viser.ViserServer) -> np.ndarray:
+    (client,) = server.get_clients().values()
+    return np.concatenate([client.camera.position, client.camera.look_at])
+
+
+def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.ndarray:
+    """Return the camera once two reads 2 s apart agree (camera moves ease out)."""
+    deadline = time.monotonic() + timeout_s
+    last = _camera(server)
+    while time.monotonic() < deadline:
+        time.sleep(2.0)
+        now = _camera(server)
+        if np.abs(now - last).max() < 1e-5:
+            return now
+        last = now
+    return last
+
+
+def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    backend = SimulatedBackend(seed=3)
+    dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
+    errors: list[str] = []
+    try:
+        assert dash.wait_idle(60.0)
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1920, "height": 1080})
+            page.set_default_timeout(120_000)  # software WebGL on a loaded machine is slow
+            page.on("pageerror", lambda exc: errors.append(str(exc)))
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            # The key guard needs the page, not a finished frame: wait for the controls and
+            # for the browser's camera to reach the server, then let it settle.
+            page.wait_for_selector('[role="slider"]', timeout=180_000)
+            deadline = time.monotonic() + 120.0
+            while not server.get_clients() and time.monotonic() < deadline:
+                time.sleep(0.5)
+            time.sleep(5.0)
+            # Control: on the 3-D view the keys move the camera, and the browser reports it.
+            initial = _camera(server)
+            page.locator("canvas[data-engine]").click(position={"x": 400, "y": 400})
+            page.keyboard.down("ArrowLeft")
+            time.sleep(1.5)
+            page.keyboard.up("ArrowLeft")
+            deadline = time.monotonic() + 90.0
+            while np.abs(_camera(server) - initial).max() < 1e-3 and time.monotonic() < deadline:
+                time.sleep(0.5)
+            assert np.abs(_camera(server) - initial).max() > 1e-3, "keys on the view did nothing"
+            before = _settled_camera(server)
+            q4 = dash.controls.joints[3].value
+            page.locator('[role="slider"]').nth(3).focus()
+            for _ in range(3):
+                page.keyboard.press("ArrowLeft")
+                time.sleep(0.15)
+            deadline = time.monotonic() + 60.0
+            while dash.controls.joints[3].value == q4 and time.monotonic() < deadline:
+                time.sleep(0.5)
+            time.sleep(5.0)  # as long again as the control needed to see a camera move
+            assert dash.controls.joints[3].value == pytest.approx(q4 - 0.3, abs=1e-9)
+            # Three presses used to orbit the view by degrees (centimetres at 1.6 m); allow
+            # a residue of the eased stop of the control move above, far below that.
+            np.testing.assert_allclose(_camera(server), before, atol=2e-3)
+            browser.close()
+    finally:
+        dash.close()
+        server.stop()
+        backend.close()
+    # plotly's auto-margin redraw of a purged plot used to throw twice per page load.
+    assert not [e for e in errors if "_redrawFromAutoMarginCount" in e], errors
