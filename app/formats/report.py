@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import html
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,6 +100,21 @@ FIGURE_TITLES = {
     "pdfs": "PDFs of one input and of the end point (paper Fig. 4)",
     "budget": "Uncertainty budget (first order)",
 }
+
+
+def figure_page(fig: go.Figure, title: str, caption: str) -> str:
+    """Return the interactive HTML page of ``fig``: a page title and the inputs caption.
+
+    plotly writes an untitled page; a browser tab, a bookmark and a printout then say
+    nothing of what the figure is or which inputs it is for.
+    """
+    page = fig.to_html(include_plotlyjs=f"../{PLOTLY_JS}", full_html=True)
+    head = f"<head><title>augur: {html.escape(title)}</title>"
+    body = (
+        '<body><p style="font-family:sans-serif;font-size:14px;max-width:60em">'
+        f"<b>{html.escape(title)}.</b> Inputs: {html.escape(caption)}.</p>"
+    )
+    return page.replace("<head>", head, 1).replace("<body>", body, 1)
 
 
 def _write_report_page(
@@ -193,8 +209,10 @@ def save_report(
     else:
         notes.append(f"view.png skipped: {view_note or 'no browser render'}")
     shared_plotly_js(reports_dir)
+    caption = inputs_caption(request.settings, result.robot)
     for stem, fig in figures.items():
-        fig.write_html(folder / f"{stem}.html", include_plotlyjs=f"../{PLOTLY_JS}", full_html=True)
+        page = figure_page(fig, FIGURE_TITLES.get(stem, stem), caption)
+        (folder / f"{stem}.html").write_text(page, encoding="utf-8")
         files.append(f"{stem}.html")
     if png_figures:
         pngs = write_pngs(figures, folder)

@@ -89,3 +89,38 @@ def test_bundle_has_report_layout_pngs_a_report_page_and_its_pdf(dashboard: Dash
     notes = " ".join(bundle.notes)
     assert "png" not in notes.replace("view.png", "")  # only the browser-less view is skipped
     print(f"bundle with PNGs and PDF in {elapsed:.1f} s")
+
+
+def test_figure_pages_have_a_title_and_the_inputs_caption(dashboard: Dashboard) -> None:
+    from html.parser import HTMLParser
+
+    from app.formats.report import FIGURE_TITLES
+    from app.formats.report_page import inputs_caption
+
+    class Page(HTMLParser):
+        def __init__(self) -> None:
+            super().__init__()
+            self.tags: list[str] = []
+            self.text: dict[str, str] = {}
+
+        def handle_starttag(self, tag: str, attrs: object) -> None:
+            self.tags.append(tag)
+
+        def handle_endtag(self, tag: str) -> None:
+            self.tags.pop()
+
+        def handle_data(self, data: str) -> None:
+            if self.tags and data.strip():
+                tag = self.tags[-1]
+                self.text[tag] = self.text.get(tag, "") + data
+
+    settle(dashboard, LINEAR)
+    bundle = dashboard.save_report_for(None)
+    assert bundle is not None and dashboard.shown is not None
+    result = dashboard.shown.computed.result
+    caption = inputs_caption(LINEAR, result.robot)
+    for stem in ("pdfs", "budget"):
+        page = Page()
+        page.feed((bundle.folder / f"{stem}.html").read_text(encoding="utf-8"))
+        assert page.text.get("title") == f"augur: {FIGURE_TITLES[stem]}"
+        assert caption in page.text.get("p", ""), stem
