@@ -7,8 +7,9 @@ bad value names its box, and the last good state stays on screen). That request 
 the simulated backend, to the single ``CoalescingWorker`` and, once shown, to the report
 bundle and the Next steps panel. The worker computes the newest request only and calls
 ``_show`` with increasing versions, so a stale result is never drawn after a newer one.
-Display-only controls (exaggeration, cloud, PDF panel input) redraw the last good result
-without recomputing.
+Display settings (magnification, PDF panel input, statistics unit, cloud, frames,
+camera) are each browser's own (``app.dashboard.display``, ``app.dashboard.camera``):
+changing one redraws the last good result in that browser only, without recomputing.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from app.dashboard.controls import (
     build_controls,
     on_any,
 )
+from app.dashboard.display import DEFAULT_MAGNIFICATION, BrowserDisplay, Places
 from app.dashboard.editors import SharedEdits
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
 from app.dashboard.files import ReportLimits, ReportsFolder, bundle_zip, send_download
@@ -55,7 +57,7 @@ from app.dashboard.machine import MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
-from app.dashboard.tables import STATS_UNITS, stats_markdown, summary_markdown
+from app.dashboard.tables import summary_markdown
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.budget import UncertaintyBudget
 from app.formats.report import FIGURE_TITLES, ReportBundle, save_report
@@ -72,7 +74,7 @@ from app.formats.units import M_TO_MM, RAD_TO_DEG
 from hardware.base import Backend, BackendError, CalibrationSource, PoseSettable
 from hardware.ur_calibration import UrCalibration
 from kinematics.chain import Chain, build_chain
-from kinematics.model import INPUT_NAMES, AugmentedRobot
+from kinematics.model import AugmentedRobot
 from kinematics.results import UncertaintyResult
 from kinematics.robots import controller_dh
 
@@ -149,7 +151,6 @@ class Dashboard:
         self.light_boxes: dict[int, viser.GuiCheckboxHandle] = {}
         self._reframe_at: int | None = None  # reframe the cameras once this version shows
         self.last_error: str | None = None
-        self.scene_note: str | None = None  # why the drawn magnification is not the one asked
 
         server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         server.gui.main_panel.dock_right()
@@ -198,18 +199,20 @@ class Dashboard:
             )
         self.message = gui.add_markdown("")
         self.edits = SharedEdits(gui.add_markdown(""), server.get_clients)
-        with gui.add_folder("Statistics (stage end point, DH base frame)"):
-            self.stats_unit = gui.add_dropdown("spreads in", tuple(STATS_UNITS), initial_value="µm")
-            self.stats = gui.add_markdown("*computing…*")
+        with gui.add_folder("Statistics (stage end point, DH base frame)") as stats_folder:
+            # Each browser's unit box and table go first (app.dashboard.display).
             self.summary = gui.add_markdown("")
         self.command = gui.add_markdown("")
         # The figures get a panel of their own under the controls, so that they are on
         # screen at 1366 x 768 without scrolling past the controls.
         self.results_panel = gui.add_panel()
-        with self.results_panel.add_tab("PDFs (paper Fig. 4)"):
-            self.pdf_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-pdfs"), aspect=1.35
-            )
+        # The PDF tab holds each browser's own figure (its panel (a) input).
+        self.places = Places(
+            view_tab=self.controls.view_tab,
+            pdf_tab=self.results_panel.add_tab("PDFs (paper Fig. 4)"),
+            stats_folder=stats_folder,
+            stats_order=float(self.summary.order) - 0.5,
+        )
         with self.results_panel.add_tab("Uncertainty budget"):
             self.budget_plot = gui.add_plotly(
                 go.Figure(), config=plot_config("augur-budget"), aspect=1.4
@@ -224,7 +227,6 @@ class Dashboard:
         on_any(c.analysis_handles, self.request_update)
         for handle in c.analysis_handles:
             handle.on_update(self._edit_recorder(str(handle.label)))
-        on_any([*c.display_handles, self.stats_unit], self.redraw)
         c.same_sigma.on_update(lambda _e: self._mirror_sigma())
         c.joint_sigma[0].on_update(lambda _e: self._mirror_sigma())
         c.preset.on_update(lambda _e: self._apply(PRESETS[str(c.preset.value)]))
@@ -232,7 +234,7 @@ class Dashboard:
         c.report.on_click(self._report)
         c.frame.on_click(lambda _e: self.frame_cameras())
         self.views: dict[int, BrowserView] = {}
-        self._drawn_factor = 1.0
+        self.displays: dict[int, BrowserDisplay] = {}
         c.budget.upload.on_upload(self._on_budget_upload)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -508,77 +510,57 @@ class Dashboard:
                 self._reframe_at = None
                 self.scene.frame_clients(outcome.result.pose)
 
-    def redraw(self) -> None:
-        """Redraw the last good result with the current display controls."""
+    def redraw(self, display: BrowserDisplay | None = None) -> None:
+        """Redraw the last good result in ``display``'s browser (every browser: None)."""
         with self._display_lock:
-            if self.shown is not None:
-                self._draw(self.shown.computed)
+            if self.shown is None:
+                return
+            computed = self.shown.computed
+            targets = list(self.displays.values()) if display is None else [display]
+            for one in targets:
+                self._draw_browser(one, computed, figures=True)
 
-    def exaggeration(self, result: UncertaintyResult) -> float:
-        """Return the ellipsoid magnification to draw ``result`` at, bounded to the scene.
-
-        A bad entry falls back to 1 and a factor too large for the scene to the largest
-        that fits, each with a message.
-        """
-        value = float(self.controls.exaggeration.value)
-        self.scene_note = None
-        try:
-            factor, note = drawn_factor(result, value)
-        except ValueError as exc:
-            self._set_message(f"{exc}; drawing ×1")
-            return 1.0
-        self.scene_note = note
-        return factor
-
-    def figures(self, computed: Computed, for_report: bool = False) -> dict[str, go.Figure]:
-        """Return the PDF and budget figures of ``computed`` for the current controls.
+    def figures(
+        self, computed: Computed, for_report: bool = False, pdf_input: int = 0
+    ) -> dict[str, go.Figure]:
+        """Return the PDF and budget figures of ``computed``, input ``pdf_input`` in panel (a).
 
         The figure panel and a report both get the paper's 2 x 2 grid; a report at a fixed
         print size with a title and a caption.
         """
-        index = INPUT_NAMES.index(str(self.controls.pdf_input.value))
-        if for_report:
-            caption = inputs_caption(computed.settings, computed.result.robot)
-            pdfs = report_figure(
-                pdf_figure(computed.result, index, columns=2),
-                FIGURE_TITLES["pdfs"],
-                caption,
-                *REPORT_PDF_SIZE,
-            )
-            budget = report_figure(
-                budget_figure(computed.result.budget),
-                FIGURE_TITLES["budget"],
-                caption,
-                *REPORT_BUDGET_SIZE,
-            )
+        pdfs = pdf_figure(computed.result, pdf_input, columns=2)
+        budget = budget_figure(computed.result.budget)
+        if not for_report:
             return {"pdfs": pdfs, "budget": budget}
+        caption = inputs_caption(computed.settings, computed.result.robot)
         return {
-            "pdfs": pdf_figure(computed.result, index, columns=2),
-            "budget": budget_figure(computed.result.budget),
+            "pdfs": report_figure(pdfs, FIGURE_TITLES["pdfs"], caption, *REPORT_PDF_SIZE),
+            "budget": report_figure(budget, FIGURE_TITLES["budget"], caption, *REPORT_BUDGET_SIZE),
         }
 
     def _draw(self, computed: Computed, figures: bool = True) -> None:
-        factor = self.exaggeration(computed.result)
-        self._drawn_factor = factor
-        figs = self.figures(computed) if figures else None
         # One batch for every browser: the scene and the panel change in one render
         # (a software-WebGL browser pays each render); viser drops unchanged values.
         with self.server.atomic():
-            self._draw_batch(computed, figs, factor)
+            self._draw_batch(computed, figures)
 
-    def _draw_batch(
-        self, computed: Computed, figs: dict[str, go.Figure] | None, factor: float
-    ) -> None:
+    def _draw_browser(self, display: BrowserDisplay, computed: Computed, figures: bool) -> None:
+        """Draw ``computed`` in one browser at its own display settings."""
+        if display.client.client_id not in self.server.get_clients():
+            return  # it left; its disconnect callback is on the way
+        factor = display.draw(computed, figures)
+        view = self.views.get(display.client.client_id)
+        if view is not None:
+            cloud = cloud_points(computed.result, factor)
+            view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
+
+    def _draw_batch(self, computed: Computed, figures: bool) -> None:
         meshes = computed.settings.robot == URDF_ROBOT
         self.scene.set_pose(computed.request.joints_rad, computed.pose, meshes=meshes)
-        self.scene.set_result(computed.result, factor)
-        cloud = cloud_points(computed.result, factor)
-        for view in list(self.views.values()):
-            view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
-        if figs is not None:
-            self.pdf_plot.figure = figs["pdfs"]
-            self.budget_plot.figure = figs["budget"]
-        self.stats.content = stats_markdown(computed.result, str(self.stats_unit.value))
+        for display in list(self.displays.values()):
+            self._draw_browser(display, computed, figures)
+        if figures:
+            self.budget_plot.figure = budget_figure(computed.result.budget)
         skeleton = (
             ""
             if meshes
@@ -586,13 +568,10 @@ class Dashboard:
             "drawn as its DH skeleton.*"
         )
         self.summary.content = (
-            summary_markdown(computed.result, factor)
+            summary_markdown(computed.result)
             + skeleton
             + f"\n\nDH model: **{computed.result.robot}**."
         )
-        for note in (self.scene_note, thickness_note(computed.result, factor)):
-            if note is not None:
-                self.summary.content += f"\n\n*3-D view: {note}.*"
         request = computed.request
         settings = request.settings
         note = ""
@@ -623,26 +602,31 @@ class Dashboard:
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT
-        view = BrowserView(client, self.view_state, self.reports_dir, CAMERA_FOV_RAD)
+        cid = client.client_id
+        view = BrowserView(client, lambda: self.view_state(cid), self.reports_dir, CAMERA_FOV_RAD)
+        display = BrowserDisplay(client, self.places, self.redraw)
         with self._display_lock:
-            self.views[client.client_id] = view
-            shown, factor = self.shown, self._drawn_factor
-        if shown is not None:
-            pose = shown.computed.pose
-            view.update_scene(
-                pose.end_point_m, pose.end_wxyz, cloud_points(shown.computed.result, factor)
-            )
+            self.views[cid] = view
+            self.displays[cid] = display
+            if self.shown is not None:
+                self._draw_browser(display, self.shown.computed, figures=True)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._display_lock:
             self.views.pop(client.client_id, None)
+            self.displays.pop(client.client_id, None)
 
-    def view_state(self) -> ViewState | None:
-        """Return what a browser's camera and screenshot need of the shown state."""
+    def view_state(self, client_id: int | None = None) -> ViewState | None:
+        """Return what browser ``client_id``'s camera and screenshot need of the shown state."""
         with self._display_lock:
-            shown, factor = self.shown, self._drawn_factor
+            shown = self.shown
+            display = self.displays.get(client_id) if client_id is not None else None
         if shown is None:
             return None
+        if display is not None:
+            factor = display.factor
+        else:
+            factor = drawn_factor(shown.computed.result, DEFAULT_MAGNIFICATION)[0]
         computed = shown.computed
         ell = computed.result.ellipsoid_95
         axes = ", ".join(f"{s * 1e3:.4g}" for s in ell.semi_axes_m)
@@ -684,7 +668,9 @@ class Dashboard:
                 note = f"the browser did not render in time ({exc})"
             except RuntimeError as exc:  # the browser left before sending its frame
                 note = f"no render from the browser ({exc})"
-        figures = self.figures(shown.computed, for_report=True)
+        display = None if client is None else self.displays.get(client.client_id)
+        pdf_input = 0 if display is None else display.pdf_index
+        figures = self.figures(shown.computed, for_report=True, pdf_input=pdf_input)
         computed = shown.computed
         bundle = save_report(
             self.reports_dir,

@@ -1,6 +1,7 @@
 """The dashboard's input controls and their two-way mapping to ``AnalysisSettings``.
 
-All handles live under ``server.gui`` and are therefore shared by every browser. The
+All handles live under ``server.gui`` and are therefore shared by every browser (the
+display settings are each browser's own: ``app.dashboard.display``). The
 controls know nothing about the analysis: ``read()`` turns the handle values into an
 ``AnalysisSettings`` (user units, as typed) and ``show()`` puts one back; checking and
 converting it is ``app.formats.request.build_request``'s, whose errors ``box_label``
@@ -60,8 +61,6 @@ PRESETS: dict[str, AnalysisSettings] = {
     "stage only (joints exact)": DEFAULT_SETTINGS.replace(joint_sigma_deg=(0.0,) * 6),
 }
 
-PDF_INPUT_CHOICES: tuple[str, ...] = INPUT_NAMES
-
 STAGE_AXES = "xyz"
 BOX_LABELS: dict[str, Callable[[int], str]] = {
     "joints_deg": lambda i: f"q{i + 1} (°)",
@@ -102,8 +101,7 @@ class Controls:
         samples, seed: Monte Carlo trials and random seed.
         adaptive, validate: Monte Carlo options.
         preset, reset: Preset dropdown and reset button.
-        pdf_input: Which input panel (a) of the PDF figure shows.
-        exaggeration: Magnification of ellipsoid and cloud.
+        view_tab: The View tab (each browser's display settings go in it).
         report: The report-bundle button.
         frame: Points every browser's camera at the arm and end point.
         tabs: The tab group, for panels that add a tab of their own.
@@ -126,8 +124,7 @@ class Controls:
     validate: viser.GuiCheckboxHandle
     preset: viser.GuiDropdownHandle[str]
     reset: viser.GuiButtonHandle
-    pdf_input: viser.GuiDropdownHandle[str]
-    exaggeration: viser.GuiNumberHandle[float]
+    view_tab: viser.GuiTabHandle
     report: viser.GuiButtonHandle
     frame: viser.GuiButtonHandle
     tabs: viser.GuiTabGroupHandle
@@ -151,11 +148,6 @@ class Controls:
             self.validate,
             *self.budget.handles,
         ]
-
-    @property
-    def display_handles(self) -> list[viser.GuiInputHandle[Any]]:
-        """Return the handles that only change how the last result is drawn."""
-        return [self.pdf_input, self.exaggeration]
 
     def check_boxes(self) -> None:
         """Raise ValueError naming a budget box that is not a standard uncertainty."""
@@ -353,17 +345,10 @@ def build_controls(
         validate = gui.add_checkbox("validate first order (GUM S1 §8)", initial.validate)
         preset = gui.add_dropdown("preset", tuple(PRESETS), initial_value=tuple(PRESETS)[0])
         reset = gui.add_button("Reset to defaults", icon=viser.Icon.REFRESH)
-    with tabs.add_tab("View"):
-        exaggeration = gui.add_number(
-            "ellipsoid exaggeration ×",
-            30.0,
-            step=1.0,
-        )
+    with tabs.add_tab("View") as view_tab:
         frame = gui.add_button("Frame arm and end point", icon=viser.Icon.FOCUS_CENTERED)
-        # Cloud, frames and the camera are per browser: app.dashboard.camera.BrowserView.
-        pdf_input = gui.add_dropdown(
-            "input in PDF panel (a)", PDF_INPUT_CHOICES, initial_value=PDF_INPUT_CHOICES[0]
-        )
+        # Magnification, PDF input and statistics unit are per browser
+        # (app.dashboard.display), as are cloud, frames and camera (app.dashboard.camera).
     report = gui.add_button(
         "Save report bundle",
         icon=viser.Icon.FILE_EXPORT,
@@ -386,8 +371,7 @@ def build_controls(
         validate=validate,
         preset=preset,
         reset=reset,
-        pdf_input=pdf_input,
-        exaggeration=exaggeration,
+        view_tab=view_tab,
         report=report,
         frame=frame,
         tabs=tabs,

@@ -1,4 +1,7 @@
-"""The 3-D scene drawn with viser: UR5 from its URDF, the stage stack, end point, ellipsoid.
+"""The shared 3-D scene drawn with viser: UR5 from its URDF, the stage stack, end point.
+
+The ellipsoid is drawn per browser, at that browser's magnification
+(``app.dashboard.display``).
 
 Where every node goes is computed in ``app.dashboard.geometry`` (pure, no viser); this
 module only draws it.
@@ -15,12 +18,10 @@ from numpy.typing import NDArray
 from app.dashboard.geometry import (
     ScenePose,
     StageGeometry,
-    ellipsoid_pose,
     load_stage_geometry,
     stack_layout,
     ur5_urdf_path,
 )
-from kinematics.results import UncertaintyResult
 
 BASE_AXES_LENGTH_M = 0.35
 """The DH base frame's axes: long enough to leave the base mesh (radius 75 mm) and the
@@ -94,17 +95,6 @@ class RobotScene:
         self.end_marker = scene.add_icosphere(
             "/end_point", radius=0.004, color=END_POINT_COLOR, subdivisions=2
         )
-        self.ellipsoid = scene.add_icosphere(
-            "/ellipsoid",
-            radius=1.0,
-            color=ELLIPSOID_COLOR,
-            opacity=0.45,
-            subdivisions=3,
-            visible=False,
-        )
-        self.factor_label = scene.add_label(
-            "/end_point/factor", "", position=(0.0, 0.0, 0.03), anchor="bottom-left"
-        )
 
     def set_pose(
         self, joints_rad: NDArray[np.float64], pose: ScenePose, meshes: bool = True
@@ -132,21 +122,6 @@ class RobotScene:
                 self._boxes[name].position = box.center
             self.end_marker.position = pose.end_point_m
             self.end_marker.wxyz = pose.end_wxyz
-
-    def set_result(self, result: UncertaintyResult, factor: float) -> None:
-        """Draw ``result``'s ellipsoid magnified ``factor`` times, and label it.
-
-        The base and tool frames and the Monte Carlo cloud are each browser's own
-        (``app.dashboard.camera.BrowserView``).
-        """
-        pose = ellipsoid_pose(result, factor)
-        with self._server.atomic():
-            self.ellipsoid.position = pose.position_m
-            self.ellipsoid.wxyz = pose.wxyz
-            sx, sy, sz = (float(s) for s in pose.scale)
-            self.ellipsoid.scale = (sx, sy, sz)
-            self.ellipsoid.visible = True
-            self.factor_label.text = f"end point · 95 % ellipsoid ×{factor:g}"
 
     def frame_clients(self, pose: ScenePose) -> None:
         """Point every browser's camera at the arm: base to end point, from the front left."""

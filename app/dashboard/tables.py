@@ -58,18 +58,19 @@ def stats_markdown(result: UncertaintyResult, unit: str = "µm") -> str:
     return "\n".join(lines)
 
 
-def summary_markdown(result: UncertaintyResult, exaggeration: float) -> str:
+def summary_markdown(result: UncertaintyResult, exaggeration: float | None = None) -> str:
     """Return the ellipsoid, orientation, validation, warnings and timing as markdown.
 
     Args:
         result: The result shown.
-        exaggeration: The factor the 3-D ellipsoid is drawn magnified by.
+        exaggeration: The factor the 3-D ellipsoid is drawn magnified by; None where
+            each browser draws at its own (the dashboard says it in that browser's view).
     """
     ell = result.ellipsoid_95
     axes_mm = ", ".join(f"{a * M_TO_MM:.4g}" for a in ell.semi_axes_m)
     parts = [
-        f"**95 % ellipsoid** semi-axes ({axes_mm}) mm, k = {ell.k:.4g}; "
-        f"drawn **×{exaggeration:g}**.",
+        f"**95 % ellipsoid** semi-axes ({axes_mm}) mm, k = {ell.k:.4g}"
+        + ("." if exaggeration is None else f"; drawn **×{exaggeration:g}**."),
     ]
     if result.orientation_std_deg is not None:
         orient = ", ".join(f"{v:.3g}" for v in result.orientation_std_deg)

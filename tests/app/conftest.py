@@ -9,6 +9,7 @@ import viser
 
 from app.dashboard.app import Dashboard
 from app.dashboard.controls import DEFAULT_SETTINGS
+from app.dashboard.display import BrowserDisplay
 from app.formats.request import AnalysisSettings
 from hardware.sim import SimulatedBackend
 
@@ -35,3 +36,18 @@ def settle(dash: Dashboard, settings: AnalysisSettings) -> None:
     dash.apply_settings(settings)
     assert dash.wait_idle(60.0)
     assert dash.shown is not None and dash.shown.computed.settings == settings
+
+
+@pytest.fixture
+def display(dashboard: Dashboard) -> Iterator[BrowserDisplay]:
+    """One browser (a raw websocket client) on the session dashboard: its display settings."""
+    from app.dashboard.rawclient import RawClient
+    from tests.hardware.emulator_process import wait_for
+
+    before = set(dashboard.displays)
+    with RawClient(dashboard.server.get_port()):
+        wait_for(lambda: set(dashboard.displays) - before, 10.0, "the browser's display")
+        (client_id,) = set(dashboard.displays) - before
+        one = dashboard.displays[client_id]
+        wait_for(lambda: "std" in one.stats.content, 10.0, "the browser's first drawing")
+        yield one

@@ -79,7 +79,8 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
 
             assert dash.shown is not None
             before = dash.shown.computed.result.mean_m.copy()
-            stats_before = dash.stats.content
+            (display,) = dash.displays.values()  # this browser's statistics table
+            stats_before = display.stats.content
             row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
             box = row.locator("input.mantine-NumberInput-input").first
             box.fill("25")
@@ -95,7 +96,7 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
             # The statistics give positions in mm (4 decimals) on their own line.
             new_mean = f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
             page.get_by_text(new_mean).first.wait_for(timeout=15000)
-            assert dash.stats.content != stats_before
+            assert display.stats.content != stats_before
 
             # The plotly modebar offers the PNG download and no cloud button.
             titles = page.locator(".modebar-btn").evaluate_all(

@@ -13,6 +13,7 @@ import pytest
 from app.dashboard.app import Dashboard
 from app.dashboard.compute import robot_model
 from app.dashboard.controls import PRESETS
+from app.dashboard.display import BrowserDisplay
 from app.formats.request import PAPER_TABLE2
 from kinematics.analysis import analyze
 from kinematics.chain import flange_pose, forward_pose
@@ -24,7 +25,9 @@ from tests.app.conftest import LINEAR, settle
 FK_TOL_M = 1e-9
 
 
-def test_a_slider_change_runs_the_analysis_of_the_new_pose(dashboard: Dashboard) -> None:
+def test_a_slider_change_runs_the_analysis_of_the_new_pose(
+    dashboard: Dashboard, display: BrowserDisplay
+) -> None:
     settle(dashboard, LINEAR)
     before = dashboard.shown
     dashboard.controls.joints[0].value = 30.0  # runs on_update synchronously, like a browser
@@ -38,10 +41,12 @@ def test_a_slider_change_runs_the_analysis_of_the_new_pose(dashboard: Dashboard)
     np.testing.assert_allclose(after.computed.result.mean_m, expected.mean_m, rtol=0, atol=1e-12)
     np.testing.assert_allclose(after.computed.result.std_m, expected.std_m, rtol=1e-12)
     # The statistics shown are those of the new pose.
-    assert f"x {expected.mean_m[0] * 1e3:.4f}" in dashboard.stats.content
+    assert f"x {expected.mean_m[0] * 1e3:.4f}" in display.stats.content
 
 
-def test_the_rendered_end_point_is_the_computed_one(dashboard: Dashboard) -> None:
+def test_the_rendered_end_point_is_the_computed_one(
+    dashboard: Dashboard, display: BrowserDisplay
+) -> None:
     settings = LINEAR.replace(
         joints_deg=(12.0, -70.0, 80.0, -100.0, -80.0, 33.0), stage_mm=(5.0, 40.0, 12.5)
     )
@@ -56,7 +61,7 @@ def test_the_rendered_end_point_is_the_computed_one(dashboard: Dashboard) -> Non
     through_urdf = base2tool0[:3, :3] @ x[6:] + base2tool0[:3, 3]
     np.testing.assert_allclose(marker, through_urdf, rtol=0, atol=FK_TOL_M)
     # The ellipsoid is centred on it (magnified offset of a linear result's mean is 0).
-    np.testing.assert_allclose(dashboard.scene.ellipsoid.position, marker, atol=FK_TOL_M)
+    np.testing.assert_allclose(display.ellipsoid.position, marker, atol=FK_TOL_M)
 
 
 @pytest.mark.parametrize(
@@ -102,7 +107,7 @@ def test_lotus_is_refused_with_the_reason_when_more_than_two_inputs_are_uncertai
     assert any("lotus" in o for o in dashboard.controls.method.options)
 
 
-def test_the_paper_preset_reproduces_table_2(dashboard: Dashboard) -> None:
+def test_the_paper_preset_reproduces_table_2(dashboard: Dashboard, display: BrowserDisplay) -> None:
     name = next(n for n in PRESETS if n.startswith("paper Table 2 by lotus"))
     dashboard.controls.preset.value = name
     assert dashboard.wait_idle(30.0)
@@ -115,18 +120,19 @@ def test_the_paper_preset_reproduces_table_2(dashboard: Dashboard) -> None:
     # rounding or a slightly different d/a), hence 3e-4 m on the means.
     np.testing.assert_allclose(result.mean_m, [-0.7920, -0.2165, 0.0195], atol=3e-4)
     np.testing.assert_allclose(result.std_m[:2], [3.7784e-4, 0.0014], rtol=0.03)
-    assert "undefined" in dashboard.stats.content  # z moments below the numerical floor
+    assert "undefined" in display.stats.content  # z moments below the numerical floor
 
 
-def test_display_controls_redraw_without_a_new_analysis(dashboard: Dashboard) -> None:
+def test_display_controls_redraw_without_a_new_analysis(
+    dashboard: Dashboard, display: BrowserDisplay
+) -> None:
     settle(dashboard, LINEAR)
     submitted = dashboard.worker.latest_version
-    semi = np.asarray(dashboard.scene.ellipsoid.scale, dtype=float)
-    dashboard.controls.exaggeration.value = 2.0 * float(dashboard.controls.exaggeration.value)
+    semi = np.asarray(display.ellipsoid.scale, dtype=float)
+    display.magnification.value = 2.0 * float(display.magnification.value)
     assert dashboard.worker.latest_version == submitted
-    np.testing.assert_allclose(dashboard.scene.ellipsoid.scale, 2.0 * semi, rtol=1e-12)
-    assert "×" in dashboard.scene.factor_label.text
-    dashboard.controls.exaggeration.value = 30.0
+    np.testing.assert_allclose(display.ellipsoid.scale, 2.0 * semi, rtol=1e-12)
+    assert "×60" in display.factor_label.text
 
 
 def test_same_sigma_for_all_joints_copies_joint_one(dashboard: Dashboard) -> None:

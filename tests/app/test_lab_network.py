@@ -75,9 +75,10 @@ class Lab:
 
     def settle(self, client: RawClient) -> None:
         """Wait until the server has handled everything ``client`` sent before this call."""
-        value = 30.0 + next(_probe) * 1e-3
-        client.update(self.dash.controls.exaggeration, value=value)
-        wait_for(lambda: self.dash.controls.exaggeration.value == value, 15.0, "the probe update")
+        # A shared control (the display settings are each browser's own): a fresh seed.
+        value = 1000 + next(_probe)
+        client.update(self.dash.controls.seed, value=value)
+        wait_for(lambda: self.dash.controls.seed.value == value, 15.0, "the probe update")
 
     def close(self) -> None:
         shut_down(self.dash, self.server, self.backend)
@@ -159,8 +160,8 @@ def test_disabled_and_read_only_controls_change_nothing(
         attacker.click(dash.next_steps.run_button)  # disabled "Run closed loop"
         attacker.update(dash.controls.joints[0], value=1e308)  # read-only live mirrors
         attacker.update(dash.controls.stage[0], value=-1000.0)
-        attacker.update(dash.controls.exaggeration, value=float("nan"))  # wrong values
-        attacker.update(dash.controls.exaggeration, value="30")
+        attacker.update(dash.controls.joint_sigma[0], value=float("nan"))  # wrong values
+        attacker.update(dash.controls.seed, value="30")
         attacker.send("ShareUrlRequest")  # would open a tunnel to the internet
         lab.settle(attacker)
         time.sleep(0.3)  # a callback that slipped through would have run by now
@@ -388,15 +389,15 @@ def test_a_token_is_needed_for_the_page_and_the_websocket(guarded: Lab) -> None:
 
 def test_a_viewer_sees_but_changes_nothing_except_stop(guarded: Lab) -> None:
     controls = guarded.dash.controls
-    before = controls.exaggeration.value
+    before = controls.seed.value
     with (
         RawClient(guarded.port, token="v1ew") as viewer,
         RawClient(guarded.port, token="full-t0ken") as editor,
     ):
-        viewer.update(controls.exaggeration, value=77.0)
+        viewer.update(controls.seed, value=77)
         viewer.click(controls.report)
         guarded.settle(editor)
-        assert controls.exaggeration.value != 77.0 and controls.exaggeration.value != before
+        assert controls.seed.value != 77 and controls.seed.value != before
         assert not guarded.reports.exists()
         assert viewer.received > 0  # it does get the GUI
         stops = guarded.stops()

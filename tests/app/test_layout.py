@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 
 from app.dashboard.app import Dashboard
+from app.dashboard.display import BrowserDisplay
 from app.dashboard.figures import pdf_figure
 from app.dashboard.tables import stats_markdown
 from tests.app.conftest import LINEAR, settle
@@ -22,7 +23,7 @@ def test_panel_titles_sit_in_pixels_above_their_panels(dashboard: Dashboard) -> 
         assert title.y == fig.layout.yaxis.domain[1] and 0 < title.yshift < fig.layout.margin.t
 
 
-def test_statistics_in_one_chosen_unit(dashboard: Dashboard) -> None:
+def test_statistics_in_one_chosen_unit(dashboard: Dashboard, display: BrowserDisplay) -> None:
     settle(dashboard, LINEAR)
     shown = dashboard.shown
     assert shown is not None
@@ -35,11 +36,8 @@ def test_statistics_in_one_chosen_unit(dashboard: Dashboard) -> None:
         f"{result.std_m[0] * 1e3:.4g}"
     )
     assert "std (mm)" in mm and "(µm)" not in mm.split("\n")[3]
-    dashboard.stats_unit.value = "mm"
-    try:
-        assert "std (mm)" in dashboard.stats.content
-    finally:
-        dashboard.stats_unit.value = "µm"
+    display.stats_unit.value = "mm"
+    assert "std (mm)" in display.stats.content
 
 
 def test_lotus_reports_grid_points_and_greys_out_samples(dashboard: Dashboard) -> None:

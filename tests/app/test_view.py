@@ -7,6 +7,7 @@ import pytest
 
 from app.dashboard.app import Dashboard
 from app.dashboard.controls import PRESETS
+from app.dashboard.display import BrowserDisplay
 from app.dashboard.geometry import (
     MAX_DRAWN_SEMI_AXIS_M,
     MIN_AXIS_FRACTION,
@@ -50,11 +51,13 @@ def test_magnification_is_bounded_to_the_scene() -> None:
         drawn_factor(result, float("nan"))
 
 
-def test_dashboard_states_the_limit_and_the_minimum_thickness(dashboard: Dashboard) -> None:
+def test_dashboard_states_the_limit_and_the_minimum_thickness(
+    dashboard: Dashboard, display: BrowserDisplay
+) -> None:
     settle(dashboard, TABLE2)
-    dashboard.controls.exaggeration.value = 300.0
+    display.magnification.value = 300.0
     try:
-        summary = dashboard.summary.content
+        summary = display.note.content
         assert "would draw the ellipsoid" in summary and "the most that fits the scene" in summary
         shown = dashboard.shown
         assert shown is not None
@@ -63,10 +66,10 @@ def test_dashboard_states_the_limit_and_the_minimum_thickness(dashboard: Dashboa
         thickness_mm = 2e3 * max(MIN_AXIS_FRACTION * largest, MIN_DRAWN_SEMI_AXIS_M)
         assert "the region is line-like" in summary
         assert f"minimum drawn thickness is {thickness_mm:.3g} mm" in summary
-        assert max(dashboard.scene.ellipsoid.scale) <= MAX_DRAWN_SEMI_AXIS_M + 1e-12
-        assert "×300" not in dashboard.scene.factor_label.text
+        assert max(display.ellipsoid.scale) <= MAX_DRAWN_SEMI_AXIS_M + 1e-12
+        assert "×300" not in display.factor_label.text
     finally:
-        dashboard.controls.exaggeration.value = 30.0
+        display.magnification.value = 30.0
     settle(dashboard, PRESETS["dashboard default"].replace(method="linear"))
 
 

@@ -1,0 +1,138 @@
+"""Per-browser display settings: ellipsoid magnification, PDF panel (a) input, statistics unit.
+
+The analysis is one shared state (one machine); how each browser draws it is its own. The
+controls are this browser's (``client.gui``), placed inside the shared View tab, PDF tab
+and Statistics folder; what they change is this browser's too: its ellipsoid and label
+(``client.scene``), its PDF figure, its statistics table and 3-D view note. A browser
+that joins starts at the defaults below, never at another user's choice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import plotly.graph_objects as go
+import viser
+
+from app.dashboard.compute import Computed
+from app.dashboard.figures import pdf_figure, plot_config
+from app.dashboard.geometry import drawn_factor, ellipsoid_pose, thickness_note
+from app.dashboard.scene import ELLIPSOID_COLOR
+from app.dashboard.tables import STATS_UNITS, stats_markdown
+from kinematics.model import INPUT_NAMES
+
+DEFAULT_MAGNIFICATION = 30.0
+"""A new browser's ellipsoid magnification."""
+DEFAULT_PDF_INPUT = INPUT_NAMES[0]
+DEFAULT_STATS_UNIT = "µm"
+LABEL_OFFSET_M = (0.0, 0.0, 0.03)
+"""The magnification label, above the end point."""
+
+
+@dataclass(frozen=True)
+class Places:
+    """The shared containers the per-browser controls go into (and an order to sort by)."""
+
+    view_tab: viser.GuiTabHandle
+    pdf_tab: viser.GuiTabHandle
+    stats_folder: viser.GuiFolderHandle
+    stats_order: float
+    """Put the unit box and table before the shared summary (smaller order first)."""
+
+
+class BrowserDisplay:
+    """The display settings of one browser and what they draw.
+
+    Args:
+        client: The browser.
+        places: Where its controls go in the shared layout.
+        on_change: Called (with this display) when one of its settings changes.
+    """
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        places: Places,
+        on_change: Callable[[BrowserDisplay], None],
+    ) -> None:
+        self.client = client
+        gui = client.gui
+        with places.view_tab:  # a client-scope add inside a server container lands there
+            self.magnification = gui.add_number(
+                "ellipsoid exaggeration × (this browser)", DEFAULT_MAGNIFICATION, step=1.0
+            )
+            self.pdf_input = gui.add_dropdown(
+                "input in PDF panel (a) (this browser)",
+                INPUT_NAMES,
+                initial_value=DEFAULT_PDF_INPUT,
+            )
+            self.note = gui.add_markdown("")
+        with places.stats_folder:
+            self.stats_unit = gui.add_dropdown(
+                "spreads in",
+                tuple(STATS_UNITS),
+                initial_value=DEFAULT_STATS_UNIT,
+                order=places.stats_order,
+            )
+            self.stats = gui.add_markdown("*computing…*", order=places.stats_order + 0.01)
+        with places.pdf_tab:
+            self.pdf_plot = gui.add_plotly(
+                go.Figure(), config=plot_config("augur-pdfs"), aspect=1.35
+            )
+        scene = client.scene
+        self.ellipsoid = scene.add_icosphere(
+            "/augur_view/ellipsoid",
+            radius=1.0,
+            color=ELLIPSOID_COLOR,
+            opacity=0.45,
+            subdivisions=3,
+            visible=False,
+        )
+        self.factor_label = scene.add_label(
+            "/augur_view/factor_label", "", anchor="bottom-left", visible=False
+        )
+        self.factor = DEFAULT_MAGNIFICATION
+        """The magnification last drawn (bounded to the scene)."""
+        for handle in (self.magnification, self.pdf_input, self.stats_unit):
+            handle.on_update(lambda _e: on_change(self))
+
+    @property
+    def pdf_index(self) -> int:
+        """Return the index of the input shown in PDF panel (a)."""
+        return INPUT_NAMES.index(str(self.pdf_input.value))
+
+    def drawn_factor(self, computed: Computed) -> tuple[float, list[str]]:
+        """Return the magnification to draw ``computed`` at and the notes saying why."""
+        try:
+            factor, note = drawn_factor(computed.result, float(self.magnification.value))
+        except ValueError as exc:
+            return 1.0, [f"{exc}; drawing ×1"]
+        notes = [note] if note is not None else []
+        thin = thickness_note(computed.result, factor)
+        return factor, notes + ([thin] if thin is not None else [])
+
+    def draw(self, computed: Computed, figures: bool = True) -> float:
+        """Draw ``computed`` with this browser's settings; return the magnification drawn."""
+        result = computed.result
+        factor, notes = self.drawn_factor(computed)
+        self.factor = factor
+        pose = ellipsoid_pose(result, factor)
+        with self.client.atomic():
+            self.ellipsoid.position = pose.position_m
+            self.ellipsoid.wxyz = pose.wxyz
+            sx, sy, sz = (float(s) for s in pose.scale)
+            self.ellipsoid.scale = (sx, sy, sz)
+            self.ellipsoid.visible = True
+            end = np.asarray(computed.pose.end_point_m, dtype=np.float64)
+            self.factor_label.position = end + np.asarray(LABEL_OFFSET_M)
+            self.factor_label.text = f"end point · 95 % ellipsoid ×{factor:g}"
+            self.factor_label.visible = True
+        self.stats.content = stats_markdown(result, str(self.stats_unit.value))
+        self.note.content = f"Ellipsoid drawn **×{factor:g}** in this browser." + "".join(
+            f"\n\n*3-D view: {n}.*" for n in notes
+        )
+        if figures:
+            self.pdf_plot.figure = pdf_figure(result, self.pdf_index, columns=2)
+        return factor

@@ -1,0 +1,110 @@
+"""Display settings are each browser's own (issue 11, item 8): magnification, PDF panel (a)
+input and statistics unit. Two browsers with different settings see different drawings,
+one changing its settings leaves the other's alone, and a new browser starts at the
+defaults, not at the previous user's choice."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+from app.dashboard.app import Dashboard
+from app.dashboard.display import DEFAULT_MAGNIFICATION, BrowserDisplay
+from app.dashboard.geometry import ellipsoid_pose
+from app.dashboard.guard import MessageGuard
+from app.dashboard.rawclient import RawClient
+from hardware.sim import SimulatedBackend
+from kinematics.results import UncertaintyResult
+from tests.app.conftest import LINEAR
+from tests.hardware.emulator_process import wait_for
+
+
+@pytest.fixture
+def dash(tmp_path: Path) -> Iterator[Dashboard]:
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    MessageGuard(server)  # browsers' messages go through the gate, as in augur serve
+    backend = SimulatedBackend(seed=4)
+    dashboard = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
+    try:
+        assert dashboard.wait_idle(60.0)
+        yield dashboard
+    finally:
+        dashboard.close()
+        server.stop()
+        backend.close()
+
+
+def _display_of(dash: Dashboard, known: set[int]) -> BrowserDisplay:
+    wait_for(lambda: set(dash.displays) - known, 10.0, "the browser's display settings")
+    (client_id,) = set(dash.displays) - known
+    known.add(client_id)
+    return dash.displays[client_id]
+
+
+def _panel_a_title(display: BrowserDisplay) -> str:
+    texts = [a.text for a in display.pdf_plot.figure.layout.annotations]
+    return next(t for t in texts if t.startswith("a) PDF"))
+
+
+def test_two_browsers_see_their_own_display_settings(dash: Dashboard) -> None:
+    known: set[int] = set()
+    assert dash.shown is not None
+    result = dash.shown.computed.result
+    port = dash.server.get_port()
+    with RawClient(port) as raw_a:
+        a = _display_of(dash, known)
+        with RawClient(port) as raw_b:
+            b = _display_of(dash, known)
+            _two_browsers(dash, result, raw_a, a, raw_b, b, known)
+
+
+def _two_browsers(
+    dash: Dashboard,
+    result: UncertaintyResult,
+    raw_a: RawClient,
+    a: BrowserDisplay,
+    raw_b: RawClient,
+    b: BrowserDisplay,
+    known: set[int],
+) -> None:
+    """Browser A changes its settings; B keeps its own; a new browser C gets the defaults."""
+    wait_for(lambda: "std" in b.stats.content, 10.0, "the first drawing")
+    default_scale = np.asarray(b.ellipsoid.scale, dtype=float)
+
+    raw_a.update(a.magnification, value=10.0)  # as the browser sends it, through the gate
+    raw_a.update(a.pdf_input, value="sx")
+    raw_a.update(a.stats_unit, value="mm")
+    wait_for(lambda: "std (mm)" in a.stats.content, 10.0, "browser A's unit")
+    wait_for(lambda: a.factor == 10.0 and "sx" in _panel_a_title(a), 10.0, "A's redraw")
+
+    np.testing.assert_allclose(a.ellipsoid.scale, ellipsoid_pose(result, 10.0).scale, rtol=1e-12)
+    assert "×10" in a.factor_label.text and "×10" in a.note.content
+    # Browser B is untouched: its magnification, PDF input, unit and drawing.
+    assert b.magnification.value == DEFAULT_MAGNIFICATION and b.factor == DEFAULT_MAGNIFICATION
+    np.testing.assert_allclose(b.ellipsoid.scale, default_scale, rtol=1e-12)
+    np.testing.assert_allclose(
+        default_scale, ellipsoid_pose(result, DEFAULT_MAGNIFICATION).scale, rtol=1e-12
+    )
+    assert "q1" in _panel_a_title(b) and "std (µm)" in b.stats.content
+    assert "×30" in b.factor_label.text
+
+    raw_b.update(b.magnification, value=50.0)
+    wait_for(lambda: b.factor == 50.0, 10.0, "browser B's magnification")
+    assert a.factor == 10.0 and a.magnification.value == 10.0  # B's change left A alone
+
+    # A report asked for by browser A uses A's panel (a) input.
+    figures = dash.figures(dash.shown.computed, for_report=True, pdf_input=a.pdf_index)
+    titles = [t.text for t in figures["pdfs"].layout.annotations]
+    assert any(t.startswith("a) PDF of input sx") for t in titles)
+
+    # A browser opened now starts at the defaults, not at A's or B's settings.
+    with RawClient(dash.server.get_port()):
+        c = _display_of(dash, known)
+        wait_for(lambda: "std" in c.stats.content, 10.0, "the new browser's drawing")
+        assert c.magnification.value == DEFAULT_MAGNIFICATION and c.factor == 30.0
+        assert c.pdf_input.value == "q1" and c.stats_unit.value == "µm"
+        assert "q1" in _panel_a_title(c) and "std (µm)" in c.stats.content
