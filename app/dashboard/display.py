@@ -17,7 +17,7 @@ import plotly.graph_objects as go
 import viser
 
 from app.dashboard.compute import Computed
-from app.dashboard.figures import pdf_figure, plot_config
+from app.dashboard.figures import PANEL_FIGURE_WIDTH_PX, pdf_figure, plot_config
 from app.dashboard.geometry import drawn_factor, ellipsoid_pose, thickness_note
 from app.dashboard.scene import ELLIPSOID_COLOR
 from app.dashboard.tables import STATS_UNITS, stats_markdown
@@ -29,6 +29,26 @@ DEFAULT_PDF_INPUT = INPUT_NAMES[0]
 DEFAULT_STATS_UNIT = "µm"
 LABEL_OFFSET_M = (0.0, 0.0, 0.03)
 """The magnification label, above the end point."""
+PANEL_TOP_PX = 85
+"""From the middle of the window (where the figure panel starts) to the figure's top,
+plus the padding under it: the figure panel takes the lower half of the window."""
+PDF_ASPECT_RANGE = (0.6, 1.35)
+"""Height over width of the PDF figure: 1.35 where the window has room (1920 x 1080 and
+up), down to 0.6 so that the four panels stay on screen in short windows (1366 x 768)."""
+
+
+def pdf_aspect(window_height_px: int) -> float:
+    """Return the PDF figure's height/width so that it fits the lower half of the window.
+
+    Args:
+        window_height_px: The browser's 3-D canvas height (the window's inner height);
+            0 or less before the browser has said (the largest aspect then).
+    """
+    low, high = PDF_ASPECT_RANGE
+    if window_height_px <= 0:
+        return high
+    room = window_height_px / 2 - PANEL_TOP_PX
+    return float(min(max(room / PANEL_FIGURE_WIDTH_PX, low), high))
 
 
 @dataclass(frozen=True)
@@ -58,6 +78,7 @@ class BrowserDisplay:
         on_change: Callable[[BrowserDisplay], None],
     ) -> None:
         self.client = client
+        self._on_change = on_change
         gui = client.gui
         with places.view_tab:  # a client-scope add inside a server container lands there
             self.magnification = gui.add_number(
@@ -79,7 +100,9 @@ class BrowserDisplay:
             self.stats = gui.add_markdown("*computing…*", order=places.stats_order + 0.01)
         with places.pdf_tab:
             self.pdf_plot = gui.add_plotly(
-                go.Figure(), config=plot_config("augur-pdfs"), aspect=1.35
+                go.Figure(),
+                config=plot_config("augur-pdfs"),
+                aspect=pdf_aspect(client.camera.image_height),
             )
         scene = client.scene
         self.ellipsoid = scene.add_icosphere(
@@ -97,6 +120,15 @@ class BrowserDisplay:
         """The magnification last drawn (bounded to the scene)."""
         for handle in (self.magnification, self.pdf_input, self.stats_unit):
             handle.on_update(lambda _e: on_change(self))
+        # The window may be resized: the browser reports its canvas size with the camera.
+        client.camera.on_update(lambda _camera: self.fit_to_window())
+
+    def fit_to_window(self) -> None:
+        """Size the PDF figure to this browser's window (all four panels on screen)."""
+        aspect = pdf_aspect(self.client.camera.image_height)
+        if abs(aspect - float(self.pdf_plot.aspect)) > 1e-3:
+            self.pdf_plot.aspect = aspect
+            self._on_change(self)  # the figure is drawn at the height that fits
 
     @property
     def pdf_index(self) -> int:
@@ -134,5 +166,6 @@ class BrowserDisplay:
             f"\n\n*3-D view: {n}.*" for n in notes
         )
         if figures:
-            self.pdf_plot.figure = pdf_figure(result, self.pdf_index, columns=2)
+            height = round(PANEL_FIGURE_WIDTH_PX * float(self.pdf_plot.aspect))
+            self.pdf_plot.figure = pdf_figure(result, self.pdf_index, columns=2, height=height)
         return factor

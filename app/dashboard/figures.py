@@ -38,17 +38,26 @@ PLOT_CONFIG: dict[str, Any] = {
 _FONT = {"family": "Arial, Helvetica, sans-serif", "size": 12, "color": "#222"}
 
 
-def panel_domains(columns: int) -> tuple[tuple[float, float, float, float], ...]:
+def panel_domains(
+    columns: int, gaps: tuple[float, float] | None = None
+) -> tuple[tuple[float, float, float, float], ...]:
     """Return the (x0, x1, y0, y1) paper domains of four panels in ``columns`` columns.
 
     Panels run left to right, then top to bottom; the gaps leave room for the axis
     titles and the panel titles above each panel.
+
+    Args:
+        columns: 1, 2 or 4 panels per row.
+        gaps: (x, y) gaps between panels as fractions of the plotting area; None for
+            the defaults.
     """
     if columns not in (1, 2, 4):
         raise ValueError(f"columns must be 1, 2 or 4, got {columns}")
     rows = 4 // columns
     x_gap = 0.12 if columns > 1 else 0.0
     y_gap = {1: 0.0, 2: 0.26, 4: 0.14}[rows]
+    if gaps is not None:
+        x_gap, y_gap = gaps
     width = (1.0 - x_gap * (columns - 1)) / columns
     height = (1.0 - y_gap * (rows - 1)) / rows
     out: list[tuple[float, float, float, float]] = []
@@ -62,6 +71,13 @@ def panel_domains(columns: int) -> tuple[tuple[float, float, float, float], ...]
         )
         out.append((x_lo, x_hi, y_lo, y_hi))
     return tuple(out)
+
+
+PANEL_FIGURE_WIDTH_PX = 380
+"""Width of a figure in the dashboard's docked figure panel (400 px wide)."""
+COMPACT_GAP_PX = (84, 66)
+"""(x, y) gaps between the PDF panels at a fixed figure height: the right column's tick
+labels and axis title; the x tick labels, x title and the next row's panel title."""
 
 
 def _figure(spec: dict[str, Any]) -> go.Figure:
@@ -211,6 +227,23 @@ def first_order_pdfs(result: UncertaintyResult) -> tuple[AxisPdf, AxisPdf, AxisP
     return gaussian_pdfs(np.asarray(result.nominal_position_m), std)
 
 
+def _grid_spacing(
+    columns: int, height: int | None
+) -> tuple[dict[str, int], tuple[float, float] | None, float]:
+    """Return the margins, panel gaps (None: the defaults) and legend y of the PDF figure.
+
+    At a fixed height in the side panel (a short window) the gaps and the legend are set
+    in pixels, so that tick labels, axis titles and the next row's panel titles stay
+    apart however short the figure is.
+    """
+    if height is None or columns != 2:
+        return {"l": 62, "r": 16, "t": 34, "b": 40}, None, -0.14 if columns > 1 else -0.06
+    margin = {"l": 62, "r": 10, "t": 24, "b": 58}
+    plot_h = max(height - margin["t"] - margin["b"], 1)
+    plot_w = max(PANEL_FIGURE_WIDTH_PX - margin["l"] - margin["r"], 1)
+    return margin, (COMPACT_GAP_PX[0] / plot_w, COMPACT_GAP_PX[1] / plot_h), -36 / plot_h
+
+
 def pdf_figure(
     result: UncertaintyResult,
     input_index: int = 0,
@@ -236,7 +269,8 @@ def pdf_figure(
     annotations: list[dict[str, Any]] = []
     layout: dict[str, Any] = {}
     name = INPUT_NAMES[input_index]
-    domains = panel_domains(columns)
+    margin, gaps, legend_y = _grid_spacing(columns, height)
+    domains = panel_domains(columns, gaps)
     unit = "°" if input_index < N_JOINTS else "µm"
     pieces = [
         _axes_layout(
@@ -256,6 +290,11 @@ def pdf_figure(
     for piece in pieces:
         annotations.append(piece.pop("_title"))
         layout.update(piece)
+    if gaps is not None:  # level x tick labels (rotated ones ran into the legend), and
+        # "−4k" for −4000 µm where five full numbers do not fit a narrow panel's width
+        for key in ("xaxis", "xaxis2", "xaxis3", "xaxis4"):
+            short = {"tickformat": "~s"} if key != "xaxis" else {}
+            layout[key] = {**layout[key], "nticks": 5, "tickangle": 0, **short}
 
     gx, gy = input_pdf_curve(result.inputs, input_index)
     dist = result.inputs.kinds[input_index]
@@ -353,7 +392,7 @@ def pdf_figure(
                     }
                 )
     layout.update(
-        margin={"l": 62, "r": 16, "t": 34, "b": 40},
+        margin=margin,
         font=_FONT,
         paper_bgcolor="white",
         plot_bgcolor="white",
@@ -362,7 +401,7 @@ def pdf_figure(
             "orientation": "h",
             "x": 0.5,
             "xanchor": "center",
-            "y": -0.14 if columns > 1 else -0.06,
+            "y": legend_y,
             "yanchor": "top",
             "font": {"size": 11},
         },
