@@ -44,6 +44,7 @@ from kinematics.collision import CollisionChecker
 from kinematics.ik import BRANCHES, Branch, dh_frames, flange_for_end_point, solve_batch
 from kinematics.inputs import InputModel
 from kinematics.model import N_INPUTS, N_JOINTS, AugmentedRobot
+from kinematics.parameters import N_PARAMETERS, position_jacobian
 from kinematics.results import UncertaintyResult
 from kinematics.statistics import COVERAGE, chi2_k
 
@@ -283,6 +284,69 @@ def singularity_distances_deg(robot: AugmentedRobot, q: ArrayLike) -> NDArray[np
     return np.degrees(np.stack([wrist, elbow, shoulder], axis=-1))
 
 
+@dataclass(frozen=True)
+class BudgetTerms:
+    """The whole input model of a budget with inputs beyond the nine pose readings.
+
+    With it the search's first order is ``J_all cov_all J_all^T`` over every named input,
+    as ``augur analyze --method linear``: the Jacobian of ``kinematics.parameters`` (exact,
+    batched) at the parameter vector of the inputs with the pose replaced by each
+    configuration.
+
+    Attributes:
+        names: The n input names (``InputModel.names``: the nine pose inputs first).
+        base: Shape (54,), the parameter vector of the nominal inputs.
+        cov: Shape (n, n), the input covariance (``InputModel.cov``, correlations included).
+        cte_per_k: Expansion coefficient (1/K) through which ``dT`` acts.
+    """
+
+    names: tuple[str, ...]
+    base: NDArray[np.float64]
+    cov: NDArray[np.float64]
+    cte_per_k: float
+
+
+def budget_terms(inputs: InputModel) -> BudgetTerms | None:
+    """Return the budget terms of ``inputs``, or None when no input beyond the pose is uncertain
+    (the search then keeps its compiled nine-input Jacobian)."""
+    if inputs.size <= N_INPUTS or not np.any(inputs.std[N_INPUTS:] > 0.0):
+        return None
+    return BudgetTerms(
+        names=inputs.names,
+        base=inputs.parameter_vector(),
+        cov=inputs.cov(),
+        cte_per_k=inputs.cte_per_k,
+    )
+
+
+def budget_covariances(
+    robot: AugmentedRobot, terms: BudgetTerms, x: ArrayLike
+) -> NDArray[np.float64]:
+    """Return ``J_all cov_all J_all^T`` (N, 3, 3) for configurations x (N, 9)."""
+    xv = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    vectors = np.broadcast_to(terms.base, (xv.shape[0], N_PARAMETERS)).copy()
+    vectors[:, :N_INPUTS] = xv  # the parameter vector starts with the nine pose inputs
+    jac = position_jacobian(robot, vectors, terms.names, terms.cte_per_k)
+    return covariances(jac, terms.cov)
+
+
+def first_order_covariances(
+    robot: AugmentedRobot,
+    x: ArrayLike,
+    cov_x: NDArray[np.float64],
+    budget: BudgetTerms | None = None,
+) -> NDArray[np.float64]:
+    """Return the first-order covariances (N, 3, 3) m^2 of configurations x (N, 9).
+
+    Without ``budget`` the compiled nine-input Jacobian and ``cov_x`` (9, 9); with it every
+    input of the budget (``budget_covariances``).
+    """
+    if budget is not None:
+        return budget_covariances(robot, budget, x)
+    _, jac = end_point_jacobians(robot, x)
+    return covariances(jac, cov_x)
+
+
 SINGULARITY_NAMES: tuple[str, ...] = ("wrist", "elbow", "shoulder")
 
 
@@ -321,6 +385,8 @@ class PlanSpec:
         start_q: Shape (6,), joints whose 2 pi representatives are preferred (rad).
         grid: Grid points per stage axis of the coarse search.
         yaw_grid: Grid points of the free angle.
+        budget: The whole input model when inputs beyond the pose are uncertain (then
+            ``cov_x`` is unused); None scores the nine pose inputs with ``cov_x``.
     """
 
     robot: AugmentedRobot
@@ -332,6 +398,11 @@ class PlanSpec:
     start_q: NDArray[np.float64] = field(default_factory=lambda: np.zeros(N_JOINTS))
     grid: int = 5
     yaw_grid: int = 12
+    budget: BudgetTerms | None = None
+
+    def covariances(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Return the first-order covariances (N, 3, 3) m^2 of configurations x (N, 9)."""
+        return first_order_covariances(self.robot, x, self.cov_x, self.budget)
 
     @property
     def n_vars(self) -> int:
@@ -383,8 +454,7 @@ def evaluate(spec: PlanSpec, points: ArrayLike) -> Evaluation:
     cov = np.full((n, 8, 3, 3), np.nan)
     obj = np.full((n, 8), _UNREACHABLE)
     if np.any(ok):
-        _, jac = end_point_jacobians(spec.robot, x[ok])
-        cov[ok] = covariances(jac, spec.cov_x)
+        cov[ok] = spec.covariances(x[ok])
         obj[ok] = objective_values(spec.objective, cov[ok])
     return Evaluation(x=x, objective=obj, cov_m2=cov)
 

@@ -23,8 +23,6 @@ from kinematics.ik import solve_batch
 from kinematics.model import N_INPUTS
 from kinematics.planning import (
     PlanSpec,
-    covariances,
-    end_point_jacobians,
     grid_points,
     objective_values,
     stage_orientations,
@@ -81,8 +79,7 @@ def _evaluate_points(
     obj = np.full((m * g, 8), np.inf)
     ok = sol.in_limits
     if np.any(ok):
-        _, jac = end_point_jacobians(spec.robot, x[ok])
-        obj[ok] = objective_values(spec.objective, covariances(jac, spec.cov_x))
+        obj[ok] = objective_values(spec.objective, spec.covariances(x[ok]))
     return obj.reshape(m, g, 8), x.reshape(m, g, 8, N_INPUTS)
 
 

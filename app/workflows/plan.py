@@ -42,8 +42,8 @@ from kinematics.planning import (
     PlanSpec,
     Recheck,
     SearchOutcome,
-    covariances,
-    end_point_jacobians,
+    budget_terms,
+    first_order_covariances,
     objective_values,
     recheck,
     search,
@@ -231,8 +231,8 @@ def _stage_rotation(request: PlanRequest, rot_start: NDArray[np.float64]) -> NDA
 def _covariance(inputs: InputModel) -> NDArray[np.float64]:
     """Return the covariance of the nine pose inputs (the first nine of any input model).
 
-    The search's batched Jacobian covers the joints and the stage; further budget inputs
-    (DH errors, mounting...) enter the Monte Carlo re-check, which runs the full model.
+    Used alone when no further budget input is uncertain; otherwise the search scores
+    every input through ``planning.budget_terms``.
     """
     return inputs.cov()[:N_INPUTS, :N_INPUTS]
 
@@ -355,14 +355,10 @@ def run_plan(
         objective=request.objective,
         start_q=start_inputs.nominal[:6].copy(),
         grid=request.grid,
+        budget=budget_terms(start_inputs),
     )
     checker = _checker(request, robot)
     notes: list[str] = []
-    if start_inputs.cov().shape[0] > N_INPUTS:
-        notes.append(
-            "the search scores the joint and stage inputs in first order; the further budget "
-            "inputs enter the Monte Carlo re-check of the best candidates"
-        )
     if checker is None:
         notes.append(
             f"self-collision and floor not checked: no collision meshes for the "
@@ -480,8 +476,7 @@ def _start_planned(
 ) -> Planned:
     """Evaluate the start configuration as a candidate (first order, re-checked with ``seed``)."""
     x = inputs.nominal[:N_INPUTS]
-    _, jac = end_point_jacobians(robot, x[None])
-    cov = covariances(jac, _covariance(inputs))[0]
+    cov = first_order_covariances(robot, x[None], _covariance(inputs), budget_terms(inputs))[0]
     hits = checker.pairs(x) if checker is not None else ()
     rc = None
     if request.recheck:

@@ -26,7 +26,7 @@ from kinematics.chain import build_chain, end_pose
 from kinematics.collision import CollisionChecker
 from kinematics.ik import BRANCHES
 from kinematics.model import N_INPUTS
-from kinematics.planning import Objective, PlanSpec, vertical_rotation, yaw_of
+from kinematics.planning import Objective, PlanSpec, budget_terms, vertical_rotation, yaw_of
 from kinematics.workspace import MapValues, map_points
 
 PLANE_AXES: tuple[str, ...] = ("x", "y", "z")
@@ -161,6 +161,7 @@ def _spec(request: MapRequest) -> PlanSpec:
         start_q=inputs.nominal[:6].copy(),
         grid=request.stage_grid,
         yaw_grid=request.yaw_grid,
+        budget=budget_terms(inputs),
     )
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
+from kinematics.planning import K95_3D
 
 TARGET = "--target-mm=-500,-200,300"
 # A feasible configuration, stage z down, and its end point.
@@ -164,3 +165,25 @@ def test_finepos_predict_checks_its_ellipsoid_on_simulated_runs(
     assert low <= out["coverage"]["fraction"] <= high
     assert out["coverage"]["holds"] == (low <= 0.95 <= high)
     assert np.all(np.array(out["closed_loop"]["std_m"]) < 20e-6)
+
+
+@pytest.mark.parametrize("objective", ["trace", "max-axis"])
+def test_budget_inputs_are_scored_as_augur_analyze_linear_scores_them(
+    capsys: pytest.CaptureFixture[str], objective: str
+) -> None:
+    """With a budget input the search's objective is that of ``analyze --method linear``."""
+    budget = ["--input", "d1=0.1mm", "--input", "mount_rx=0.05deg", "--correlate", "q2,d1=0.3"]
+    out = run_json(capsys, TARGET, "--recheck", "0", "--objective", objective, *budget)
+    for cand in out["candidates"][:3]:
+        # (request.command_line writes "--joints-deg -149,..." which argparse reads as a
+        # flag: join such values to their flag until it writes "--joints-deg=-149,...".)
+        words = shlex.split(cand["analyze"].replace("-deg -", "-deg=-").replace("-mm -", "-mm=-"))
+        assert "--method" in words and words[words.index("--method") + 1] == "linear"
+        assert main([*words[1:], "--json"]) == 0
+        cov = np.array(json.loads(capsys.readouterr().out)["covariance_m2"])
+        if objective == "trace":
+            expected = np.sqrt(np.trace(cov))
+        else:
+            expected = K95_3D * np.sqrt(np.linalg.eigvalsh(cov)[-1])
+        # The analyze line rounds joints to 1e-9 deg: ~1e-11 relative on the covariance.
+        assert cand["first_order_objective"] == pytest.approx(expected, rel=1e-9)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,8 @@ from kinematics.planning import (
     PlanSpec,
     covariances,
     end_point_jacobians,
+    evaluate,
+    grid_points,
     make_objective,
     objective_values,
     search,
@@ -202,3 +206,64 @@ def test_a_near_singular_configuration_is_flagged_and_beaten(checker: CollisionC
     assert singularity_distances_deg(robot, x_sing[:6])[1] < 1.0
     assert not best.near_singular
     assert singular_value > 1.01 * best.objective
+
+
+def _budget_spec(extra: str, sigma: float) -> tuple[PlanSpec, PlanSpec]:
+    """Return the trace problem at TARGET without and with one uncertain budget input."""
+    from kinematics.inputs import make_inputs
+    from kinematics.model import INPUT_NAMES
+    from kinematics.planning import budget_terms
+
+    std = np.r_[np.sqrt(np.diag(SIGMA)), sigma]
+    inputs = make_inputs(np.zeros(10), std, names=(*INPUT_NAMES, extra))
+    plain = PlanSpec(
+        robot=make_robot("ur5"),
+        target_m=TARGET,
+        base2stage_rot=vertical_rotation(0.0),
+        free_yaw=False,
+        cov_x=SIGMA,
+        objective=make_objective("trace"),
+    )
+    return plain, dataclasses.replace(plain, budget=budget_terms(inputs))
+
+
+def test_a_budget_input_adds_its_own_first_order_term() -> None:
+    """d1 moves the end point along base z: + sigma^2 on C_zz at every pose, nothing else.
+    mount_rx turns the stage about flange x through the stage origin: + sigma^2 v v^T with
+    v = (R_f e_x) x (R_s U s), R_f and R_s from pinocchio's chain."""
+    plain, with_d1 = _budget_spec("d1", 1e-4)
+    points = grid_points(plain)
+    base, d1 = evaluate(plain, points), evaluate(with_d1, points)
+    ok = np.isfinite(base.objective)
+    assert ok.sum() > 100
+    expected = base.cov_m2[ok] + np.diag([0.0, 0.0, 1e-8])
+    np.testing.assert_allclose(d1.cov_m2[ok], expected, rtol=0, atol=1e-18)
+
+    sigma = np.radians(0.5)
+    _, with_rx = _budget_spec("mount_rx", sigma)
+    rx = evaluate(with_rx, points)
+    robot, chain = plain.robot, build_chain(plain.robot)
+    np.testing.assert_array_equal(rx.x, base.x)
+    for row, b in np.argwhere(ok)[::37]:
+        x = base.x[row, b]
+        rot_s, _ = end_pose(chain, chain.data(), x)
+        rot_f = rot_s @ robot.stage.flange2stage[:3, :3].T
+        v = np.cross(rot_f[:, 0], rot_s @ robot.stage.axes_stage() @ x[6:])
+        expected = base.cov_m2[row, b] + sigma**2 * np.outer(v, v)
+        np.testing.assert_allclose(rx.cov_m2[row, b], expected, rtol=0, atol=1e-18)
+
+
+def test_a_mount_rotation_budget_changes_the_best_stage_point() -> None:
+    """A rotation about the stage's x axis has no lever on stage x: with a large mount_rx
+    the best configuration moves to sy = sz = 0, where mount_rx adds nothing."""
+    plain, with_rx = _budget_spec("mount_rx", np.radians(1.0))
+    best_plain = search(plain).candidates[0]
+    best_rx = search(with_rx).candidates[0]
+    assert np.any(np.abs(best_plain.x[7:]) > 1e-3)
+    np.testing.assert_allclose(best_rx.x[7:], 0.0, atol=1e-9)
+    # At its pick the budget costs nothing; the budget-blind pick costs more under it.
+    assert best_rx.objective == pytest.approx(
+        float(evaluate(plain, best_rx.point[None]).objective[0, best_rx.branch.index]), rel=1e-9
+    )
+    blind = evaluate(with_rx, best_plain.point[None]).objective[0, best_plain.branch.index]
+    assert blind > 1.1 * best_rx.objective
