@@ -1,4 +1,4 @@
-"""``augur map``: the best objective over a plane of target points (plotly heatmap, CSV, JSON)."""
+"""``augur map``: the best objective over a plane or a volume of target points (plotly, CSV)."""
 
 from __future__ import annotations
 
@@ -26,8 +26,12 @@ from app.workflows.workspace import (
     map_csv,
     map_document,
     run_map,
+    volume_text,
 )
 from kinematics.ik import BRANCHES
+
+PLANE_GRID = 60
+VOLUME_GRID = 10
 
 
 def parse_plane(text: str) -> tuple[str, float]:
@@ -37,6 +41,25 @@ def parse_plane(text: str) -> tuple[str, float]:
     if not sep or axis not in PLANE_AXES:
         raise UsageError(f"--plane {text!r}: expected x=MM, y=MM or z=MM, e.g. z=300")
     return axis, parse_numbers(value, 1, "--plane")[0]
+
+
+def parse_volume(text: str) -> tuple[float, float, float, float, float, float]:
+    """Return (x0, x1, y0, y1, z0, z1) mm of ``--volume X0:X1,Y0:Y1,Z0:Z1``, or a UsageError."""
+    example = "expected X0:X1,Y0:Y1,Z0:Z1 in mm, e.g. -600:0,-400:200,100:500"
+    ranges = text.split(",")
+    if len(ranges) != 3 or any(r.count(":") != 1 for r in ranges):
+        raise UsageError(f"--volume {text!r}: {example}")
+    values: list[float] = []
+    for r in ranges:
+        for part in r.split(":"):
+            try:
+                values.append(float(part))
+            except ValueError:
+                raise UsageError(
+                    f"--volume {text!r}: {part!r} is not a number; {example}"
+                ) from None
+    x0, x1, y0, y1, z0, z1 = values
+    return x0, x1, y0, y1, z0, z1
 
 
 def parse_branch(text: str) -> int:
@@ -55,15 +78,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "map",
         help=help_of("map"),
         description=(
-            "Map the planner's objective over a plane of target points: at each point the "
-            "best over every IK branch and the stage travel, and the value on one fixed "
-            "branch; unreachable or colliding points are blank. Batched first order; large "
-            "maps run on dask (--workers N, or --scheduler ADDRESS). Example: augur map "
-            "--plane z=300 --grid 60 --out map.html"
+            "Map the planner's objective over a plane or a volume of target points: at each "
+            "point the best over every IK branch and the stage travel, and the value on one "
+            "fixed branch; unreachable or colliding points are blank. Batched first order, "
+            "with --mc-samples a Monte Carlo analysis of each point's best configuration; "
+            "large maps run on dask (--workers N, or --scheduler ADDRESS). Examples: augur "
+            "map --plane z=300 --grid 60 --out map.html; augur map --volume "
+            "-600:0,-400:200,100:500 --grid 8 --mc-samples 10000 --workers 2 --csv v.csv"
         ),
     )
     g = parser.add_argument_group("map")
-    g.add_argument("--plane", required=True, metavar="AXIS=MM", help="x=MM, y=MM or z=MM")
+    where = g.add_mutually_exclusive_group(required=True)
+    where.add_argument("--plane", metavar="AXIS=MM", help="x=MM, y=MM or z=MM")
+    where.add_argument(
+        "--volume",
+        metavar="X0:X1,Y0:Y1,Z0:Z1",
+        help="a box in mm (DH base frame) of --grid points per axis, instead of a plane",
+    )
     g.add_argument(
         "--extent",
         default=",".join(f"{v:g}" for v in DEFAULT_EXTENT_MM),
@@ -71,7 +102,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="ranges of the two other coordinates in mm (for z=MM: x then y) "
         f"[{','.join(f'{v:g}' for v in DEFAULT_EXTENT_MM)}]",
     )
-    g.add_argument("--grid", type=int, default=60, metavar="G", help="points per side [60]")
+    g.add_argument(
+        "--grid",
+        type=int,
+        default=None,
+        metavar="G",
+        help=f"points per side [{PLANE_GRID}; a volume {VOLUME_GRID} per axis]",
+    )
     g.add_argument("--objective", default="trace", metavar="KIND[:X,Y,Z]", help=OBJECTIVE_HELP)
     g.add_argument(
         "--orientation",
@@ -86,6 +123,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     g.add_argument(
         "--stage-grid", type=int, default=3, metavar="S", help="stage points per axis [3]"
     )
+    g.add_argument(
+        "--mc-samples",
+        type=int,
+        default=0,
+        metavar="M",
+        help="Monte Carlo trials per point at its best configuration, beside first order [0]",
+    )
+    g.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        metavar="S",
+        help="seed of point 0's Monte Carlo, point k uses S + k (drawn and printed if not given)",
+    )
     add_uncertainty_arguments(parser)
     o = parser.add_argument_group("output and cluster")
     o.add_argument("--out", default=None, metavar="FILE.html", help="plotly heatmap (and .png)")
@@ -98,26 +149,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     c.add_argument(
         "--workers", type=int, default=None, metavar="N", help="start a local dask cluster"
     )
-    parser.set_defaults(
-        func=run, method="linear", samples=2000, seed=None, adaptive=False, validate=False
-    )
+    parser.set_defaults(func=run, method="linear", samples=2000, adaptive=False, validate=False)
 
 
 def request_from_args(args: argparse.Namespace) -> MapRequest:
     """Return the checked map request of parsed flags."""
-    axis, value = parse_plane(args.plane)
+    volume = None if args.volume is None else parse_volume(args.volume)
+    axis, value = ("z", 0.0) if volume is not None else parse_plane(args.plane)
     u0, u1, v0, v1 = parse_numbers(args.extent, 4, "--extent")
+    grid = args.grid if args.grid is not None else PLANE_GRID if volume is None else VOLUME_GRID
     request = MapRequest(
         settings=settings_from_args(args),
         plane=axis,
         plane_mm=value,
         extent_mm=(u0, u1, v0, v1),
-        grid=args.grid,
+        grid=grid,
         objective=parse_objective(args.objective),
         orientation=args.orientation,
         branch=parse_branch(args.branch),
         floor_mm=args.floor_mm,
         stage_grid=args.stage_grid,
+        volume_mm=volume,
+        mc_samples=args.mc_samples,
+        seed=args.seed,
     )
     try:
         request.check()
@@ -196,10 +250,15 @@ def run(args: argparse.Namespace) -> int:
         return 0
     finite = result.best[np.isfinite(result.best)]
     masked = result.best.size - finite.size
+    where = (
+        f"volume {volume_text(request.volume_mm)} mm"
+        if request.volume_mm is not None
+        else f"{request.plane} = {request.plane_mm:g} mm"
+    )
+    points = " x ".join([str(request.grid)] * result.best.ndim)
     print(
-        f"augur map: {request.settings.robot}, {request.plane} = {request.plane_mm:g} mm, "
-        f"{request.grid} x {request.grid} points in {result.tasks} task(s), "
-        f"{result.elapsed_s:.3g} s; {masked} masked (unreachable or colliding)"
+        f"augur map: {request.settings.robot}, {where}, {points} points in {result.tasks} "
+        f"task(s), {result.elapsed_s:.3g} s; {masked} masked (unreachable or colliding)"
     )
     if finite.size:
         from app.cli.plan import objective_text
@@ -207,9 +266,25 @@ def run(args: argparse.Namespace) -> int:
         low = objective_text(request.objective, float(finite.min()))
         high = objective_text(request.objective, float(finite.max()))
         print(f"  {request.objective.label}: best {low}, worst {high}")
-    for line in [*result.notes, *written]:
+    for line in [*_mc_lines(result), *result.notes, *written]:
         print(f"  {line}")
     return 0
+
+
+def _mc_lines(result: MapResult) -> list[str]:
+    """Return the summary of the Monte Carlo analysis per point (none without it)."""
+    if result.mc is None:
+        return []
+    req = result.request
+    ok = np.isfinite(result.mc.mc_objective)
+    lines = [
+        f"Monte Carlo per point: {req.mc_samples} trials at each best configuration, "
+        f"seed {req.seed} (point k: seed + k), {int(ok.sum())} point(s)"
+    ]
+    if np.any(ok):
+        ratio = result.mc.mc_objective[ok] / result.best[ok]
+        lines.append(f"Monte Carlo / first order objective: {ratio.min():.4f} to {ratio.max():.4f}")
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -108,6 +108,66 @@ def map_figure(
     return fig
 
 
+def volume_figure(
+    points_mm: NDArray[np.float64],
+    best: NDArray[np.float64],
+    best_branch: NDArray[np.int64],
+    mc_objective: NDArray[np.float64] | None,
+    objective: Objective,
+    title: str,
+) -> go.Figure:
+    """Return a volume map as 3-D points coloured by the best objective (masked ones left out).
+
+    Args:
+        points_mm: Shape (P, 3), the points (x, y, z) in mm.
+        best: Shape (P,), best objective (SI unit of ``objective``), NaN where masked.
+        best_branch: Shape (P,), its branch index, -1 where masked.
+        mc_objective: Shape (P,), the Monte Carlo objective per point, or None.
+        objective: What is mapped (for the unit).
+        title: The figure title.
+    """
+    scale, unit = display_scale(objective)
+    shown = np.isfinite(best)
+    branch = [BRANCHES[b].short for b in best_branch[shown]]
+    custom: list[list[object]] = [[b] for b in branch]
+    hover = f"%{{x:.0f}}, %{{y:.0f}}, %{{z:.0f}} mm<br>%{{marker.color:.4g}} {unit}"
+    hover += "<br>branch %{customdata[0]}"
+    if mc_objective is not None:
+        for row, v in zip(custom, mc_objective[shown] * scale, strict=True):
+            row.append(float(v))
+        hover += f"<br>Monte Carlo %{{customdata[1]:.4g}} {unit}"
+    fig = go.Figure(
+        go.Scatter3d(
+            x=points_mm[shown, 0],
+            y=points_mm[shown, 1],
+            z=points_mm[shown, 2],
+            mode="markers",
+            marker={
+                "size": 5,
+                "color": best[shown] * scale,
+                "colorscale": "Viridis",
+                "colorbar": {"title": {"text": unit}},
+                "opacity": 0.85,
+            },
+            customdata=custom,
+            hovertemplate=hover + "<extra></extra>",
+        )
+    )
+    fig.update_layout(
+        title=title,
+        font=_FONT,
+        template="plotly_white",
+        scene={
+            "xaxis_title": "x [mm]",
+            "yaxis_title": "y [mm]",
+            "zaxis_title": "z [mm]",
+            "aspectmode": "data",
+        },
+        margin={"l": 20, "r": 20, "t": 80, "b": 20},
+    )
+    return fig
+
+
 def pdf_comparison_figure(
     open_grid_m: NDArray[np.float64],
     open_pdf: NDArray[np.float64],

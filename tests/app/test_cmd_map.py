@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -112,5 +113,120 @@ def test_bad_input_is_one_line(
     capsys: pytest.CaptureFixture[str], args: list[str], message: str
 ) -> None:
     assert main(["map", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+VOLUME = (-600.0, 0.0, -400.0, 200.0, 100.0, 500.0)
+
+
+def _volume_request(**changes: object) -> MapRequest:
+    request = MapRequest(
+        settings=AnalysisSettings(),
+        plane="z",
+        plane_mm=0.0,
+        extent_mm=(0.0, 1.0, 0.0, 1.0),
+        grid=3,
+        objective=make_objective("trace"),
+        volume_mm=VOLUME,
+    )
+    return dataclasses.replace(request, **changes)  # type: ignore[arg-type]
+
+
+def test_a_volume_has_one_row_per_point_with_the_values_of_its_configurations(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    csv = tmp_path / "v.csv"
+    args = ["map", "--volume=-600:0,-400:200,100:500", "--grid", "3", "--json", "--csv", str(csv)]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    points = out["points"]
+    assert len(points) == 27 and out["volume"]["z_mm"] == [100.0, 300.0, 500.0]
+    rows = csv.read_text(encoding="utf-8").splitlines()
+    assert rows[0].startswith("x_mm,y_mm,z_mm,best_m") and len(rows) == 28
+    shown = [p for p in points if p["best"] is not None]
+    assert 5 < len(shown) < 27
+    # Each shown value is the trace at the point's best configuration, by pinocchio.
+    result = run_map(_volume_request())
+    robot, inputs = make_robot("ur5"), AnalysisSettings().to_inputs()
+    chain = build_chain(robot)
+    flat_x = result.best_x.reshape(-1, 9)
+    for p in shown:
+        x = flat_x[p["index"]]
+        target = np.array([p["x_mm"], p["y_mm"], p["z_mm"]]) * 1e-3
+        np.testing.assert_allclose(end_pose(chain, chain.data(), x)[1], target, atol=1e-9)
+        jac = end_jacobian(chain, chain.data(), x)[:3]
+        assert p["best"] == pytest.approx(np.sqrt(np.trace(jac @ inputs.cov() @ jac.T)), rel=1e-12)
+
+
+def test_monte_carlo_per_point_is_analyze_at_that_configuration_with_seed_plus_index() -> None:
+    from kinematics.analysis import analyze
+
+    result = run_map(_volume_request(grid=2, mc_samples=3000, seed=11), chunk_points=3)
+    assert result.mc is not None and result.tasks == 3
+    robot = make_robot("ur5")
+    inputs = AnalysisSettings().to_inputs(robot)
+    flat_x = result.best_x.reshape(-1, 9)
+    done = np.flatnonzero(np.isfinite(result.best.ravel()))
+    assert done.size >= 3
+    for k in done[:3]:
+        at_x = dataclasses.replace(inputs, nominal=flat_x[k].copy())
+        direct = analyze(robot, at_x, "mc", samples=3000, seed=11 + int(k), cloud_points=0)
+        np.testing.assert_array_equal(result.mc.mc_std_m.reshape(-1, 3)[k], direct.std_m)
+        trace = np.sqrt(np.trace(direct.covariance_m2))
+        assert result.mc.mc_objective.ravel()[k] == pytest.approx(trace, rel=1e-12)
+        # First order beside it: the map's own value, as std per axis.
+        first = result.mc.first_std_m.reshape(-1, 3)[k]
+        assert np.sqrt(np.sum(first**2)) == pytest.approx(result.best.ravel()[k], rel=1e-12)
+    assert np.all(np.isnan(result.mc.mc_objective.ravel()[~np.isfinite(result.best.ravel())]))
+
+
+@pytest.mark.slow
+def test_a_volume_with_monte_carlo_on_a_loopback_cluster_equals_one_process_bit_for_bit() -> None:
+    distributed = pytest.importorskip("distributed")
+    request = _volume_request(grid=3, mc_samples=500, seed=3)
+    grid = dataclasses.replace(request, grid=3)
+    local = run_map(grid, chunk_points=27)
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        assert all(
+            addr.startswith("tcp://127.0.0.1:") for addr in client.scheduler_info()["workers"]
+        )
+        remote = run_map(grid, client=client, chunk_points=5)
+    assert local.tasks == 1 and remote.tasks == 6
+    assert remote.best.shape == (3, 3, 3)
+    for name in ("best", "best_branch", "branch_value", "reachable", "best_x"):
+        np.testing.assert_array_equal(getattr(remote, name), getattr(local, name))
+    assert local.mc is not None and remote.mc is not None
+    for name in ("first_std_m", "mc_std_m", "mc_objective"):
+        np.testing.assert_array_equal(getattr(remote.mc, name), getattr(local.mc, name))
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--volume", "1:2,3:4"], "expected X0:X1,Y0:Y1,Z0:Z1"),
+        (["--volume", "1:2,3:4,5"], "expected X0:X1,Y0:Y1,Z0:Z1"),
+        (["--volume", "1:2,a:4,5:6"], "'a' is not a number"),
+        (["--volume", "5:1,0:1,0:1"], "x range 5:1 mm must have x0 < x1"),
+        (["--volume", "0:1,0:1,0:nan"], "must be six finite numbers"),
+        (["--volume", "0:1,0:1,0:1", "--grid", "61"], "use 2 to 60 points per axis"),
+        (["--volume", "0:1,0:1,0:1", "--plane", "z=3"], "not allowed with argument"),
+        (["--volume", "0:1,0:1,0:1", "--mc-samples", "5"], "use 0 (none) or 100"),
+        ([], "one of the arguments --plane --volume is required"),
+    ],
+)
+def test_bad_volume_input_is_one_line(
+    capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    try:
+        code = main(["map", *args])
+    except SystemExit as exc:  # argparse's own checks (exclusive or missing flags) exit
+        code = exc.code
+    assert code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
