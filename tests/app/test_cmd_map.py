@@ -230,3 +230,18 @@ def test_bad_volume_input_is_one_line(
     assert code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_workers_flag_runs_a_plane_with_monte_carlo_on_loopback_with_the_same_result(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    pytest.importorskip("distributed")
+    args = [*SMALL[:3], "--grid", "3", "--mc-samples", "200", "--seed", "4", "--json"]
+    assert main(["map", *args]) == 0
+    here = json.loads(capsys.readouterr().out)
+    assert main(["map", *args, "--workers", "2"]) == 0
+    there = json.loads(capsys.readouterr().out)
+    assert here["mc"]["seed"] == 4 and np.isfinite(np.array(here["best"], dtype=float)).any()
+    for key in ("best", "best_branch", "branch_value", "reachable", "mc"):
+        assert there[key] == here[key]
