@@ -245,3 +245,32 @@ def test_workers_flag_runs_a_plane_with_monte_carlo_on_loopback_with_the_same_re
     assert here["mc"]["seed"] == 4 and np.isfinite(np.array(here["best"], dtype=float)).any()
     for key in ("best", "best_branch", "branch_value", "reachable", "mc"):
         assert there[key] == here[key]
+
+
+def test_a_budget_input_enters_the_map_values() -> None:
+    """d1 adds (0.1 mm)^2 to C_zz of every configuration, so the same ones stay best and
+    the trace map's squares grow by exactly 1e-8 m^2."""
+    from kinematics.inputs import make_inputs
+    from kinematics.model import INPUT_NAMES
+    from kinematics.planning import PlanSpec, budget_terms, vertical_rotation
+    from kinematics.workspace import map_points
+
+    robot = make_robot("ur5")
+    pose = AnalysisSettings().to_inputs(robot)
+    with_d1 = make_inputs(
+        np.r_[pose.nominal, 0.0], np.r_[pose.std, 1e-4], names=(*INPUT_NAMES, "d1")
+    )
+    spec = PlanSpec(
+        robot=robot,
+        target_m=np.zeros(3),
+        base2stage_rot=vertical_rotation(0.0),
+        free_yaw=False,
+        cov_x=pose.cov(),
+        objective=make_objective("trace"),
+        grid=3,
+    )
+    targets = np.array([[-0.5, -0.2, 0.3], [0.3, 0.4, 0.2], [0.0, 0.6, 0.5]])
+    plain = map_points(spec, targets, branch=0)
+    budget = map_points(dataclasses.replace(spec, budget=budget_terms(with_d1)), targets, branch=0)
+    np.testing.assert_array_equal(budget.best_x, plain.best_x)
+    np.testing.assert_allclose(budget.best**2 - plain.best**2, 1e-8, rtol=1e-9)
