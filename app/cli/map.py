@@ -83,8 +83,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
             "fixed branch; unreachable or colliding points are blank. Batched first order, "
             "with --mc-samples a Monte Carlo analysis of each point's best configuration; "
             "large maps run on dask (--workers N, or --scheduler ADDRESS). Examples: augur "
-            "map --plane z=300 --grid 60 --out map.html; augur map --volume "
-            "-600:0,-400:200,100:500 --grid 8 --mc-samples 10000 --workers 2 --csv v.csv"
+            "map --plane z=300 --grid 60 --out map.html; augur map "
+            "--volume=-600:0,-400:200,100:500 --grid 8 --mc-samples 10000 --workers 2 --csv v.csv"
         ),
     )
     g = parser.add_argument_group("map")
@@ -93,7 +93,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     where.add_argument(
         "--volume",
         metavar="X0:X1,Y0:Y1,Z0:Z1",
-        help="a box in mm (DH base frame) of --grid points per axis, instead of a plane",
+        help="a box in mm (DH base frame) of --grid points per axis, instead of a plane "
+        "(write --volume=-600:0,... when it starts with a minus)",
     )
     g.add_argument(
         "--extent",

@@ -64,7 +64,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
             "configurations that reach a target point with the least uncertainty (first "
             "order, batched), re-check the best by Monte Carlo with validation (JCGM 101 "
             "section 8) and print them ranked, each with the augur analyze line that "
-            "reproduces it. Example: augur plan --target-mm -500,-200,300 --objective "
+            "reproduces it. Example: augur plan --target-mm=-500,-200,300 --objective "
             "max-axis"
         ),
     )
