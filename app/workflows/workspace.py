@@ -132,8 +132,8 @@ class MapRequest:
                 f"Monte Carlo samples per point is {self.mc_samples}; use 0 (none) or "
                 f"{MIN_MC_SAMPLES} to 10000000"
             )
-        if self.seed is not None and not 0 <= self.seed < 2**32:
-            raise ValueError(f"seed is {self.seed}; use 0 to {2**32 - 1}")
+        if self.seed is not None and not 0 <= self.seed < 2**63:
+            raise ValueError(f"seed is {self.seed}; use 0 to {2**63 - 1}")
         if self.orientation not in ORIENTATIONS:
             raise ValueError(
                 f"orientation {self.orientation!r} is unknown; valid: {', '.join(ORIENTATIONS)}"
@@ -395,8 +395,9 @@ def run_map(
     started = time.perf_counter()
     request.check()
     if request.mc_samples and request.seed is None:
-        drawn = int(np.random.SeedSequence().generate_state(1)[0])
-        request = dataclasses.replace(request, seed=drawn)
+        from kinematics.montecarlo import fresh_seed  # numba: only when drawing
+
+        request = dataclasses.replace(request, seed=fresh_seed())
     *axes, pts = targets_of(request)
     size = chunk_points or (MC_CHUNK_POINTS if request.mc_samples else CHUNK_POINTS)
     chunks = [(i, pts[i : i + size]) for i in range(0, pts.shape[0], size)]
