@@ -20,7 +20,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from hardware.limits import STAGE_AXES, STAGE_TRAVEL_M, UR5_JOINT_LIMITS_RAD, as_limits
+from hardware.limits import (
+    STAGE_AXES,
+    STAGE_TRAVEL_M,
+    UR5_JOINT_LIMITS_RAD,
+    XLSM050A_TRAVEL_M,
+    as_limits,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -33,6 +39,7 @@ DEFAULT_MICROSTEP_M = 0.047625e-6
 DEFAULT_JOINT_SPEED_RAD_S = 0.3
 DEFAULT_JOINT_ACCELERATION_RAD_S2 = 1.0
 
+MAX_HOST_CHARS = 253
 _HOST_RE = re.compile(r"^[A-Za-z0-9](?:[A-Za-z0-9.\-]*[A-Za-z0-9])?$")
 
 
@@ -103,8 +110,17 @@ def parse_zaber_spec(spec: str) -> ZaberSpec:
 
 
 def check_host(host: str, what: str) -> str:
-    """Return ``host`` if it is a plausible host name or IPv4 address, else raise."""
-    if not _HOST_RE.match(host):
+    """Return ``host`` if it is a plausible host name or IPv4 address, else raise.
+
+    A DNS name has at most 253 characters in labels of at most 63 (RFC 1035 2.3.4); a
+    longer one makes the resolver raise UnicodeError deep in a connection thread.
+    """
+    if len(host) > MAX_HOST_CHARS:
+        raise ValueError(
+            f"{what} {host[:20]!r}... has {len(host)} characters; a host name has at most "
+            f"{MAX_HOST_CHARS}"
+        )
+    if not _HOST_RE.match(host) or any(len(label) > 63 for label in host.split(".")):
         raise ValueError(f"{what} {host!r} is not a valid host name or IP address")
     return host
 
@@ -187,7 +203,10 @@ class _Reader:
         return f"{self.prefix}.{key}" if self.prefix else key
 
     def fail(self, key: str, value: object, expected: str) -> ConfigError:
-        return ConfigError(f"{self.source}: {self._key(key)} = {value!r}: expected {expected}")
+        shown = repr(value)
+        if len(shown) > 60:  # a pasted blob would drown the message
+            shown = f"{shown[:40]}... ({len(shown)} characters)"
+        return ConfigError(f"{self.source}: {self._key(key)} = {shown}: expected {expected}")
 
     def table_(self, key: str, keys: set[str]) -> _Reader | None:
         value = self.table.get(key)
@@ -318,6 +337,13 @@ def _zaber_settings(zaber: _Reader) -> dict[str, Any]:
             travel_m = as_limits(np.array(travel) * 1e-3, 3, "stage travel")
         except ValueError as exc:
             raise zaber.fail("travel_mm", travel, f"lower < upper ({exc})") from exc
+        # The configuration may narrow the X-LSM050A's travel, never widen it.
+        if np.any(travel_m[:, 0] < -1e-12) or np.any(travel_m[:, 1] > XLSM050A_TRAVEL_M + 1e-12):
+            raise zaber.fail(
+                "travel_mm",
+                travel,
+                f"ranges within the X-LSM050A's travel [0, {XLSM050A_TRAVEL_M * 1e3:g}] mm",
+            )
         travel_limits = tuple((float(lo), float(hi)) for lo, hi in travel_m)
     return _present(
         zaber=spec,
@@ -382,11 +408,30 @@ def load_config(path: str | Path) -> LabConfig:
 # --- command line -------------------------------------------------------------------------
 
 
+def existing_config_file(text: str) -> str:
+    """Return ``text`` if it names a readable file (argparse ``type`` of ``--config``).
+
+    Checked when the flags are read, so every command refuses a missing ``--config``
+    (also those that only read it for a live backend), like every other missing file.
+    """
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"configuration file {text!r} does not exist")
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"configuration file {text!r} is not a file")
+    try:
+        load_config(path)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def add_hardware_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--config FILE``, ``--ur-host H`` and ``--zaber SPEC`` to ``parser``."""
     group = parser.add_argument_group("hardware")
     group.add_argument(
         "--config",
+        type=existing_config_file,
         metavar="FILE",
         help="lab configuration (augur.toml; see assets/augur.example.toml)",
     )

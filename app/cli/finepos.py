@@ -14,12 +14,19 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from app.cli.arguments import (
+    decimal,
+    optional_output,
+    parse_numbers,
+    seed_type,
+    whole_number,
+    write_figure_html,
+)
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.workflows.finepos import (
@@ -36,11 +43,7 @@ from kinematics.registration import RigidTransform
 
 def _numbers(text: str, count: int, flag: str) -> NDArray[np.float64]:
     """Return exactly ``count`` comma-separated numbers (no broadcasting of one value)."""
-    from app.cli.analyze import parse_numbers
-
-    if len(text.split(",")) != count:
-        raise UsageError(f"{flag} needs {count} comma-separated numbers, got {text!r}")
-    return np.array(parse_numbers(text, count, flag), dtype=np.float64)
+    return np.array(parse_numbers(text, count, flag, broadcast=False), dtype=np.float64)
 
 
 def _check_range(flag: str, value: float, low: float, high: float) -> None:
@@ -65,9 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from hardware.tracker import DEFAULT_TRACKER2BASE, SimulatedTracker, backend_pose_source
     from kinematics.model import make_robot
 
-    html = Path(args.html) if args.html else None
-    if html is not None and html.exists() and not args.force:
-        raise UsageError(f"{html} exists; pass --force to overwrite it")
+    html = optional_output(args.html, "--html", force=args.force)
     if args.backend == "live" and not args.allow_motion:
         raise UsageError("augur finepos moves the machine: pass --allow-motion with --backend live")
     target = _numbers(args.target_mm, 3, "--target-mm") * 1e-3
@@ -130,9 +131,10 @@ def run(args: argparse.Namespace) -> int:
     if html is not None:
         from app.formats.figures_nextsteps import convergence_figure
 
-        convergence_figure(
+        figure = convergence_figure(
             result.steps, result.tolerance_m, result.noise_floor_m, result.reason
-        ).write_html(html, include_plotlyjs="cdn")
+        )
+        write_figure_html(figure, html, "--html")
     if args.json:
         print(json.dumps(run_document(result), indent=2))
     else:
@@ -273,24 +275,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--robot", choices=ROBOT_NAMES, default="ur5", help="arm model [ur5]")
     parser.add_argument(
         "--tolerance-um",
-        type=float,
+        type=decimal,
         default=25.0,
         metavar="UM",
         help="wanted end-point error, um [25]",
     )
     parser.add_argument(
-        "--max-iterations", type=int, default=10, metavar="N", help="stage corrections allowed [10]"
+        "--max-iterations",
+        type=whole_number,
+        default=10,
+        metavar="N",
+        help="stage corrections allowed [10]",
     )
     parser.add_argument(
         "--readings",
-        type=int,
+        type=whole_number,
         default=10,
         metavar="N",
         help="tracker readings averaged per measurement (10 Hz) [10]",
     )
     parser.add_argument(
         "--gain",
-        type=float,
+        type=decimal,
         default=1.0,
         metavar="G",
         help="share of the error corrected per step, (0, 1] [1]",
@@ -303,13 +309,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--sim-arm-error-deg",
-        type=float,
+        type=decimal,
         default=0.05,
         metavar="DEG",
         help="simulated arm: standard deviation of its fixed joint errors "
         "the model does not know, deg [0.05]",
     )
-    parser.add_argument("--seed", type=int, help="random seed of the simulation")
+    parser.add_argument("--seed", type=seed_type, help="random seed of the simulation")
     parser.add_argument(
         "--backend",
         choices=("sim", "live"),

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from app.cli.arguments import decimal, optional_output, whole_number, write_figure_html
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.formats.tracker import (
@@ -53,6 +55,11 @@ from kinematics.tracker_compare import (
 )
 
 # --- register -----------------------------------------------------------------------------
+
+
+def _print_notes(notes: tuple[str, ...]) -> None:
+    for note in notes:
+        print(f"warning: {note}", file=sys.stderr)
 
 
 def register_pairs_file(path: str | Path, robot_name: str = "ur5") -> tuple[Registration, Pairs]:
@@ -109,16 +116,14 @@ def registration_report(registration: Registration, ids: Sequence[str] | None, s
 
 def run_register(args: argparse.Namespace) -> int:
     """Fit the tracker-to-base transform of a pairs file and print or save it."""
-    out = Path(args.out) if args.out else None
-    html = Path(args.html) if args.html else None
-    for path in (out, html):
-        if path is not None and path.exists() and not args.force:
-            raise UsageError(f"{path} exists; pass --force to overwrite it")
+    out = optional_output(args.out, "--out", force=args.force)
+    html = optional_output(args.html, "--html", force=args.force)
     registration, pairs = register_pairs_file(args.pairs, args.robot)
+    _print_notes(pairs.notes)
     if html is not None:
         from app.formats.figures_nextsteps import registration_figure
 
-        registration_figure(registration, pairs.ids).write_html(html, include_plotlyjs="cdn")
+        write_figure_html(registration_figure(registration, pairs.ids), html, "--html")
     if out is not None:
         write_transform(
             out,
@@ -233,11 +238,10 @@ def run_compare(args: argparse.Namespace) -> int:
     from app.cli.analyze import request_from_args
     from app.workflows.analysis import run_analysis
 
-    html = Path(args.html) if args.html else None
-    if html is not None and html.exists() and not args.force:
-        raise UsageError(f"{html} exists; pass --force to overwrite it")
+    html = optional_output(args.html, "--html", force=args.force)
     transform = read_transform(args.transform)
     measurements = read_measurements(args.measurements)
+    _print_notes(measurements.notes)
     mpe_const = _micrometres(args.tracker_mpe_um, "--tracker-mpe-um")
     mpe_per_m = _micrometres(args.tracker_mpe_um_per_m, "--tracker-mpe-um-per-m")
     result = run_analysis(request_from_args(args), ndig=args.ndig)
@@ -257,9 +261,7 @@ def run_compare(args: argparse.Namespace) -> int:
     if html is not None:
         from app.formats.figures_nextsteps import tracker_overlay_figure
 
-        tracker_overlay_figure(points_base, comparison, result).write_html(
-            html, include_plotlyjs="cdn"
-        )
+        write_figure_html(tracker_overlay_figure(points_base, comparison, result), html, "--html")
     if args.json:
         print(json.dumps(doc, indent=2))
     else:
@@ -282,10 +284,9 @@ def _simulation_transform(args: argparse.Namespace) -> RigidTransform:
     return read_transform(args.transform) if args.transform else DEFAULT_TRACKER2BASE
 
 
-def _check_outputs(args: argparse.Namespace, *paths: str | None) -> None:
-    for path in paths:
-        if path and Path(path).exists() and not args.force:
-            raise UsageError(f"{path} exists; pass --force to overwrite it")
+def _check_outputs(args: argparse.Namespace, *flags: str) -> None:
+    for flag in flags:
+        optional_output(getattr(args, flag[2:].replace("-", "_")), flag, force=args.force)
 
 
 def run_simulate(args: argparse.Namespace) -> int:
@@ -293,7 +294,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     from app.cli.analyze import request_from_args
     from hardware.tracker import simulate_measurements
 
-    _check_outputs(args, args.out, args.write_transform)
+    _check_outputs(args, "--out", "--write-transform")
     request = request_from_args(args)
     transform = _simulation_transform(args)
     readings = simulate_measurements(
@@ -316,7 +317,7 @@ def run_simulate_pairs(args: argparse.Namespace) -> int:
     from app.cli.analyze import request_from_args
     from hardware.tracker import simulate_pairs
 
-    _check_outputs(args, args.out, args.write_transform)
+    _check_outputs(args, "--out", "--write-transform")
     request = request_from_args(args)
     transform = _simulation_transform(args)
     poses, readings = simulate_pairs(
@@ -383,14 +384,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     cmp_.add_argument(
         "--tracker-mpe-um",
-        type=float,
+        type=decimal,
         default=AT960_MPE_CONSTANT_M * 1e6,
         metavar="UM",
         help="tracker MPE constant term in um [15, AT960]",
     )
     cmp_.add_argument(
         "--tracker-mpe-um-per-m",
-        type=float,
+        type=decimal,
         default=AT960_MPE_PER_M * 1e6,
         metavar="UM",
         help="tracker MPE distance term in um/m [6, AT960]",
@@ -422,7 +423,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         sim.add_argument("--out", required=True, metavar="FILE.csv", help="CSV to write")
         sim.add_argument(
             "--count",
-            type=int,
+            type=whole_number,
             default=200 if name == "simulate" else 12,
             metavar="N",
             help="number of readings or pairs",
@@ -439,7 +440,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         )
         sim.add_argument(
             "--noise-scale",
-            type=float,
+            type=decimal,
             default=1.0,
             metavar="F",
             help="multiply the tracker noise [1]",
@@ -447,7 +448,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         if name == "simulate-pairs":
             sim.add_argument(
                 "--spread-deg",
-                type=float,
+                type=decimal,
                 default=20.0,
                 metavar="DEG",
                 help="joint scatter about --joints-deg [20]",

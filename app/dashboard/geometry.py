@@ -14,6 +14,7 @@ nominal end point, and the factor is written next to the ellipsoid.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,8 +37,14 @@ from kinematics.model import AugmentedRobot
 from kinematics.results import UncertaintyResult
 from kinematics.statistics import proper_rotation
 
-MIN_AXIS_FRACTION = 0.02
-"""Smallest drawn semi-axis as a fraction of the largest (display only)."""
+MIN_AXIS_FRACTION = 0.08
+"""Smallest drawn semi-axis as a fraction of the largest drawn one (display only)."""
+MIN_DRAWN_SEMI_AXIS_M = 0.003
+"""Smallest drawn semi-axis in the scene (display only): 6 mm thick, as large as the
+end-point marker, so a flat (rank 2) or line-like (rank 1) region stays visible."""
+MAX_DRAWN_SEMI_AXIS_M = 0.25
+"""Largest drawn semi-axis in the scene: a quarter of the UR5's reach, so that the
+magnified ellipsoid never swallows the arm (x300 of a 4 mm ellipsoid is 1.2 m)."""
 
 
 URDF_ROBOT = "ur5"
@@ -106,9 +113,11 @@ def ellipsoid_pose(result: UncertaintyResult, factor: float) -> EllipsoidPose:
 
     The centre's offset from the nominal end point is magnified like the semi-axes, so
     the drawing is the true picture scaled about the nominal point. The axes matrix is
-    made a proper rotation (``kinematics.statistics.proper_rotation``). A semi-axis below
-    2 % of the largest is drawn at 2 % (the Table 2 case
-    is flat in z): a flat disc seen edge-on would vanish; the numbers keep the true value.
+    made a proper rotation (``kinematics.statistics.proper_rotation``). A drawn semi-axis
+    is at least ``MIN_AXIS_FRACTION`` of the largest drawn one and at least
+    ``MIN_DRAWN_SEMI_AXIS_M`` (the Table 2 case is 4.04 mm x 0.005 mm x 0: a needle, then
+    nothing, at x30): a flat disc seen edge-on or a segment would vanish; the numbers keep
+    the true values.
     """
     ell = result.ellipsoid_95
     axes_dh = proper_rotation(np.asarray(ell.axes, dtype=np.float64))
@@ -118,7 +127,49 @@ def ellipsoid_pose(result: UncertaintyResult, factor: float) -> EllipsoidPose:
     return EllipsoidPose(
         position_m=dh_base_to_urdf_base(center_dh),
         wxyz=matrix_to_wxyz(rotation_dh_to_urdf(axes_dh)),
-        scale=np.maximum(factor * semi, max(MIN_AXIS_FRACTION * factor * float(semi.max()), 1e-9)),
+        scale=np.maximum(factor * semi, min_drawn_semi_axis(result, factor)),
+    )
+
+
+def min_drawn_semi_axis(result: UncertaintyResult, factor: float) -> float:
+    """Return the smallest semi-axis drawn for ``result`` at ``factor`` (m, in the scene)."""
+    largest = factor * float(np.max(result.ellipsoid_95.semi_axes_m))
+    return max(MIN_AXIS_FRACTION * largest, MIN_DRAWN_SEMI_AXIS_M)
+
+
+def thickness_note(result: UncertaintyResult, factor: float) -> str | None:
+    """Return the sentence saying which semi-axes are drawn thicker than true, or None."""
+    floor = min_drawn_semi_axis(result, factor)
+    thin = [s for s in np.asarray(result.ellipsoid_95.semi_axes_m) if factor * s < floor]
+    if not thin:
+        return None
+    shape = "line-like" if len(thin) == 2 else "flat"
+    return (
+        f"the region is {shape}: semi-axes below {floor / factor * 1e3:.3g} mm are drawn "
+        f"at {floor * 1e3:.3g} mm in the scene (the minimum drawn thickness is "
+        f"{2 * floor * 1e3:.3g} mm) so that it stays visible; the table gives the true values"
+    )
+
+
+def drawn_factor(result: UncertaintyResult, requested: float) -> tuple[float, str | None]:
+    """Return the magnification to draw at, and why it is below ``requested`` (or None).
+
+    The factor is bounded so that the largest drawn semi-axis is at most
+    ``MAX_DRAWN_SEMI_AXIS_M``; ``requested`` must be positive and finite.
+    """
+    if not (np.isfinite(requested) and requested > 0):
+        raise ValueError(f"magnification {requested} must be a positive number")
+    largest = float(np.max(result.ellipsoid_95.semi_axes_m))
+    if largest <= 0 or requested * largest <= MAX_DRAWN_SEMI_AXIS_M:
+        return requested, None
+    limit = MAX_DRAWN_SEMI_AXIS_M / largest
+    # A round factor below the limit, so the label reads well (x83, not x83.4412).
+    step = 10.0 ** (math.floor(math.log10(limit)) - 1)
+    shown = math.floor(limit / step) * step
+    return shown, (
+        f"magnification ×{requested:g} would draw the ellipsoid {requested * largest:.2g} m "
+        f"long; drawn at ×{shown:g}, the most that fits the scene "
+        f"(largest semi-axis ≤ {MAX_DRAWN_SEMI_AXIS_M:g} m)"
     )
 
 
@@ -129,3 +180,98 @@ def cloud_points(result: UncertaintyResult, factor: float) -> NDArray[np.float32
     nominal = np.asarray(result.nominal_position_m)
     magnified = nominal + factor * (np.asarray(result.cloud_m) - nominal)
     return dh_base_to_urdf_base(magnified).astype(np.float32)
+
+
+# --- cameras --------------------------------------------------------------------------------
+
+CAMERA_DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    "iso": (1.0, -1.05, 0.62),
+    "front": (0.0, -1.0, 0.0),
+    "side": (1.0, 0.0, 0.0),
+    "top": (0.0, 0.0, 1.0),
+}
+"""Unit-less directions from the target to the camera, in the scene (URDF base_link)
+frame, z up: iso from the front left and above, front along -y, side along +x, top."""
+ORTHOGRAPHIC_FOV_RAD = math.radians(2.0)
+"""viser 1.1 has no orthographic camera; a 2 deg lens from far away is the closest: across
+a 1 m scene the scale then varies by under 4 % with depth (1 m / 28 m at this framing)."""
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """Where one browser's camera goes (scene frame, m).
+
+    Attributes:
+        position: Camera position.
+        look_at: The point it looks at.
+        up: The up direction (+y for the top view, +z otherwise).
+        fov_rad: Vertical field of view.
+        far: Far clipping distance, enough for the telephoto "orthographic" view.
+    """
+
+    position: tuple[float, float, float]
+    look_at: tuple[float, float, float]
+    up: tuple[float, float, float]
+    fov_rad: float
+    far: float
+
+
+def camera_view(
+    preset: str, end_point_m: NDArray[np.float64], fov_rad: float, orthographic: bool = False
+) -> CameraView:
+    """Return the camera that frames the arm (base to end point) from ``preset``.
+
+    Args:
+        preset: A key of ``CAMERA_DIRECTIONS``.
+        end_point_m: Shape (3,), the end point in the scene frame.
+        fov_rad: The perspective field of view (ignored when ``orthographic``).
+        orthographic: Use the 2 deg telephoto view instead.
+    """
+    if preset not in CAMERA_DIRECTIONS:
+        raise ValueError(f"unknown camera preset {preset!r}; valid: {', '.join(CAMERA_DIRECTIONS)}")
+    end = np.asarray(end_point_m, dtype=np.float64)
+    target = 0.5 * end
+    target[2] = max(target[2], 0.15)  # keep the base in view when the end point is low
+    extent = max(float(np.linalg.norm(end)), 0.3) + 0.25  # the arm, stage and a margin
+    fov = ORTHOGRAPHIC_FOV_RAD if orthographic else fov_rad
+    distance = 0.75 * extent / math.tan(fov / 2.0)
+    direction = np.asarray(CAMERA_DIRECTIONS[preset], dtype=np.float64)
+    direction /= np.linalg.norm(direction)
+    position = target + distance * direction
+    up = (0.0, 1.0, 0.0) if preset == "top" else (0.0, 0.0, 1.0)
+    return CameraView(
+        position=tuple(float(v) for v in position),  # type: ignore[arg-type]
+        look_at=tuple(float(v) for v in target),  # type: ignore[arg-type]
+        up=up,
+        fov_rad=fov,
+        far=max(100.0, 4.0 * distance),
+    )
+
+
+def scale_bar(
+    camera_position: NDArray[np.float64],
+    look_at: NDArray[np.float64],
+    fov_rad: float,
+    image_height_px: int,
+    factor: float,
+) -> tuple[float, str]:
+    """Return (bar length in px, its label) for a picture taken by this camera.
+
+    The bar is a round length in the scene at the depth of ``look_at``: with a vertical
+    field of view ``fov`` the picture spans ``2 d tan(fov / 2)`` there. The label also
+    says what the bar is on the magnified ellipsoid (the scene length / ``factor``).
+    """
+    depth = float(np.linalg.norm(np.asarray(look_at) - np.asarray(camera_position)))
+    px_per_m = image_height_px / (2.0 * depth * math.tan(fov_rad / 2.0))
+    target_m = 0.15 * image_height_px / px_per_m  # about a seventh of the picture
+    length_m = 10.0 ** math.floor(math.log10(target_m))
+    for step in (5.0, 2.0):
+        if step * length_m <= target_m:
+            length_m *= step
+            break
+    on_ellipsoid_um = length_m / factor * 1e6
+    on_ellipsoid = (
+        f"{on_ellipsoid_um:.3g} µm" if on_ellipsoid_um < 1000 else f"{on_ellipsoid_um / 1e3:.3g} mm"
+    )
+    label = f"{length_m * 1e3:g} mm (= {on_ellipsoid} on the ×{factor:g} ellipsoid)"
+    return length_m * px_per_m, label

@@ -187,16 +187,40 @@ class MessageGuard:
             return f"{label!r}: only 'value' may be set, not {names}"
         if self.role_of(client_id) != EDITOR and message.uuid not in self._stop_uuids:
             return f"{label!r}: read-only viewer"
-        if not self._usable(handle):
+        if not self._usable(handle, self.gui):
             return f"{label!r} is disabled or hidden"
         problem = value_problem(handle, message.updates["value"])
-        return None if problem is None else f"{label!r}: {problem}"
+        if problem is None:
+            return None
+        self._put_back(client_id, handle, f"{label}: {problem}")
+        return f"{label!r}: {problem}"
+
+    def _put_back(self, client_id: int, handle: Any, text: str) -> None:
+        """Tell an editor their typed value was refused and show the control's value again.
+
+        The browser box would otherwise keep showing the refused value (e.g. sx = 60 on a
+        0-50.8 slider) while the results are for the value the server kept.
+        """
+        client = self.server.get_clients().get(client_id)
+        if client is None or self.role_of(client_id) != EDITOR:
+            return
+        client.add_notification(
+            "Value refused",
+            f"{text}; kept {handle.value!r}",
+            color="yellow",
+            auto_close_seconds=8.0,
+        )
+        client._websock_connection.queue_message(
+            vm.GuiUpdateMessage(handle._impl.uuid, {"value": handle.value})
+        )
 
     def _check_upload_start(
         self, client_id: int, message: vm.FileTransferStartUpload
     ) -> str | None:
         handle = self.gui._gui_input_handle_from_uuid.get(message.source_component_uuid)
-        if not isinstance(handle, viser.GuiUploadButtonHandle) or not self._usable(handle):
+        if not isinstance(handle, viser.GuiUploadButtonHandle) or not self._usable(
+            handle, self.gui
+        ):
             return "upload to no enabled upload button"
         if self.role_of(client_id) != EDITOR:
             return "upload from a read-only viewer"
@@ -237,14 +261,17 @@ class MessageGuard:
                 del self._uploads[message.transfer_uuid]
         return None
 
-    def _usable(self, handle: Any) -> bool:
-        """Return True when ``handle`` is enabled and it and every folder around it visible."""
+    def _usable(self, handle: Any, gui: Any) -> bool:
+        """Return True when ``handle`` is enabled and it and every folder around it visible.
+
+        ``gui`` is the GUI the handle belongs to (the shared one or a browser's own).
+        """
         props = handle._impl.props
         if getattr(props, "disabled", False) or not getattr(props, "visible", True):
             return False
         container_id = handle._impl.parent_container_id
         for _ in range(64):  # nesting depth bound: a cycle cannot hang the event loop
-            container = self.gui._container_handle_from_uuid.get(container_id)
+            container = gui._container_handle_from_uuid.get(container_id)
             if container is None or container_id == "root":
                 return True
             impl = getattr(container, "_impl", None)

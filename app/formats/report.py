@@ -3,11 +3,16 @@
 One new folder per bundle, named by UTC time stamp (a suffix is added rather than ever
 overwriting), holding:
 
+- ``report.html``: one page with inputs, results, the budget with sensitivity
+  coefficients, the figures and the 3-D view (``app.formats.report_page``), and
+  ``report.pdf`` of it where a Chrome or Chromium is installed;
 - ``view.png``: the 3-D view as rendered by the requesting browser (when it could render);
 - ``pdfs.html``, ``budget.html``: the interactive figures (loading the one
   ``plotly.min.js`` of the reports folder, beside the bundle folders: 4.8 MB once, not per
-  bundle), and ``pdfs.png``, ``budget.png`` when static export works (kaleido needs a
-  Chrome or Chromium; without one the PNGs are skipped and the reason is recorded);
+  bundle), and ``pdfs.png``, ``budget.png`` in the report layout (the paper's 2 x 2 PDFs,
+  title and caption) exported by kaleido through the installed Chrome/Chromium in one
+  session; where there is none, NOTES.txt and the page say which files were skipped and
+  why;
 - ``stats.csv``, ``stats.json``: the statistics table and the full result document of
   ``app.formats.results`` (SI), the one ``augur analyze --json`` prints;
 - ``budget.toml``: every input of the budget as analysed (``augur analyze --budget`` reads
@@ -34,6 +39,8 @@ import plotly.graph_objects as go
 from numpy.typing import NDArray
 
 from app.formats.budget import UncertaintyBudget, budget_of_inputs, budget_to_toml, input_rows
+from app.formats.export import html_to_pdf, write_pngs
+from app.formats.report_page import ReportFigure, inputs_caption, report_html
 from app.formats.request import AnalysisRequest
 from app.formats.results import result_to_dict, stats_csv, stats_rows
 from kinematics.results import UncertaintyResult
@@ -88,6 +95,51 @@ def shared_plotly_js(reports_dir: Path) -> Path:
     return path
 
 
+FIGURE_TITLES = {
+    "pdfs": "PDFs of one input and of the end point (paper Fig. 4)",
+    "budget": "Uncertainty budget (first order)",
+}
+
+
+def _write_report_page(
+    folder: Path,
+    request: AnalysisRequest,
+    result: UncertaintyResult,
+    figures: dict[str, go.Figure],
+    files: list[str],
+    notes: list[str],
+    pdf: bool,
+) -> list[str]:
+    """Write ``report.html`` (and ``report.pdf``) from what is already in ``folder``."""
+    caption = inputs_caption(request.settings, result.robot)
+    page_figures = [
+        ReportFigure(
+            title=FIGURE_TITLES.get(stem, stem),
+            caption=caption,
+            png=f"{stem}.png" if f"{stem}.png" in files else None,
+            html=f"{stem}.html",
+        )
+        for stem in figures
+    ]
+    if "view.png" in files:
+        page_figures.append(
+            ReportFigure("3-D view", "As rendered by the browser; " + caption, "view.png", None)
+        )
+    page = report_html(
+        request.settings, result, result.robot, page_figures, request.to_command(), notes
+    )
+    html_path = folder / "report.html"
+    html_path.write_text(page, encoding="utf-8")
+    written = ["report.html"]
+    if pdf:
+        printed = html_to_pdf(html_path, folder / "report.pdf")
+        written += printed.files
+        notes += printed.notes
+    else:
+        notes.append("report.pdf skipped: augur serve --no-png-figures")
+    return written
+
+
 def _whole_budget(
     request: AnalysisRequest, result: UncertaintyResult
 ) -> tuple[UncertaintyBudget, str]:
@@ -139,19 +191,17 @@ def save_report(
         Image.fromarray(np.asarray(view_rgb, dtype=np.uint8)).save(folder / "view.png")
         files.append("view.png")
     else:
-        notes.append(f"3-D view not saved: {view_note or 'no browser render'}")
+        notes.append(f"view.png skipped: {view_note or 'no browser render'}")
     shared_plotly_js(reports_dir)
     for stem, fig in figures.items():
         fig.write_html(folder / f"{stem}.html", include_plotlyjs=f"../{PLOTLY_JS}", full_html=True)
         files.append(f"{stem}.html")
     if png_figures:
-        for stem, fig in figures.items():
-            try:
-                fig.write_image(folder / f"{stem}.png", format="png", scale=2)
-            except Exception as exc:  # kaleido raises its own types when Chrome is missing
-                notes.append(f"{stem}.png not written (static export unavailable: {exc})")
-                break
-            files.append(f"{stem}.png")
+        pngs = write_pngs(figures, folder)
+        files += pngs.files
+        notes += pngs.notes
+    else:
+        notes += [f"{stem}.png skipped: augur serve --no-png-figures" for stem in figures]
     whole, command = _whole_budget(request, result)
     inputs = request.to_dict()
     inputs["command"] = command
@@ -170,6 +220,7 @@ def save_report(
     for name, text in documents.items():
         (folder / name).write_text(text, encoding="utf-8")
         files.append(name)
+    files += _write_report_page(folder, request, result, figures, files, notes, png_figures)
     if notes:
         (folder / "NOTES.txt").write_text("\n".join(notes) + "\n", encoding="utf-8")
         files.append("NOTES.txt")

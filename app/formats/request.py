@@ -14,6 +14,7 @@ command-line flag, ``FieldError.naming(label)`` puts the dashboard box label in 
 from __future__ import annotations
 
 import dataclasses
+import math
 import shlex
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -33,6 +34,12 @@ from kinematics.robots import ROBOT_NAMES
 DIST_CHOICES: tuple[str, ...] = ("normal", "uniform", "triangular", "arcsine")
 DEFAULT_JOINT_SIGMA_DEG = 0.1  # AksIM accuracy +/-0.1 deg read as a Gaussian sigma (paper 2.1)
 DEFAULT_STAGE_SIGMA_UM = 15.0  # X-LSM050A accuracy 15 um (paper 2.2)
+# The largest standard uncertainties that still describe an error of a positioned arm or
+# stage rather than a different pose: 10 deg on a joint (100 times the encoders' 0.1 deg
+# accuracy, and far past where any method's intervals are meaningful at the tool) and 1 mm
+# on a stage axis (about 70 times its 15 um accuracy, 2 % of its 50.8 mm travel).
+MAX_JOINT_SIGMA_DEG = 10.0
+MAX_STAGE_SIGMA_UM = 1000.0
 
 METHOD_LABELS: dict[str, str] = {
     "linear": "first order (GUM)",
@@ -185,7 +192,9 @@ def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
     return None
 
 
-def _check_vector(name: str, values: tuple[float, ...], count: int, sigma: bool) -> None:
+def _check_vector(
+    name: str, values: tuple[float, ...], count: int, sigma: bool, high: float = math.inf
+) -> None:
     if len(values) != count:
         raise FieldError(name, None, f"{{name}} needs {count} values, got {len(values)}")
     for i, v in enumerate(values):
@@ -194,6 +203,13 @@ def _check_vector(name: str, values: tuple[float, ...], count: int, sigma: bool)
         if sigma and v < 0:
             raise FieldError(
                 name, i, f"{{name}}: {v:g} is negative; a standard uncertainty must be >= 0"
+            )
+        if v > high:
+            raise FieldError(
+                name,
+                i,
+                f"{{name}}: {v:g} is above {high:g}, beyond a physically meaningful standard "
+                f"uncertainty (valid: [0, {high:g}])",
             )
 
 
@@ -236,8 +252,10 @@ def _check_settings(settings: AnalysisSettings, min_samples: int) -> None:
     """Raise ``FieldError`` for the first bad value that does not depend on the robot."""
     _check_vector("joints_deg", settings.joints_deg, N_JOINTS, sigma=False)
     _check_vector("stage_mm", settings.stage_mm, 3, sigma=False)
-    _check_vector("joint_sigma_deg", settings.joint_sigma_deg, N_JOINTS, sigma=True)
-    _check_vector("stage_sigma_um", settings.stage_sigma_um, 3, sigma=True)
+    _check_vector(
+        "joint_sigma_deg", settings.joint_sigma_deg, N_JOINTS, sigma=True, high=MAX_JOINT_SIGMA_DEG
+    )
+    _check_vector("stage_sigma_um", settings.stage_sigma_um, 3, sigma=True, high=MAX_STAGE_SIGMA_UM)
     _check_choices(settings)
     _check_method(settings, min_samples)
     _check_group_scale(settings)

@@ -188,6 +188,7 @@ def _validation(result: UncertaintyResult) -> dict[str, Any] | None:
     if v is None:
         return None
     return {
+        "method": v.method,
         "passed": v.passed,
         "axis_passed": list(v.axis_passed),
         "delta_m": _floats(v.delta_m),
