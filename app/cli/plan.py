@@ -201,7 +201,7 @@ def _row(rank: str, p: Planned, objective: Objective) -> str:
     semi = ",".join(f"{v * 1e6:.1f}" for v in p.ellipsoid.semi_axes_m)
     source = "" if p.validated is None else (" (MC)" if not p.validated else " (FO, MC ok)")
     return (
-        f"{rank:<6}{p.branch:<7}{joints:<44}{stage:<20}"
+        f"{rank:<6}{p.branch:<7}{joints:<49}{stage:<20}"
         f"{objective_text(objective, p.objective) + source:<24}{std:<22}{semi:<22}"
         f"{'yes' if p.feasible else 'NO'}"
     )
@@ -265,7 +265,7 @@ def format_plan(result: PlanResult) -> str:
         "Ranked by first order (FO); where Monte Carlo does not validate it (JCGM 101 "
         "section 8) by the Monte Carlo figure (MC).",
         "",
-        f"{'rank':<6}{'branch':<7}{'joints [deg]':<44}{'stage [mm]':<20}{'objective':<24}"
+        f"{'rank':<6}{'branch':<7}{'joints [deg]':<49}{'stage [mm]':<20}{'objective':<24}"
         f"{'std x,y,z [um]':<22}{'95 % semi-axes [um]':<22}feasible",
     ]
     for i, cand in enumerate(result.candidates):
