@@ -75,7 +75,7 @@ def panel_domains(
 
 PANEL_FIGURE_WIDTH_PX = 380
 """Width of a figure in the dashboard's docked figure panel (400 px wide)."""
-COMPACT_GAP_PX = (84, 66)
+COMPACT_GAP_PX = (84, 80)
 """(x, y) gaps between the PDF panels at a fixed figure height: the right column's tick
 labels and axis title; the x tick labels, x title and the next row's panel title."""
 
@@ -238,10 +238,10 @@ def _grid_spacing(
     """
     if height is None or columns != 2:
         return {"l": 62, "r": 16, "t": 34, "b": 40}, None, -0.14 if columns > 1 else -0.06
-    margin = {"l": 62, "r": 10, "t": 24, "b": 58}
+    margin = {"l": 62, "r": 10, "t": 24, "b": 72}
     plot_h = max(height - margin["t"] - margin["b"], 1)
     plot_w = max(PANEL_FIGURE_WIDTH_PX - margin["l"] - margin["r"], 1)
-    return margin, (COMPACT_GAP_PX[0] / plot_w, COMPACT_GAP_PX[1] / plot_h), -36 / plot_h
+    return margin, (COMPACT_GAP_PX[0] / plot_w, COMPACT_GAP_PX[1] / plot_h), -44 / plot_h
 
 
 def pdf_figure(
