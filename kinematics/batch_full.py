@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import parameters as P
-from kinematics.batch import batch_positions
+from kinematics.batch import _rotvec, batch_positions
 from kinematics.inputs import InputModel
 from kinematics.model import N_INPUTS, AugmentedRobot
 
@@ -148,24 +148,6 @@ def _full_pose_one(x, c):  # type: ignore[no-untyped-def]
     g21 = r20 * m01 + r21 * m11 + r22 * m21
     g22 = r20 * m02 + r21 * m12 + r22 * m22
     return p0, p1, p2, g00, g01, g02, g10, g11, g12, g20, g21, g22
-
-
-@numba.njit(cache=True, inline="always")
-def _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref):  # type: ignore[no-untyped-def]
-    """Return the rotation vector of ``E ref^T`` (3 floats, rad, base axes)."""
-    g00 = e00 * ref[0, 0] + e01 * ref[0, 1] + e02 * ref[0, 2]
-    g11 = e10 * ref[1, 0] + e11 * ref[1, 1] + e12 * ref[1, 2]
-    g22 = e20 * ref[2, 0] + e21 * ref[2, 1] + e22 * ref[2, 2]
-    g01 = e00 * ref[1, 0] + e01 * ref[1, 1] + e02 * ref[1, 2]
-    g10 = e10 * ref[0, 0] + e11 * ref[0, 1] + e12 * ref[0, 2]
-    g02 = e00 * ref[2, 0] + e01 * ref[2, 1] + e02 * ref[2, 2]
-    g20 = e20 * ref[0, 0] + e21 * ref[0, 1] + e22 * ref[0, 2]
-    g12 = e10 * ref[2, 0] + e11 * ref[2, 1] + e12 * ref[2, 2]
-    g21 = e20 * ref[1, 0] + e21 * ref[1, 1] + e22 * ref[1, 2]
-    angle = math.acos(min(1.0, max(-1.0, 0.5 * (g00 + g11 + g22 - 1.0))))
-    # angle / (2 sin angle), with its series below 1e-4 rad where sin loses digits.
-    scale = 0.5 + angle * angle / 12.0 if angle < 1e-4 else 0.5 * angle / math.sin(angle)
-    return scale * (g21 - g12), scale * (g02 - g20), scale * (g10 - g01)
 
 
 @numba.njit(cache=True, nogil=True)
