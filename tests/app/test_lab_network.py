@@ -187,11 +187,17 @@ def test_files_stay_in_the_reports_folder(lab: Lab, tmp_path: Path) -> None:
         assert not outside.exists() and not lab.reports.exists()
         t = np.arange(50) * 0.008
         panel.analyse(Recording(t, np.zeros((50, 6)) + t[:, None] * 1e-6))
-        for name in (str(outside), "../../outside", "/etc/cron.d/augur", "..", "a\\..\\b"):
+        names = (str(outside), "../../outside", "/etc/cron.d/augur", "..", "a\\..\\b")
+        for count, name in enumerate(names, start=1):
             attacker.update(panel.save_path, value=name)
             attacker.click(panel.save_button)
-            lab.settle(attacker)
-        wait_for(lambda: len(list(lab.reports.glob("*.csv"))) == 5, 20.0, "five recordings")
+            # The click runs on a callback thread and reads the box then: wait for its
+            # file before the next name is typed, or it may save under the next one.
+            wait_for(
+                lambda n=count: len(list(lab.reports.glob("*.csv"))) == n,
+                20.0,
+                f"recording {count}",
+            )
     assert not outside.exists()
     assert all(p.parent == lab.reports for p in lab.reports.rglob("*"))
     made = [re.fullmatch(r"(\w+)-\d{8}-\d{6}(-\d+)?\.csv", p.name) for p in lab.reports.iterdir()]
