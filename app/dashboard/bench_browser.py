@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.formats.units import M_TO_MM
+
 CHROMIUM = "/usr/bin/chromium"
 # The flags that make software WebGL (SwiftShader) work headless, without a GPU.
 CHROMIUM_ARGS = [
@@ -55,8 +57,8 @@ def joint_box(page: Any, label: str = "q1 (°)") -> Any:
 
 
 def mean_text(dashboard: Any) -> str:
-    """Return the x mean as the statistics table prints it, for the result shown."""
-    return f"{dashboard.shown.computed.result.mean_m[0]:.6f}"
+    """Return the x mean as the statistics table prints it (``tables.stats_markdown``)."""
+    return f"Mean (mm): x {dashboard.shown.computed.result.mean_m[0] * M_TO_MM:.4f}"
 
 
 def typed_change_seconds(page: Any, dashboard: Any, value: float, timeout_s: float = 60.0) -> float:
