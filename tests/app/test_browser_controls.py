@@ -20,7 +20,14 @@ from tests.app.browser import (
 from tests.app.conftest import LINEAR
 
 REASON = chromium_missing_reason()
-pytestmark = pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}")
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.slow,
+    pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}"),
+]
+# The browser sends its camera while it moves (every eased frame) and nothing while it
+# rests: this long without a camera message and the view has settled.
+QUIET_S = 1.5
 
 
 def _camera(server: viser.ViserServer) -> np.ndarray:
@@ -29,15 +36,18 @@ def _camera(server: viser.ViserServer) -> np.ndarray:
 
 
 def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.ndarray:
-    """Return the camera once two reads 2 s apart agree (camera moves ease out)."""
+    """Return the camera once the browser has sent no change of it for ``QUIET_S``."""
+    (client,) = server.get_clients().values()
     deadline = time.monotonic() + timeout_s
     last = _camera(server)
     while time.monotonic() < deadline:
-        time.sleep(2.0)
+        time.sleep(0.1)
         now = _camera(server)
-        if np.abs(now - last).max() < 1e-5:
+        quiet = time.time() - client.camera.update_timestamp
+        if quiet > QUIET_S and np.abs(now - last).max() < 1e-5:
             return now
-        last = now
+        if np.abs(now - last).max() >= 1e-5:
+            last = now
     return last
 
 
@@ -62,32 +72,36 @@ def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> 
             page.wait_for_selector('[role="slider"]', timeout=180_000)
             deadline = time.monotonic() + 120.0
             while not server.get_clients() and time.monotonic() < deadline:
-                time.sleep(0.5)
-            time.sleep(5.0)
+                time.sleep(0.05)
+            initial = _settled_camera(server)
             # Control: on the 3-D view the keys move the camera, and the browser reports it.
-            initial = _camera(server)
             page.locator("canvas[data-engine]").click(position={"x": 400, "y": 400})
+            pressed = time.monotonic()
             page.keyboard.down("ArrowLeft")
             time.sleep(1.5)
             page.keyboard.up("ArrowLeft")
             deadline = time.monotonic() + 90.0
             while np.abs(_camera(server) - initial).max() < 1e-3 and time.monotonic() < deadline:
-                time.sleep(0.5)
+                time.sleep(0.05)
             assert np.abs(_camera(server) - initial).max() > 1e-3, "keys on the view did nothing"
+            reaction_s = time.monotonic() - pressed  # key down to the camera seen moving
             before = _settled_camera(server)
             q4 = dash.controls.joints[3].value
             page.locator('[role="slider"]').nth(3).focus()
+            pressed = time.monotonic()
             for _ in range(3):
                 page.keyboard.press("ArrowLeft")
                 time.sleep(0.15)
             deadline = time.monotonic() + 60.0
             while dash.controls.joints[3].value == q4 and time.monotonic() < deadline:
-                time.sleep(0.5)
-            time.sleep(5.0)  # as long again as the control needed to see a camera move
+                time.sleep(0.05)
+            # As long again as the control needed to see a camera move, then settled.
+            time.sleep(max(0.0, pressed + reaction_s - time.monotonic()))
+            after = _settled_camera(server)
             assert dash.controls.joints[3].value == pytest.approx(q4 - 0.3, abs=1e-9)
             # Three presses used to orbit the view by degrees (centimetres at 1.6 m); allow
             # a residue of the eased stop of the control move above, far below that.
-            np.testing.assert_allclose(_camera(server), before, atol=2e-3)
+            np.testing.assert_allclose(after, before, atol=2e-3)
             browser.close()
     finally:
         dash.close()
