@@ -1,13 +1,20 @@
-"""Session set-up shared by every test: the compiled kernels, once per run.
+"""Session set-up shared by every test: the compiled kernels once per run, and the order.
 
 The kernels are loaded, or compiled once when numba's cache has none, in the process
 that starts the run; with pytest-xdist that is the controller, before any worker exists,
 so the workers find them cached instead of each compiling the same code.
+
+With pytest-xdist the longest tests start first (browser, then slow, then emulator
+tests; collection order within each), and the controller hands out one test at a time,
+so that no worker is left with a long test at the end while the other is idle.
 """
 
 from __future__ import annotations
 
 import pytest
+
+# Lower starts earlier; tests without these markers keep their place after them.
+_FIRST = ("browser", "slow", "emulator")
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -19,3 +26,22 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     if not kernels.cached():
         print("\ncompiling the Monte Carlo kernels once for this run (numba's cache is empty)")
     kernels.warm()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # xdist's load scheduling sends each worker a quarter of its share up front, in
+    # collection order: with the long tests first, one worker would get all of them.
+    if getattr(config.option, "maxschedchunk", "absent") is None:
+        config.option.maxschedchunk = 1
+
+
+def _start_rank(item: pytest.Item) -> int:
+    for rank, name in enumerate(_FIRST):
+        if item.get_closest_marker(name) is not None:
+            return rank
+    return len(_FIRST)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if hasattr(config, "workerinput"):  # every worker sorts alike: the collections agree
+        items.sort(key=_start_rank)

@@ -144,7 +144,15 @@ def test_html_outputs_are_checked_before_the_work(
 def test_html_write_failure_is_one_line(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    commands = _html_commands(tmp_path)
+    from hardware.sim import SimulatedBackend
+
+    # finepos must get as far as writing its plot: the simulated arm at 3 rad/s (the UR5's
+    # top speed is 3.15) and one tracker reading a step get there in a fraction of the 5 s.
+    kwdefaults = SimulatedBackend.__init__.__kwdefaults__
+    monkeypatch.setitem(kwdefaults, "joint_speed_rad_s", 3.0)
+    monkeypatch.setitem(kwdefaults, "stage_speed_m_s", 10 * kwdefaults["stage_speed_m_s"])
+    commands = [[*argv, "--readings", "1"] if argv[0] == "finepos" else argv
+                for argv in _html_commands(tmp_path)]  # fmt: skip
     capsys.readouterr()
 
     def refuse(self: Path, *args: object, **kwargs: object) -> None:
