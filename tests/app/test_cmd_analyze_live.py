@@ -80,7 +80,10 @@ def test_controller_dh_uses_the_published_calibration(controller, capsys) -> Non
     )
 
 
-def test_unreachable_controller_is_one_line(capsys) -> None:
+def test_unreachable_controller_is_one_line(capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Nothing listens there: the first connect is refused at once, so 1 s of the 5 s a
+    # user gets is plenty to have the reason to show.
+    monkeypatch.setattr("app.cli.analyze.LIVE_TIMEOUT_S", 1.0)
     host = unused_ur_host()
     assert main(["analyze", "--backend", "live", "--ur-host", host, "--method", "linear"]) == 2
     err = capsys.readouterr().err
