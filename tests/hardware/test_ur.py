@@ -40,6 +40,20 @@ def emulator() -> Iterator[UrEmulatorProcess]:
     process.kill()
 
 
+@pytest.fixture(scope="module")
+def refusing_arm() -> Iterator[tuple[UrEmulatorProcess, URArm]]:
+    """One emulator and a motion-enabled arm on it, shared by tests where nothing moves."""
+    process = start_ur_emulator()
+    arm = _arm(process.host, allow_motion=True)
+    try:
+        assert arm.wait_connected(5.0), arm.health().message
+        wait_for(arm.motion_ready, 5.0, "control script running")
+        yield process, arm
+    finally:
+        arm.close()
+        process.kill()
+
+
 def _arm(host: str, allow_motion: bool, **kwargs: float) -> URArm:
     kwargs.setdefault("joint_speed_rad_s", 1.0)
     kwargs.setdefault("joint_acceleration_rad_s2", 8.0)
@@ -128,17 +142,13 @@ def test_motion_refused_without_allow_motion_and_nothing_reaches_the_arm(
     ],
 )
 def test_out_of_range_targets_are_refused_before_sending(
-    emulator: UrEmulatorProcess, target: np.ndarray, match: str
+    refusing_arm: tuple[UrEmulatorProcess, URArm], target: np.ndarray, match: str
 ) -> None:
-    arm = _arm(emulator.host, allow_motion=True)
-    try:
-        assert arm.wait_connected(5.0)
-        wait_for(arm.motion_ready, 5.0, "control script running")
-        with pytest.raises(ValueError, match=match):
-            arm.move_to(target)
-        assert emulator.events("rtde: movej") == []
-    finally:
-        arm.close()
+    emulator, arm = refusing_arm
+    assert arm.motion_ready()
+    with pytest.raises(ValueError, match=match):
+        arm.move_to(target)
+    assert emulator.events("rtde: movej") == []
 
 
 def test_narrow_lab_limits_are_enforced(emulator: UrEmulatorProcess) -> None:
