@@ -31,6 +31,15 @@ def dashboard(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
     backend.close()
 
 
+def drawn(display: BrowserDisplay) -> bool:
+    """Whether ``display``'s drawing is complete: statistics, then its PDF figure, come last.
+
+    ``Dashboard`` lists a new browser's display before its first drawing ends, and the
+    statistics text is set before the figure: waiting for the text alone races the figure.
+    """
+    return "std" in display.stats.content and bool(display.pdf_plot.figure.layout.annotations)
+
+
 def settle(dash: Dashboard, settings: AnalysisSettings) -> None:
     """Put ``settings`` on the dashboard and wait until it is shown."""
     dash.apply_settings(settings)
@@ -49,5 +58,5 @@ def display(dashboard: Dashboard) -> Iterator[BrowserDisplay]:
         wait_for(lambda: set(dashboard.displays) - before, 10.0, "the browser's display")
         (client_id,) = set(dashboard.displays) - before
         one = dashboard.displays[client_id]
-        wait_for(lambda: "std" in one.stats.content, 10.0, "the browser's first drawing")
+        wait_for(lambda: drawn(one), 10.0, "the browser's first drawing")
         yield one

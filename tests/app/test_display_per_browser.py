@@ -19,7 +19,7 @@ from app.dashboard.guard import MessageGuard
 from app.dashboard.rawclient import RawClient
 from hardware.sim import SimulatedBackend
 from kinematics.results import UncertaintyResult
-from tests.app.conftest import LINEAR
+from tests.app.conftest import LINEAR, drawn
 from tests.hardware.emulator_process import wait_for
 
 
@@ -57,6 +57,7 @@ def test_two_browsers_see_their_own_display_settings(dash: Dashboard) -> None:
     port = dash.server.get_port()
     with RawClient(port) as raw_a:
         a = _display_of(dash, known)
+        wait_for(lambda: drawn(a), 10.0, "browser A's first drawing")
         with RawClient(port) as raw_b:
             b = _display_of(dash, known)
             _two_browsers(dash, result, raw_a, a, raw_b, b, known)
@@ -72,7 +73,7 @@ def _two_browsers(
     known: set[int],
 ) -> None:
     """Browser A changes its settings; B keeps its own; a new browser C gets the defaults."""
-    wait_for(lambda: "std" in b.stats.content, 10.0, "the first drawing")
+    wait_for(lambda: drawn(b), 10.0, "the first drawing")
     default_scale = np.asarray(b.ellipsoid.scale, dtype=float)
 
     raw_a.update(a.magnification, value=10.0)  # as the browser sends it, through the gate
@@ -104,7 +105,7 @@ def _two_browsers(
     # A browser opened now starts at the defaults, not at A's or B's settings.
     with RawClient(dash.server.get_port()):
         c = _display_of(dash, known)
-        wait_for(lambda: "std" in c.stats.content, 10.0, "the new browser's drawing")
+        wait_for(lambda: drawn(c), 10.0, "the new browser's drawing")
         assert c.magnification.value == DEFAULT_MAGNIFICATION and c.factor == 30.0
         assert c.pdf_input.value == "q1" and c.stats_unit.value == "µm"
         assert "q1" in _panel_a_title(c) and "std (µm)" in c.stats.content
