@@ -80,7 +80,8 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     backend = SimulatedBackend(seed=3)
     dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
-    shots = Path(os.environ.get("AUGUR_SHOTS", tmp_path))
+    # Screenshots for a person to look at (AUGUR_SHOTS=folder); nothing checks them.
+    shots = os.environ.get("AUGUR_SHOTS")
     try:
         assert dash.wait_idle(60.0)
         before = dash.shown.computed.result.std_m.copy()
@@ -115,10 +116,11 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
                 after.nominal_position_m, dash.plan.result.target_m, atol=1e-8
             )
             page.get_by_text(f"{after.mean_m[0] * 1e3:.4f}").first.wait_for(timeout=30_000)  # mm
-            page.screenshot(path=str(shots / "plan-1920x1080.png"))
-            page.set_viewport_size({"width": 1366, "height": 768})
-            page.wait_for_timeout(2000)
-            page.screenshot(path=str(shots / "plan-1366x768.png"))
+            if shots:
+                page.screenshot(path=str(Path(shots) / "plan-1920x1080.png"))
+                page.set_viewport_size({"width": 1366, "height": 768})
+                page.wait_for_timeout(2000)
+                page.screenshot(path=str(Path(shots) / "plan-1366x768.png"))
             browser.close()
     finally:
         dash.close()
