@@ -60,6 +60,7 @@ def test_a_pose_in_collision_or_a_colliding_leg_is_refused(plan, checker) -> Non
         wf.check_route(ROBOT, checker, a, np.vstack([a, b]), ("A", "B"))
 
 
+@pytest.mark.slow
 def test_the_pose_list_runs_on_the_simulation_and_gives_pairs_that_fit(plan) -> None:  # type: ignore[no-untyped-def]
     rng = np.random.default_rng(3)
     free = ("theta2", "theta3", "a2", "a3", "mount_x", "mount_y")
@@ -124,6 +125,8 @@ def test_join_names_the_poses_the_export_lacks() -> None:
         wf.join_export(("A", "B", "D"), reached, ("C", "A", "B"), np.zeros((3, 3)))
 
 
+@pytest.mark.slow
+@pytest.mark.emulator
 def test_the_pose_list_runs_on_the_emulated_ur_and_zaber_chain(checker) -> None:  # type: ignore[no-untyped-def]
     """collect over the live backend, against the hardware emulators on loopback."""
     pytest.importorskip("rtde_receive")

@@ -61,6 +61,7 @@ def test_map_values_are_those_of_their_configurations() -> None:
         assert values.best[k] == pytest.approx(trace, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     html, csv = tmp_path / "map.html", tmp_path / "map.csv"
     assert main(["map", *SMALL, "--out", str(html), "--csv", str(csv)]) == 0

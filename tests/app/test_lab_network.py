@@ -34,6 +34,8 @@ from hardware.live import LiveBackend
 from tests.app.conftest import LINEAR
 from tests.hardware.emulator_process import start_ur_emulator, wait_for
 
+pytestmark = pytest.mark.emulator
+
 _probe = itertools.count(1)
 
 

@@ -66,6 +66,7 @@ def test_without_chromium_every_skipped_file_is_named(
 
 
 @needs_chromium
+@pytest.mark.slow
 def test_bundle_has_report_layout_pngs_a_report_page_and_its_pdf(dashboard: Dashboard) -> None:
     settle(dashboard, LINEAR)
     dashboard.png_figures = True

@@ -175,6 +175,7 @@ def live_dashboard(controller: Any, tmp_path: Path) -> Iterator[Dashboard]:
         backend.close()
 
 
+@pytest.mark.emulator
 def test_on_the_controller_table_the_report_and_next_steps_use_it(
     live_dashboard: Dashboard, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -214,6 +215,7 @@ def test_on_the_controller_table_the_report_and_next_steps_use_it(
     assert np.linalg.norm(calibrated_p - nominal_p) > 10 * np.linalg.norm(bound)
 
 
+@pytest.mark.slow
 def test_the_simulated_dashboard_loads_no_vendor_sdk() -> None:
     import subprocess
     import sys

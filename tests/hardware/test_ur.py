@@ -162,6 +162,7 @@ def test_narrow_lab_limits_are_enforced(emulator: UrEmulatorProcess) -> None:
         arm.close()
 
 
+@pytest.mark.slow
 def test_connection_loss_is_shown_within_a_second_and_recovered(
     emulator: UrEmulatorProcess,
 ) -> None:
