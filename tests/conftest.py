@@ -4,9 +4,9 @@ The kernels are loaded, or compiled once when numba's cache has none, in the pro
 that starts the run; with pytest-xdist that is the controller, before any worker exists,
 so the workers find them cached instead of each compiling the same code.
 
-With pytest-xdist the longest tests start first (browser, then slow, then emulator
-tests; collection order within each), and the controller hands out one test at a time,
-so that no worker is left with a long test at the end while the other is idle.
+With pytest-xdist the longest tests start first (modules with browser, then slow, then
+emulator tests; collection order within each), and the controller hands out one test at
+a time, so that no worker is left with a long test at the end while the other is idle.
 """
 
 from __future__ import annotations
@@ -43,5 +43,13 @@ def _start_rank(item: pytest.Item) -> int:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    if hasattr(config, "workerinput"):  # every worker sorts alike: the collections agree
-        items.sort(key=_start_rank)
+    if not hasattr(config, "workerinput"):
+        return
+    # A module moves as a whole, at the rank of its longest test: its module-scoped
+    # fixtures (a pose plan, an emulator) are then set up once per worker, not once per
+    # separated run of its tests. Every worker sorts alike: the collections agree.
+    module_rank: dict[str, int] = {}
+    for item in items:
+        module = item.nodeid.split("::", 1)[0]
+        module_rank[module] = min(module_rank.get(module, len(_FIRST)), _start_rank(item))
+    items.sort(key=lambda item: module_rank[item.nodeid.split("::", 1)[0]])
