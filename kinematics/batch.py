@@ -13,29 +13,19 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kinematics.kernel_layout import (  # noqa: F401  (re-exported: their home was here)
+    N_SUMS,
+    SUM_HIGH,
+    SUM_LOW,
+    SUM_P1,
+    SUM_P2,
+    SUM_P3,
+    SUM_P4,
+    SUM_R1,
+    SUM_R2,
+    chain_constants,
+)
 from kinematics.model import N_INPUTS, AugmentedRobot
-
-
-def chain_constants(robot: AugmentedRobot) -> NDArray[np.float64]:
-    """Return the packed constants of the chain, shape (51,).
-
-    Layout: theta offsets (6), d (6), a (6), cos alpha (6), sin alpha (6), the
-    flange2stage rotation row-major (9), its translation (3), and the stage axes in the
-    stage frame (columns of ``StageConfig.axes_stage``) row-major (9).
-    """
-    dh, stage = robot.dh, robot.stage
-    return np.concatenate(
-        [
-            dh.theta,
-            dh.d,
-            dh.a,
-            np.cos(dh.alpha),
-            np.sin(dh.alpha),
-            stage.flange2stage[:3, :3].ravel(),
-            stage.flange2stage[:3, 3],
-            stage.axes_stage().ravel(),
-        ]
-    )
 
 
 @numba.njit(cache=True, inline="always")
@@ -161,12 +151,6 @@ def poses_chunk(nominal, deviations, c, ref, out, rotvec):  # type: ignore[no-un
         rotvec[s, 0] = w[0]
         rotvec[s, 1] = w[1]
         rotvec[s, 2] = w[2]
-
-
-# Layout of the sums one chunk of Monte Carlo trials leaves (``chunk_with_sums``).
-SUM_P1, SUM_P2, SUM_P3, SUM_P4 = 0, 3, 12, 15
-SUM_LOW, SUM_HIGH, SUM_R1, SUM_R2 = 18, 21, 24, 27
-N_SUMS = 30
 
 
 @numba.njit(cache=True, inline="always")

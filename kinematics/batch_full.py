@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from kinematics import parameters as P
 from kinematics.batch import _rotvec, batch_positions
 from kinematics.inputs import InputModel
+from kinematics.kernel_layout import needs_full_model  # noqa: F401  (re-exported)
 from kinematics.model import N_INPUTS, AugmentedRobot
 
 
@@ -176,15 +177,6 @@ def full_poses_chunk(base, rows, deviations, c, ref, out, rotvec, with_rotation)
             rotvec[s, 0] = w0
             rotvec[s, 1] = w1
             rotvec[s, 2] = w2
-
-
-def needs_full_model(robot: AugmentedRobot, extended: bool) -> bool:
-    """Return whether the nine-input kernel cannot represent the model.
-
-    It can't for inputs beyond the pose that matter (``InputModel.extended``) or a robot
-    with Hayati beta or a stage scale error of its own.
-    """
-    return extended or bool(np.any(robot.dh.beta != 0.0) or np.any(robot.stage.scale != 0.0))
 
 
 def full_deviated(

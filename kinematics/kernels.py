@@ -1,25 +1,107 @@
-"""The compiled kernels of the sampling methods: whether they are cached, and loading them early.
+"""The compiled kernels of the sampling methods: which run, whether they are cached, loading them.
 
-numba compiles each kernel on its first call and caches the machine code on disk
+The Monte Carlo's kernels come from ``monte_carlo()``: the module compiled ahead of time
+(``kinematics.aot``) where it has been built, which needs no numba at all, else numba's
+JIT dispatchers. Both run the same numba code and give the same results bit for bit.
+
+numba compiles each JIT kernel on its first call and caches the machine code on disk
 (``cache=True``: in ``__pycache__`` next to the source, or numba's user cache where that
 is read-only); a later process only loads it, a few milliseconds a kernel once numba's
-own machinery is up (about 0.2 s). ``warm`` makes those first calls on a small problem so
-that no user's first analysis pays for them: ``augur serve`` runs it before it prints
-its address, the command line says in one line when it must compile, and the test suite
-runs it once per session.
+own machinery is up (about 0.3-0.5 s). ``warm`` builds the ahead-of-time module where it
+can and makes the JIT kernels' first calls on a small problem, so that no user's first
+analysis pays for either: ``augur serve`` runs it before it prints its address, the
+command line says in one line when it must compile, and the test suite runs it once per
+session.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
-from kinematics import batch, batch_full, sample_kernels
+from kinematics import aot
+
+
+@dataclass(frozen=True)
+class MonteCarloKernels:
+    """The kernels of ``kinematics.montecarlo`` and its summary pass, and where they come from.
+
+    Each is called with the arguments of its numba function (``kinematics.batch``
+    ``positions_chunk``, ``chunk_with_sums``, ``add_sums``; ``kinematics.sample_kernels``
+    ``_summary_kernel``) and fills its output arrays; each releases the GIL.
+
+    Attributes:
+        source: "aot" (the module compiled ahead of time) or "jit" (numba's dispatchers).
+    """
+
+    positions_chunk: Callable[..., None]
+    chunk_with_sums: Callable[..., None]
+    add_sums: Callable[..., None]
+    summary_kernel: Callable[..., None]
+    source: str
+
+
+@functools.cache
+def monte_carlo() -> MonteCarloKernels:
+    """Return the Monte Carlo kernels: compiled ahead of time if built, else the JIT ones."""
+    module = aot.load()
+    return jit_kernels() if module is None else aot_kernels(module)
+
+
+def aot_kernels(module: ModuleType) -> MonteCarloKernels:
+    """Return the kernels of a module built by ``kinematics.aot.build``."""
+    return MonteCarloKernels(
+        positions_chunk=_checked(module, "positions_chunk"),
+        chunk_with_sums=_checked(module, "chunk_with_sums"),
+        add_sums=_checked(module, "add_sums"),
+        summary_kernel=_checked(module, "summary_kernel"),
+        source="aot",
+    )
+
+
+def _checked(module: ModuleType, name: str) -> Callable[..., None]:
+    """Return ``module.name`` as a kernel that raises where the compiled code reports an error.
+
+    The compiled wrappers take each array as C-contiguous float64 (int64 for ``sizes``)
+    without checking its layout, so the arguments are checked here.
+    """
+    kernel = getattr(module, name)
+
+    def call(*args: object) -> None:
+        for arg in args:
+            if isinstance(arg, np.ndarray) and not arg.flags.c_contiguous:
+                raise ValueError(f"{name}: every array must be C-contiguous, got {arg.strides}")
+        if kernel(*args):
+            raise RuntimeError(f"the compiled kernel {name} failed on its input")
+
+    call.__name__ = name
+    return call
+
+
+def jit_kernels() -> MonteCarloKernels:
+    """Return numba's JIT dispatchers of the Monte Carlo kernels, loaded for their array types."""
+    from kinematics import batch, sample_kernels
+
+    load_monte_carlo()
+    return MonteCarloKernels(
+        positions_chunk=batch.positions_chunk,
+        chunk_with_sums=batch.chunk_with_sums,
+        add_sums=batch.add_sums,
+        summary_kernel=sample_kernels._summary_kernel,
+        source="jit",
+    )
 
 
 def dispatchers() -> list[object]:
     """Return every compiled kernel (numba dispatchers) that the sampling methods call."""
+    from kinematics import batch, batch_full, sample_kernels
+
     return [
         batch.positions_chunk,
         batch.poses_chunk,
@@ -38,13 +120,16 @@ def dispatchers() -> list[object]:
 
 
 def load_monte_carlo() -> None:
-    """Load the nine-input Monte Carlo kernels for the array types they always get.
+    """Load the nine-input Monte Carlo JIT kernels for the array types they always get.
 
-    ``kinematics.montecarlo`` calls this when imported: numba's machinery and the cached
-    machine code load then (about 0.3 s), so that the first ``draw`` runs as fast as the
-    next. A kernel not in the cache is compiled here, once per machine.
+    ``kinematics.montecarlo`` does this when imported where no module compiled ahead of
+    time exists: numba's machinery and the cached machine code load then (about 0.5 s),
+    so that the first ``draw`` runs as fast as the next. A kernel not in the cache is
+    compiled here, once per machine.
     """
     from numba import types
+
+    from kinematics import batch, sample_kernels
 
     vec, mat = types.float64[::1], types.float64[:, ::1]
     batch.positions_chunk.compile((vec, mat, vec, mat))
@@ -71,13 +156,20 @@ def cached() -> bool:
 
 
 def warm() -> float:
-    """Load (or compile, once per machine) every kernel by a small analysis; return seconds."""
+    """Build the ahead-of-time module where it can be and is missing, then load (or compile,
+    once per machine) every JIT kernel by a small analysis; return seconds."""
+    from kinematics import batch, sample_kernels
     from kinematics.analysis import analyze
     from kinematics.inputs import make_inputs
     from kinematics.model import INPUT_NAMES, make_robot
     from kinematics.montecarlo import draw
 
     start = time.perf_counter()
+    if aot.unavailable() is None and not aot.module_path().exists():
+        # A failure is kept beside the module, and ``aot.unavailable`` reports it from then on.
+        with contextlib.suppress(Exception):
+            aot.build()
+    load_monte_carlo()  # the JIT kernels too, for a process where the module is missing
     robot = make_robot("ur5")
     nominal = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0, 0.0, 0.0, 0.0])
     nominal[6:] = (0.01, 0.02, 0.03)

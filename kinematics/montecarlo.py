@@ -23,27 +23,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import kernels
-from kinematics.batch import (
+from kinematics.inputs import InputModel, fill_deviations
+from kinematics.kernel_layout import (
     N_SUMS,
     SUM_HIGH,
     SUM_LOW,
     SUM_R1,
     SUM_R2,
-    add_sums,
+    PowerSums,
     chain_constants,
-    chunk_with_sums,
-    positions_chunk,
+    needs_full_model,
 )
-from kinematics.batch_full import full_constants, full_poses_chunk, needs_full_model
-from kinematics.inputs import InputModel, fill_deviations
 from kinematics.model import N_INPUTS, AugmentedRobot
 from kinematics.parameters import indices
-from kinematics.sample_kernels import PowerSums
 from kinematics.statistics import COVERAGE, symmetric_ranks
 
 CHUNK = 1 << 16
-# The compiled fast path loads with this module (numba's cache), not inside a first call.
-kernels.load_monte_carlo()
+# The compiled kernels load with this module (the ahead-of-time module, else numba's cache),
+# not inside a first call.
+_KERNELS = kernels.monte_carlo()
 # JCGM 101 7.2.2: M at least 100 / (1 - p) for a coverage probability p.
 MIN_TRIALS = math.ceil(100 / (1 - COVERAGE))
 # JCGM 101 7.9.2: batches of J = max(100 / (1 - p), 10^4) trials.
@@ -167,13 +165,15 @@ def draw(
         rows = rotvec[start:stop] if rotvec.shape[0] else rotvec
         out = positions[start:stop]
         if push is None:
-            chunk_with_sums(nominal, buf[:N_INPUTS], consts, ref, origin, out, rows, chunk_sums[k])
+            _KERNELS.chunk_with_sums(
+                nominal, buf[:N_INPUTS], consts, ref, origin, out, rows, chunk_sums[k]
+            )
             return
         # The full model: positions (and orientations) first, then their sums.
         if rot_ref is not None and not rows.shape[0]:
             rows = buffer("rot", (stop - start, 3))
         push(buf, out, rows if rot_ref is not None else None)
-        add_sums(out, rows, origin, chunk_sums[k])
+        _KERNELS.add_sums(out, rows, origin, chunk_sums[k])
 
     _run_chunks(run, n_chunks, threads)
     orientation = None
@@ -213,7 +213,7 @@ def _nominal_position(
     """Return shape (3,): the end point at the nominal inputs, by the kernel that draws."""
     out = np.empty((1, 3))
     if push is None:
-        positions_chunk(nominal, np.zeros((N_INPUTS, 1)), consts, out)
+        _KERNELS.positions_chunk(nominal, np.zeros((N_INPUTS, 1)), consts, out)
     else:
         push(np.zeros((inputs.size, 1)), out, None)
     return out[0]
@@ -223,6 +223,8 @@ def _full_push(
     robot: AugmentedRobot, inputs: InputModel, ref: NDArray[np.float64] | None
 ) -> Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None], None]:
     """Return ``push(deviations (n, m), positions (m, 3), rotvec (m, 3) or None)``, full model."""
+    from kinematics.batch_full import full_constants, full_poses_chunk  # numba's JIT kernel
+
     consts = full_constants(robot, inputs.cte_per_k)
     base = inputs.parameter_vector()
     rows = indices(inputs.names).astype(np.int64)

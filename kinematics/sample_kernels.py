@@ -8,58 +8,14 @@ threads. Tested against numpy's own statistics.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from kinematics.kernel_layout import PowerSums  # noqa: F401  (re-exported: its home was here)
+from kinematics.summary_pass import Pools, summary_pass  # noqa: F401  (re-exported)
+
 _BLOCKS = 64
-
-
-@dataclass(frozen=True)
-class PowerSums:
-    """Power sums of a sample of N points in 3-D about a shifted origin, and its range.
-
-    What one pass over the sample leaves (``kinematics.batch.chunk_with_sums``); sums of
-    parts about the same origin add. With d = p - origin: ``s1 = sum d`` (3,),
-    ``s2 = sum d d^T`` (3, 3), ``s3 = sum d^3``, ``s4 = sum d^4`` (3,), elementwise.
-
-    Attributes:
-        count: N.
-        origin: Shape (3,), near the mean (the nominal end point) so the sums keep digits.
-        s1, s2, s3, s4: The sums.
-        low, high: Shape (3,), per-axis minimum and maximum.
-    """
-
-    count: int
-    origin: NDArray[np.float64]
-    s1: NDArray[np.float64]
-    s2: NDArray[np.float64]
-    s3: NDArray[np.float64]
-    s4: NDArray[np.float64]
-    low: NDArray[np.float64]
-    high: NDArray[np.float64]
-
-    def central(
-        self,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Return what ``mean_and_central_moments`` returns, from the sums.
-
-        With mu = s1 / N the mean's offset from the origin: co-moment sums
-        ``s2 - N mu mu^T``, third ``s3 - 3 mu diag(s2) + 2 N mu^3``, fourth
-        ``s4 - 4 mu s3 + 6 mu^2 diag(s2) - 3 N mu^4`` (binomial expansion about the mean).
-        The origin is within a small part of a standard deviation of the mean, so the
-        subtractions lose no significant digits.
-        """
-        n = self.count
-        mu = self.s1 / n
-        sq = np.diag(self.s2)
-        co = self.s2 - n * np.outer(mu, mu)
-        c3 = self.s3 - 3.0 * mu * sq + 2.0 * n * mu**3
-        c4 = self.s4 - 4.0 * mu * self.s3 + 6.0 * mu**2 * sq - 3.0 * n * mu**4
-        return self.origin + mu, co, c3, c4
 
 
 @numba.njit(cache=True, parallel=True)
@@ -351,86 +307,3 @@ def _squared_distance(values, s, center, whiten):  # type: ignore[no-untyped-def
             acc += whiten[i, a] * (values[s, a] - center[a])
         total += acc * acc
     return total
-
-
-@dataclass(frozen=True)
-class Pools:
-    """What ``summary_pass`` gathered.
-
-    Attributes:
-        counts: Shape (3, bins), histogram counts of each axis on its [low, high].
-        low, high: Per axis, every value at or below (at or above) the axis' cut, sorted;
-            None where the pool outgrew its room.
-        d2: Every squared distance at or above its cut, sorted; None if it outgrew.
-    """
-
-    counts: NDArray[np.float64]
-    low: tuple[NDArray[np.float64] | None, ...]
-    high: tuple[NDArray[np.float64] | None, ...]
-    d2: NDArray[np.float64] | None
-
-
-def summary_pass(
-    values: NDArray[np.float64],
-    ranges: tuple[NDArray[np.float64], NDArray[np.float64]],
-    bins: int,
-    center: NDArray[np.float64],
-    whiten: NDArray[np.float64],
-    cuts: tuple[NDArray[np.float64], NDArray[np.float64], float],
-    room: int,
-    threads: int = 2,
-) -> Pools:
-    """Histogram ``values`` (N, 3) and gather the candidates of its order statistics at once.
-
-    One pass, split over ``threads`` row ranges (the counts add and the pools are sorted,
-    so the result does not depend on the split).
-
-    Args:
-        values: Shape (N, 3), finite.
-        ranges: Per-axis (minimum (3,), maximum (3,)) of ``values``.
-        bins: Histogram bins.
-        center, whiten: The squared distance of v is ``|whiten (v - center)|^2``
-            (whiten (r, 3)).
-        cuts: (low (3,), high (3,), d2): pool values at or beyond these.
-        room: Room of each pool per thread.
-        threads: Row ranges run at once (the kernel releases the GIL).
-    """
-    vals = np.ascontiguousarray(values, dtype=np.float64)
-    n = vals.shape[0]
-    low = np.ascontiguousarray(ranges[0], np.float64)
-    width = (np.asarray(ranges[1], np.float64) - low) / bins
-    wht = np.ascontiguousarray(whiten, np.float64)
-    ctr = np.ascontiguousarray(center, np.float64)
-    cut_low = np.ascontiguousarray(cuts[0], np.float64)
-    cut_high = np.ascontiguousarray(cuts[1], np.float64)
-    parts = max(1, min(threads, n // 4096))
-    bounds = np.linspace(0, n, parts + 1).astype(np.int64)
-    counts = np.zeros((parts, 3, bins))
-    pools = np.empty((parts, 7, room))
-    sizes = np.zeros((parts, 7), dtype=np.int64)
-
-    def run(j: int) -> None:
-        rows = vals[bounds[j] : bounds[j + 1]]
-        _summary_kernel(
-            rows, low, width, ctr, wht, cut_low, cut_high, cuts[2], counts[j], pools[j], sizes[j]
-        )
-
-    if parts == 1:
-        run(0)
-    else:
-        with ThreadPoolExecutor(max_workers=parts) as pool:
-            list(pool.map(run, range(parts)))
-    gathered: list[NDArray[np.float64] | None] = []
-    for row in range(7):
-        if np.any(sizes[:, row] > room):
-            gathered.append(None)
-            continue
-        gathered.append(
-            np.sort(np.concatenate([pools[j, row, : sizes[j, row]] for j in range(parts)]))
-        )
-    return Pools(
-        counts=counts.sum(axis=0),
-        low=tuple(gathered[0:3]),
-        high=tuple(gathered[3:6]),
-        d2=gathered[6],
-    )

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from kinematics.results import AxisPdf, Ellipsoid
 
 if TYPE_CHECKING:
-    from kinematics.sample_kernels import PowerSums
+    from kinematics.kernel_layout import PowerSums
 
 COVERAGE = 0.95
 # Rounding noise of a position computed through the chain is a few ulp of the arm's
@@ -505,7 +505,7 @@ def sample_summary(
     lie, from the moments (Cornish-Fisher), and sorted; where a guess does not hold them
     the exact selection runs instead, so the result never depends on the guess.
     """
-    from kinematics import sample_kernels
+    from kinematics.summary_pass import summary_pass  # the compiled kernel, AOT or JIT
 
     m = values.shape[0]
     mom = moments_from_sums(sums, floor_m)
@@ -526,7 +526,7 @@ def sample_summary(
     )
     cut_d2 = chi2_k(max(0.0, 1.0 - _POOL_MARGIN * (m - k_rank) / m), int(keep.sum())) ** 2
     room = max(4096, int(2.0 * _POOL_MARGIN * need))
-    pools = sample_kernels.summary_pass(
+    pools = summary_pass(
         values, ranges, bins, mom.mean, whiten, (guess[:, 0], guess[:, 1], cut_d2), room
     )
     if all(t is not None and t.size >= need for t in pools.low + pools.high):

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from app.cli.arguments import integer_type, parse_numbers, seed_type
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
-from app.cli.warming import announce_compiling
+from app.cli.warming import prepare_kernels
 from app.formats.budget import UncertaintyBudget
 from app.formats.request import (
     DIST_CHOICES,
@@ -344,7 +344,7 @@ def _request(args: argparse.Namespace) -> AnalysisRequest:
     request = build_request(settings)  # bad flags fail here, before any connection
     _check_trials(settings)
     if settings.method == "mc" or settings.validate:
-        announce_compiling("analyze")
+        prepare_kernels("analyze")
     if args.backend == "live":
         joints, stage = live_pose(args, settings)
         settings = settings.replace(joints_deg=joints, stage_mm=stage)

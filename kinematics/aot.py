@@ -1,0 +1,142 @@
+"""The Monte Carlo kernels compiled ahead of time: one extension module per machine, in a cache.
+
+numba's JIT loads its cached machine code quickly, but numba itself costs about 0.5 s of
+every process that uses it (its import, its BLAS binding, which imports scipy.linalg, and
+its type registries). The kernels the Monte Carlo runs (``kinematics.aot_build``) are
+therefore also compiled once into a plain extension module with numba's ahead-of-time
+compiler (``numba.pycc``) and the C compiler; a later process imports that module in about
+a millisecond and needs neither numba nor scipy. The module's name carries a hash of the
+kernels' source, numba's and numpy's versions and the Python build, so any change builds
+a new one. It is kept in ``$AUGUR_CACHE_DIR``, else ``$XDG_CACHE_HOME/augur/kernels``, else
+``~/.cache/augur/kernels`` (like numba's cache, the only files this package touches).
+
+Where no C compiler exists, or a build failed (the failure is kept next to the module so
+that it is not retried on every run), the JIT kernels run instead: the same numba code, so
+the same results bit for bit. ``AUGUR_KERNELS=jit`` asks for them.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib.machinery
+import importlib.util
+import os
+import shlex
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+
+ENV_KERNELS = "AUGUR_KERNELS"
+ENV_CACHE_DIR = "AUGUR_CACHE_DIR"
+# The files whose code ends up in the module (the kernels, the layouts they share, the exports).
+_SOURCES = ("batch.py", "sample_kernels.py", "kernel_layout.py", "aot_build.py")
+
+
+def forced_jit() -> bool:
+    """Return whether ``AUGUR_KERNELS=jit`` asks for numba's JIT kernels."""
+    return os.environ.get(ENV_KERNELS, "").strip().lower() == "jit"
+
+
+def cache_dir() -> Path:
+    """Return the directory of the compiled modules."""
+    root = os.environ.get(ENV_CACHE_DIR)
+    if root:
+        return Path(root)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "augur" / "kernels"
+
+
+@functools.cache
+def module_name() -> str:
+    """Return the module's name: ``augur_kernels_`` and a hash of all that its code depends on."""
+    digest = hashlib.sha256()
+    here = Path(__file__).parent
+    for name in _SOURCES:
+        digest.update((here / name).read_bytes())
+    spec = importlib.util.find_spec("numba")  # its version, without importing it
+    if spec is not None and spec.origin is not None:
+        version = Path(spec.origin).with_name("_version.py")
+        digest.update(version.read_bytes() if version.exists() else spec.origin.encode())
+    digest.update(f"{np.__version__} {sys.version} {sys.platform}".encode())
+    return "augur_kernels_" + digest.hexdigest()[:16]
+
+
+def module_path() -> Path:
+    """Return where the compiled module of this source is (or would be) kept."""
+    return cache_dir() / (module_name() + importlib.machinery.EXTENSION_SUFFIXES[0])
+
+
+def _failure_path() -> Path:
+    return module_path().with_suffix(".failed.txt")
+
+
+def compiler() -> str | None:
+    """Return the path of the C compiler that extension modules are built with, or None."""
+    import shutil
+    import sysconfig
+
+    command = os.environ.get("CC") or str(sysconfig.get_config_var("CC") or "cc")
+    words = shlex.split(command)
+    return shutil.which(words[0]) if words else None
+
+
+def unavailable() -> str | None:
+    """Return why the compiled module cannot be used or built here, or None if it can."""
+    if forced_jit():
+        return f"{ENV_KERNELS}=jit"
+    if module_path().exists():
+        return None
+    failure = _failure_path()
+    if failure.exists():
+        first = failure.read_text(errors="replace").strip().splitlines() or ["(no message)"]
+        return f"building them failed once ({first[0][:120]}; delete {failure} to retry)"
+    if compiler() is None:
+        return "no C compiler found (set CC or install gcc)"
+    return None
+
+
+def load() -> ModuleType | None:
+    """Import the compiled module of this source if it has been built, else return None."""
+    if forced_jit():
+        return None
+    path = module_path()
+    if not path.exists():
+        return None
+    loader = importlib.machinery.ExtensionFileLoader(module_name(), str(path))
+    spec = importlib.util.spec_from_loader(loader.name, loader)
+    if spec is None:
+        return None
+    try:
+        module = importlib.util.module_from_spec(spec)
+        loader.exec_module(module)
+    except ImportError as exc:  # e.g. a library it links to has gone: say so, run the JIT
+        _failure_path().write_text(f"ImportError: {exc}\n")
+        path.unlink(missing_ok=True)
+        return None
+    return module
+
+
+def build() -> Path:
+    """Compile the kernels into the cache (numba.pycc and the C compiler); return the file.
+
+    Built in a temporary directory beside the target and moved into place, so that
+    processes building at once (test workers) never see half a file. A failure is
+    written to a file beside the module, which ``unavailable`` then reports, and raised.
+    """
+    import tempfile
+
+    from kinematics import aot_build  # numba and its compiler: only here
+
+    target = module_path()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as tmp:
+            built = aot_build.compile_module(module_name(), Path(tmp), target.name)
+            os.replace(built, target)
+    except Exception as exc:
+        _failure_path().write_text(f"{type(exc).__name__}: {exc}\n")
+        raise
+    return target

@@ -1,0 +1,117 @@
+"""Build the extension module of the Monte Carlo kernels with numba's ahead-of-time compiler.
+
+Imported only to build (``kinematics.aot.build``). Each export calls the very numba
+function the JIT runs (``kinematics.batch``, ``kinematics.sample_kernels``), so both give
+the same results bit for bit (``tests/kinematics/test_aot.py``); no fast-math, generic
+x86-64 code, so the module also runs on another CPU that shares the cache.
+
+numba.pycc's Python wrappers hold the GIL during the call, while the Monte Carlo runs its
+chunks on worker threads. Each export therefore releases the GIL itself around the kernel,
+what ``nogil=True`` does in numba's JIT wrapper: ``PyEval_SaveThread`` and
+``PyEval_RestoreThread`` of the C API, called as external functions. The kernels touch no
+Python object; a numba exception inside is caught before the GIL is taken back and
+returned as status 1 (``kinematics.kernels`` raises it as an error).
+
+numba.pycc is deprecated upstream; when it goes, ``build`` fails, the failure is reported
+in one line and the JIT kernels run instead.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any
+
+from numba import types
+
+from kinematics import batch, sample_kernels
+
+# The C API's GIL release and re-acquisition, as numba external functions (called by symbol).
+_save_thread: Any = types.ExternalFunction("PyEval_SaveThread", types.voidptr())
+_restore_thread: Any = types.ExternalFunction("PyEval_RestoreThread", types.void(types.voidptr))
+
+_V = "f8[::1]"
+_M = "f8[:, ::1]"
+# Export name -> signature (status int64 for the kernel's arguments, as the callers pass them).
+SIGNATURES = {
+    "positions_chunk": f"i8({_V}, {_M}, {_V}, {_M})",
+    "chunk_with_sums": f"i8({_V}, {_M}, {_V}, {_M}, {_V}, {_M}, {_M}, {_V})",
+    "add_sums": f"i8({_M}, {_M}, {_V}, {_V})",
+    "summary_kernel": f"i8({_M}, {_V}, {_V}, {_V}, {_M}, {_V}, {_V}, f8, {_M}, {_M}, i8[::1])",
+}
+
+_positions_chunk = batch.positions_chunk
+_chunk_with_sums = batch.chunk_with_sums
+_add_sums = batch.add_sums
+_summary_kernel = sample_kernels._summary_kernel
+
+
+def positions_chunk(nominal, deviations, c, out):  # type: ignore[no-untyped-def]
+    state = _save_thread()
+    failed = 0
+    try:
+        _positions_chunk(nominal, deviations, c, out)
+    except Exception:  # status 1, raised by the caller once the GIL is back
+        failed = 1
+    _restore_thread(state)
+    return failed
+
+
+def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # type: ignore[no-untyped-def]
+    state = _save_thread()
+    failed = 0
+    try:
+        _chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums)
+    except Exception:
+        failed = 1
+    _restore_thread(state)
+    return failed
+
+
+def add_sums(positions, rotvec, origin, sums):  # type: ignore[no-untyped-def]
+    state = _save_thread()
+    failed = 0
+    try:
+        _add_sums(positions, rotvec, origin, sums)
+    except Exception:
+        failed = 1
+    _restore_thread(state)
+    return failed
+
+
+def summary_kernel(  # type: ignore[no-untyped-def]
+    values, low, width, center, whiten, cut_low, cut_high, cut_d2, counts, pools, sizes
+):
+    state = _save_thread()
+    failed = 0
+    try:
+        _summary_kernel(
+            values, low, width, center, whiten, cut_low, cut_high, cut_d2, counts, pools, sizes
+        )
+    except Exception:
+        failed = 1
+    _restore_thread(state)
+    return failed
+
+
+_EXPORTS = {
+    "positions_chunk": positions_chunk,
+    "chunk_with_sums": chunk_with_sums,
+    "add_sums": add_sums,
+    "summary_kernel": summary_kernel,
+}
+
+
+def compile_module(name: str, directory: Path, file_name: str) -> Path:
+    """Compile the exports into extension module ``name`` as ``directory / file_name``."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # numba.pycc's own deprecation notice
+        from numba.pycc import CC
+
+    cc = CC(name)
+    cc.output_dir = str(directory)
+    cc.output_file = file_name
+    for export, signature in SIGNATURES.items():
+        cc.export(export, signature)(_EXPORTS[export])
+    cc.compile()
+    return directory / file_name
