@@ -138,3 +138,52 @@ def test_unknown_robot_is_refused_by_argparse(capsys: pytest.CaptureFixture[str]
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "invalid choice: 'ur10'" in err and err.count("\n") == 1
+
+
+MC_ARGS = ["analyze", "--method", "mc", "--samples", "20000", "--seed", "4", "--json"]
+
+
+def _mc_in_a_fresh_process(env: dict[str, str]) -> tuple[dict, str]:
+    """Return (the JSON without its compute time, stderr) of ``augur analyze --method mc``."""
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "app", *MC_ARGS],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, **env},
+    )
+    out = json.loads(done.stdout)
+    out.pop("elapsed_s")
+    return out, done.stderr
+
+
+@pytest.mark.slow
+def test_without_a_c_compiler_the_jit_runs_saying_so_in_one_line(
+    capsys: pytest.CaptureFixture[str], tmp_path
+) -> None:
+    out, err = _mc_in_a_fresh_process(
+        {"AUGUR_CACHE_DIR": str(tmp_path), "CC": str(tmp_path / "no-such-cc")}
+    )
+    assert err.count("\n") == 1
+    assert "numba's JIT kernels run" in err and "no C compiler found" in err
+    here = run_json(capsys, *MC_ARGS[1:])  # this process: the session's compiled module
+    here.pop("elapsed_s")
+    assert out == here  # the same draws and statistics, bit for bit (as JSON prints them)
+
+
+@pytest.mark.slow
+def test_a_first_run_compiles_ahead_of_time_saying_so_then_loads(tmp_path) -> None:
+    from kinematics import aot
+
+    if aot.compiler() is None:
+        pytest.skip("no C compiler here")
+    env = {"AUGUR_CACHE_DIR": str(tmp_path)}
+    first, err = _mc_in_a_fresh_process(env)
+    assert err.count("\n") == 1 and "compiling the Monte Carlo kernels ahead of time" in err
+    assert len(list(tmp_path.glob("augur_kernels_*"))) == 1
+    second, err = _mc_in_a_fresh_process(env)
+    assert err == "" and second == first

@@ -1,0 +1,213 @@
+"""The kernels compiled ahead of time: the JIT's results bit for bit, GIL-free, their fallback.
+
+The module is built once per test run (``kernels.warm`` in ``tests/conftest.py``); where
+it cannot be built here (no C compiler) the comparisons are skipped, saying why, and the
+fallback tests still run.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinematics import aot, kernels, montecarlo
+from kinematics.analysis import analyze
+from kinematics.chain import build_chain, end_pose
+from kinematics.inputs import make_inputs
+from kinematics.kernel_layout import N_SUMS, SUM_HIGH, SUM_LOW, chain_constants
+from kinematics.model import make_robot
+
+NOMINAL = np.array([0.2, -1.3, 1.2, -1.5, -1.5, 0.4, 0.005, 0.04, 0.012])
+STD = np.array([1e-3] * 6 + [1e-5] * 3)
+
+
+@pytest.fixture(scope="module")
+def compiled() -> kernels.MonteCarloKernels:
+    module = aot.load()
+    if module is None:
+        pytest.skip(f"no module compiled ahead of time: {aot.unavailable()}")
+    return kernels.aot_kernels(module)
+
+
+@pytest.fixture(scope="module")
+def jit() -> kernels.MonteCarloKernels:
+    return kernels.jit_kernels()
+
+
+@pytest.fixture
+def use_kernels(monkeypatch: pytest.MonkeyPatch) -> Iterator[object]:
+    """Return ``use(k)``: make the Monte Carlo and its summary pass run kernels ``k``."""
+
+    def use(k: kernels.MonteCarloKernels) -> None:
+        monkeypatch.setattr(montecarlo, "_KERNELS", k)
+        monkeypatch.setattr(kernels, "monte_carlo", lambda: k)
+
+    yield use
+
+
+def _chunk(seed: int, n: int = 5000) -> tuple[np.ndarray, ...]:
+    robot = make_robot("ur5")
+    rng = np.random.default_rng(seed)
+    deviations = rng.standard_normal((9, n)) * STD[:, None] * 50.0
+    return NOMINAL.copy(), deviations, chain_constants(robot)
+
+
+def _fresh_sums() -> np.ndarray:
+    sums = np.zeros(N_SUMS)
+    sums[SUM_LOW : SUM_LOW + 3] = np.inf
+    sums[SUM_HIGH : SUM_HIGH + 3] = -np.inf
+    return sums
+
+
+def _chain_outputs(k: kernels.MonteCarloKernels, orient: bool, keep: bool) -> list[np.ndarray]:
+    nominal, deviations, c = _chunk(1)
+    n = deviations.shape[1]
+    ref = np.eye(3)[[1, 2, 0]] if orient else np.zeros((0, 3))
+    out, rotvec, sums = np.empty((n, 3)), np.empty((n if keep else 0, 3)), _fresh_sums()
+    k.chunk_with_sums(nominal, deviations, c, ref, np.array([0.1, -0.2, 0.3]), out, rotvec, sums)
+    positions = np.empty((n, 3))
+    k.positions_chunk(nominal, deviations, c, positions)
+    added = _fresh_sums()
+    k.add_sums(out, rotvec, np.array([0.1, -0.2, 0.3]), added)
+    return [out, rotvec, sums, positions, added]
+
+
+@pytest.mark.parametrize(("orient", "keep"), [(False, False), (True, False), (True, True)])
+def test_chain_kernels_equal_the_jit_bit_for_bit(
+    compiled: kernels.MonteCarloKernels, jit: kernels.MonteCarloKernels, orient: bool, keep: bool
+) -> None:
+    for a, b in zip(
+        _chain_outputs(compiled, orient, keep), _chain_outputs(jit, orient, keep), strict=True
+    ):
+        assert a.shape == b.shape and np.array_equal(a, b)
+
+
+def _summary_outputs(k: kernels.MonteCarloKernels) -> list[np.ndarray]:
+    values = np.random.default_rng(2).standard_normal((20_000, 3)) * [1.0, 2.0, 0.5]
+    counts, pools, sizes = np.zeros((3, 41)), np.zeros((7, 3000)), np.zeros(7, np.int64)
+    low = values.min(axis=0)
+    width = (values.max(axis=0) - low) / 41
+    whiten = np.diag([1.0, 0.5, 2.0])
+    cuts = (np.array([-1.5, -3.0, -0.8]), np.array([1.5, 3.0, 0.8]))
+    k.summary_kernel(values, low, width, np.zeros(3), whiten, *cuts, 7.8, counts, pools, sizes)
+    return [counts, pools, sizes]
+
+
+def test_summary_kernel_equals_the_jit_bit_for_bit(
+    compiled: kernels.MonteCarloKernels, jit: kernels.MonteCarloKernels
+) -> None:
+    a, b = _summary_outputs(compiled), _summary_outputs(jit)
+    assert a[2].tolist() == b[2].tolist() and a[2].max() > 100  # pools well filled
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_monte_carlo_and_its_statistics_equal_the_jit(
+    compiled: kernels.MonteCarloKernels,
+    jit: kernels.MonteCarloKernels,
+    use_kernels: object,
+) -> None:
+    robot = make_robot("ur5")
+    chain = build_chain(robot)
+    rot0, _ = end_pose(chain, chain.new_data(), NOMINAL)
+    inputs = make_inputs(NOMINAL, STD)
+    runs = []
+    for k in (compiled, jit):
+        use_kernels(k)  # type: ignore[operator]
+        draws = [montecarlo.draw(robot, inputs, 150_001, 9, rot0, threads=t) for t in (1, 2, 7)]
+        result = analyze(robot, inputs, "mc", samples=150_001, seed=9, chain=chain)
+        runs.append((draws, result))
+    (aot_draws, aot_result), (jit_draws, jit_result) = runs
+    for a in aot_draws + jit_draws:  # every thread count, both kernels: one sample
+        assert np.array_equal(a.positions_m, jit_draws[0].positions_m)
+        assert np.array_equal(a.sums.s4, jit_draws[0].sums.s4)
+        assert np.array_equal(a.orientation_sums, jit_draws[0].orientation_sums)  # type: ignore[arg-type]
+    for field in ("mean_m", "covariance_m2", "coverage_interval_95_m", "shortest_interval_95_m"):
+        assert np.array_equal(getattr(aot_result, field), getattr(jit_result, field)), field
+    assert aot_result.ellipsoid_95.k == jit_result.ellipsoid_95.k
+    for a, b in zip(aot_result.pdfs, jit_result.pdfs, strict=True):
+        assert np.array_equal(a.density_per_m, b.density_per_m)
+
+
+def test_the_compiled_kernels_release_the_gil(compiled: kernels.MonteCarloKernels) -> None:
+    # With a long switch interval a thread holding the GIL keeps it until it ends: the main
+    # thread would count nothing while the kernel runs. Released, it counts all along.
+    nominal, deviations, c = _chunk(3, 1 << 20)
+    out = np.empty((deviations.shape[1], 3))
+    started, done = threading.Event(), threading.Event()
+
+    def run() -> None:
+        started.set()
+        compiled.positions_chunk(nominal, deviations, c, out)
+        done.set()
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.5)
+    try:
+        thread = threading.Thread(target=run)
+        thread.start()
+        started.wait()
+        count = 0
+        while not done.is_set():
+            count += 1
+        thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert count > 10_000
+
+
+def test_a_kernel_refuses_a_strided_array(compiled: kernels.MonteCarloKernels) -> None:
+    nominal, deviations, c = _chunk(4)
+    out = np.empty((3, deviations.shape[1])).T  # (n, 3) but column-major
+    with pytest.raises(ValueError, match="positions_chunk: every array must be C-contiguous"):
+        compiled.positions_chunk(nominal, deviations, c, out)
+
+
+def test_a_module_that_does_not_load_is_reported_and_the_jit_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(aot.ENV_CACHE_DIR, str(tmp_path))
+    aot.module_path().write_bytes(b"not a shared library")
+    assert aot.load() is None
+    reason = aot.unavailable()
+    assert reason is not None and "ImportError" in reason and "delete" in reason
+    assert not aot.module_path().exists()
+
+
+def test_no_compiler_and_forced_jit_are_reported(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(aot.ENV_CACHE_DIR, str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    assert aot.compiler() is None
+    assert aot.unavailable() == "no C compiler found (set CC or install gcc)"
+    monkeypatch.setenv(aot.ENV_KERNELS, "jit")
+    assert aot.unavailable() == "AUGUR_KERNELS=jit" and aot.load() is None
+
+
+def test_the_module_name_follows_the_kernel_source() -> None:
+    # A kernel edited is a new module, never the old machine code under a new source.
+    name = aot.module_name()
+    assert name.startswith("augur_kernels_") and len(name) == len("augur_kernels_") + 16
+    assert aot.module_path().name.startswith(name)
+
+
+def test_an_mc_analysis_imports_neither_numba_nor_scipy() -> None:
+    if aot.load() is None:
+        pytest.skip(f"no module compiled ahead of time: {aot.unavailable()}")
+    code = (
+        "from app.cli import main\n"
+        "main(['analyze', '--method', 'mc', '--samples', '20000', '--seed', '1', '--json'])\n"
+        "import sys; print('MODULES', *sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    loaded = set(out.split("MODULES")[-1].split())
+    assert "kinematics.montecarlo" in loaded and "pinocchio" in loaded
+    assert not {m for m in loaded if m.split(".")[0] in ("numba", "scipy", "llvmlite")}
