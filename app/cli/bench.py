@@ -89,6 +89,12 @@ def print_startup(settings: AnalysisSettings, repeats: int = 5) -> None:
     print(f"  augur --help                           {helps:6.3f} s   (target <= 0.5 s)")
 
 
+KERNEL_SOURCES = {
+    "aot": "kernels compiled ahead of time",
+    "jit": "numba and its cached JIT kernels",
+}
+
+
 def print_monte_carlo_process(
     settings: AnalysisSettings, reference_s: float, repeats: int = 3
 ) -> None:
@@ -109,9 +115,10 @@ def print_monte_carlo_process(
         f"    over the linear run's start-up       {over:6.3f} s   "
         f"{over / reference_s:5.2f} x plain numpy   (target <= 0.3 x)"
     )
-    load, first, warm = startup.first_and_warm(settings)
+    load, first, warm, source = startup.first_and_warm(settings)
+    kind = KERNEL_SOURCES.get(source, source)
     print("  fresh process, same pose, analyze() in process:")
-    print(f"    import kinematics.montecarlo (numba, cached kernels)  {load:6.3f} s")
+    print(f"    import kinematics.montecarlo ({kind})  {load:6.3f} s")
     print(
         f"    first call {first:6.3f} s, warm {warm:6.3f} s   {first / warm:5.2f} x warm"
         "   (target <= 1.2 x)"

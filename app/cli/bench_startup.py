@@ -23,9 +23,9 @@ from kinematics.model import AugmentedRobot
 
 IMPORT_BASELINE = "import numpy, scipy.linalg"
 
-# Run in a fresh process: import the Monte Carlo module (numba and the cached kernels load
-# with it, as at any program's start), then the first 1e6-trial analysis and warm ones;
-# prints the seconds as JSON.
+# Run in a fresh process: import the Monte Carlo module (its compiled kernels load with it,
+# as at any program's start: the module compiled ahead of time, else numba and its cache),
+# then the first 1e6-trial analysis and warm ones; prints the seconds as JSON.
 _FIRST_CALL_SCRIPT = """
 import json, sys, time
 from app.formats.request import AnalysisSettings
@@ -43,7 +43,8 @@ for _ in range(4):
     start = time.perf_counter()
     analyze(robot, inputs, "mc", samples=1_000_000, seed=1, chain=chain)
     times.append(time.perf_counter() - start)
-print(json.dumps({"load": load, "times": times}))
+source = kinematics.montecarlo._KERNELS.source
+print(json.dumps({"load": load, "times": times, "source": source}))
 """
 
 
@@ -89,11 +90,12 @@ def numpy_reference_mc(
     return pos.mean(axis=0), np.cov(pos, rowvar=False), np.quantile(pos, [0.025, 0.975], axis=0)
 
 
-def first_and_warm(settings: AnalysisSettings) -> tuple[float, float, float]:
-    """Return (kernel load, first, median of warm) seconds of 1e6-trial Monte Carlo.
+def first_and_warm(settings: AnalysisSettings) -> tuple[float, float, float, str]:
+    """Return (kernel load, first, median of warm) seconds of 1e6-trial Monte Carlo, and
+    which kernels ran ("aot" or "jit", ``kinematics.kernels.MonteCarloKernels.source``).
 
-    In a fresh process: the import of ``kinematics.montecarlo`` (numba and the cached
-    kernels), then the first analysis and three more.
+    In a fresh process: the import of ``kinematics.montecarlo`` (and its kernels), then
+    the first analysis and three more.
     """
     fields = {"joints_deg": list(settings.joints_deg), "stage_mm": list(settings.stage_mm)}
     out = subprocess.run(
@@ -104,4 +106,4 @@ def first_and_warm(settings: AnalysisSettings) -> tuple[float, float, float]:
     ).stdout
     found = json.loads(out.strip().splitlines()[-1])
     times = found["times"]
-    return found["load"], times[0], pystats.median(times[1:])
+    return found["load"], times[0], pystats.median(times[1:]), found["source"]
