@@ -32,7 +32,7 @@ import numpy as np
 ENV_KERNELS = "AUGUR_KERNELS"
 ENV_CACHE_DIR = "AUGUR_CACHE_DIR"
 # The files whose code ends up in the module (the kernels, the layouts they share, the exports).
-_SOURCES = ("batch.py", "sample_kernels.py", "kernel_layout.py", "aot_build.py")
+_SOURCES = ("batch.py", "batch_full.py", "sample_kernels.py", "kernel_layout.py", "aot_build.py")
 
 
 def forced_jit() -> bool:

@@ -1,9 +1,10 @@
 """Build the extension module of the Monte Carlo kernels with numba's ahead-of-time compiler.
 
 Imported only to build (``kinematics.aot.build``). Each export calls the very numba
-function the JIT runs (``kinematics.batch``, ``kinematics.sample_kernels``), so both give
-the same results bit for bit (``tests/kinematics/test_aot.py``); no fast-math, generic
-x86-64 code, so the module also runs on another CPU that shares the cache.
+function the JIT runs (``kinematics.batch``, ``kinematics.batch_full``,
+``kinematics.sample_kernels``), so both give the same results bit for bit
+(``tests/kinematics/test_aot.py``); no fast-math, generic x86-64 code, so the module also
+runs on another CPU that shares the cache.
 
 numba.pycc's Python wrappers hold the GIL during the call, while the Monte Carlo runs its
 chunks on worker threads. Each export therefore releases the GIL itself around the kernel,
@@ -24,7 +25,7 @@ from typing import Any
 
 from numba import types
 
-from kinematics import batch, sample_kernels
+from kinematics import batch, batch_full, sample_kernels
 
 # The C API's GIL release and re-acquisition, as numba external functions (called by symbol).
 _save_thread: Any = types.ExternalFunction("PyEval_SaveThread", types.voidptr())
@@ -38,12 +39,14 @@ SIGNATURES = {
     "chunk_with_sums": f"i8({_V}, {_M}, {_V}, {_M}, {_V}, {_M}, {_M}, {_V})",
     "add_sums": f"i8({_M}, {_M}, {_V}, {_V})",
     "summary_kernel": f"i8({_M}, {_V}, {_V}, {_V}, {_M}, {_V}, {_V}, f8, {_M}, {_M}, i8[::1])",
+    "full_poses_chunk": f"i8({_V}, i8[::1], {_M}, {_V}, {_M}, {_M}, {_M}, b1)",
 }
 
 _positions_chunk = batch.positions_chunk
 _chunk_with_sums = batch.chunk_with_sums
 _add_sums = batch.add_sums
 _summary_kernel = sample_kernels._summary_kernel
+_full_poses_chunk = batch_full.full_poses_chunk
 
 
 def positions_chunk(nominal, deviations, c, out):  # type: ignore[no-untyped-def]
@@ -94,11 +97,23 @@ def summary_kernel(  # type: ignore[no-untyped-def]
     return failed
 
 
+def full_poses_chunk(base, rows, deviations, c, ref, out, rotvec, with_rotation):  # type: ignore[no-untyped-def]
+    state = _save_thread()
+    failed = 0
+    try:
+        _full_poses_chunk(base, rows, deviations, c, ref, out, rotvec, with_rotation)
+    except Exception:
+        failed = 1
+    _restore_thread(state)
+    return failed
+
+
 _EXPORTS = {
     "positions_chunk": positions_chunk,
     "chunk_with_sums": chunk_with_sums,
     "add_sums": add_sums,
     "summary_kernel": summary_kernel,
+    "full_poses_chunk": full_poses_chunk,
 }
 
 

@@ -18,33 +18,8 @@ from numpy.typing import NDArray
 from kinematics import parameters as P
 from kinematics.batch import _rotvec, batch_positions
 from kinematics.inputs import InputModel
-from kinematics.kernel_layout import needs_full_model  # noqa: F401  (re-exported)
+from kinematics.kernel_layout import full_constants, needs_full_model  # noqa: F401  (re-exported)
 from kinematics.model import N_INPUTS, AugmentedRobot
-
-
-def full_constants(robot: AugmentedRobot, cte_per_k: float) -> NDArray[np.float64]:
-    """Return the packed nominal model, shape (49,).
-
-    Layout: DH theta (6), d (6), a (6), alpha (6), beta (6), the flange2stage rotation
-    row-major (9) and translation (3), squareness (3), scale (3), the expansion
-    coefficient (1).
-    """
-    dh, stage = robot.dh, robot.stage
-    return np.concatenate(
-        [
-            dh.theta,
-            dh.d,
-            dh.a,
-            dh.alpha,
-            dh.beta,
-            stage.flange2stage[:3, :3].ravel(),
-            stage.flange2stage[:3, 3],
-            stage.squareness_rad,
-            stage.scale,
-            [cte_per_k],
-        ]
-    )
-
 
 _Q, _S, _TH, _D, _A, _AL = P.Q.start, P.S.start, P.THETA.start, P.D.start, P.A.start, P.ALPHA.start
 _BE, _MT, _MR, _SQ, _SC = (

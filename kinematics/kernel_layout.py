@@ -93,3 +93,27 @@ def needs_full_model(robot: AugmentedRobot, extended: bool) -> bool:
     with Hayati beta or a stage scale error of its own.
     """
     return extended or bool(np.any(robot.dh.beta != 0.0) or np.any(robot.stage.scale != 0.0))
+
+
+def full_constants(robot: AugmentedRobot, cte_per_k: float) -> NDArray[np.float64]:
+    """Return the packed nominal model, shape (49,).
+
+    Layout: DH theta (6), d (6), a (6), alpha (6), beta (6), the flange2stage rotation
+    row-major (9) and translation (3), squareness (3), scale (3), the expansion
+    coefficient (1).
+    """
+    dh, stage = robot.dh, robot.stage
+    return np.concatenate(
+        [
+            dh.theta,
+            dh.d,
+            dh.a,
+            dh.alpha,
+            dh.beta,
+            stage.flange2stage[:3, :3].ravel(),
+            stage.flange2stage[:3, 3],
+            stage.squareness_rad,
+            stage.scale,
+            [cte_per_k],
+        ]
+    )

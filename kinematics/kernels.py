@@ -34,7 +34,8 @@ class MonteCarloKernels:
 
     Each is called with the arguments of its numba function (``kinematics.batch``
     ``positions_chunk``, ``chunk_with_sums``, ``add_sums``; ``kinematics.sample_kernels``
-    ``_summary_kernel``) and fills its output arrays; each releases the GIL.
+    ``_summary_kernel``; ``kinematics.batch_full`` ``full_poses_chunk``, the model beyond
+    the nine pose inputs) and fills its output arrays; each releases the GIL.
 
     Attributes:
         source: "aot" (the module compiled ahead of time) or "jit" (numba's dispatchers).
@@ -44,6 +45,7 @@ class MonteCarloKernels:
     chunk_with_sums: Callable[..., None]
     add_sums: Callable[..., None]
     summary_kernel: Callable[..., None]
+    full_poses_chunk: Callable[..., None]
     source: str
 
 
@@ -61,6 +63,7 @@ def aot_kernels(module: ModuleType) -> MonteCarloKernels:
         chunk_with_sums=_checked(module, "chunk_with_sums"),
         add_sums=_checked(module, "add_sums"),
         summary_kernel=_checked(module, "summary_kernel"),
+        full_poses_chunk=_checked(module, "full_poses_chunk"),
         source="aot",
     )
 
@@ -86,7 +89,7 @@ def _checked(module: ModuleType, name: str) -> Callable[..., None]:
 
 def jit_kernels() -> MonteCarloKernels:
     """Return numba's JIT dispatchers of the Monte Carlo kernels, loaded for their array types."""
-    from kinematics import batch, sample_kernels
+    from kinematics import batch, batch_full, sample_kernels
 
     load_monte_carlo()
     return MonteCarloKernels(
@@ -94,6 +97,7 @@ def jit_kernels() -> MonteCarloKernels:
         chunk_with_sums=batch.chunk_with_sums,
         add_sums=batch.add_sums,
         summary_kernel=sample_kernels._summary_kernel,
+        full_poses_chunk=batch_full.full_poses_chunk,
         source="jit",
     )
 

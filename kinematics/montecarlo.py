@@ -32,6 +32,7 @@ from kinematics.kernel_layout import (
     SUM_R2,
     PowerSums,
     chain_constants,
+    full_constants,
     needs_full_model,
 )
 from kinematics.model import N_INPUTS, AugmentedRobot
@@ -223,8 +224,6 @@ def _full_push(
     robot: AugmentedRobot, inputs: InputModel, ref: NDArray[np.float64] | None
 ) -> Callable[[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None], None]:
     """Return ``push(deviations (n, m), positions (m, 3), rotvec (m, 3) or None)``, full model."""
-    from kinematics.batch_full import full_constants, full_poses_chunk  # numba's JIT kernel
-
     consts = full_constants(robot, inputs.cte_per_k)
     base = inputs.parameter_vector()
     rows = indices(inputs.names).astype(np.int64)
@@ -234,7 +233,7 @@ def _full_push(
     def push(
         dev: NDArray[np.float64], out: NDArray[np.float64], rot: NDArray[np.float64] | None
     ) -> None:
-        full_poses_chunk(
+        _KERNELS.full_poses_chunk(
             base, rows, dev, consts, eye, out, empty if rot is None else rot, rot is not None
         )
 

@@ -21,7 +21,7 @@ from kinematics.analysis import analyze
 from kinematics.chain import build_chain, end_pose
 from kinematics.inputs import make_inputs
 from kinematics.kernel_layout import N_SUMS, SUM_HIGH, SUM_LOW, chain_constants
-from kinematics.model import make_robot
+from kinematics.model import INPUT_NAMES, make_robot
 
 NOMINAL = np.array([0.2, -1.3, 1.2, -1.5, -1.5, 0.4, 0.005, 0.04, 0.012])
 STD = np.array([1e-3] * 6 + [1e-5] * 3)
@@ -132,6 +132,31 @@ def test_monte_carlo_and_its_statistics_equal_the_jit(
     assert aot_result.ellipsoid_95.k == jit_result.ellipsoid_95.k
     for a, b in zip(aot_result.pdfs, jit_result.pdfs, strict=True):
         assert np.array_equal(a.density_per_m, b.density_per_m)
+
+
+def test_the_full_model_equals_the_jit(
+    compiled: kernels.MonteCarloKernels,
+    jit: kernels.MonteCarloKernels,
+    use_kernels: object,
+) -> None:
+    # Inputs beyond the pose (here d2, a3, dT): the full model's kernel, also compiled.
+    robot = make_robot("ur5")
+    chain = build_chain(robot)
+    rot0, _ = end_pose(chain, chain.new_data(), NOMINAL)
+    names = (*INPUT_NAMES, "d2", "a3", "dT")
+    inputs = make_inputs(
+        np.concatenate([NOMINAL, [0.0, 0.0, 0.0]]),
+        np.concatenate([STD, [1e-4, 1e-4, 0.5]]),
+        names=names,
+    )
+    assert inputs.extended
+    runs = []
+    for k in (compiled, jit):
+        use_kernels(k)  # type: ignore[operator]
+        runs.append(montecarlo.draw(robot, inputs, 70_000, 2, rot0, keep_rotvec=True))
+    assert np.array_equal(runs[0].positions_m, runs[1].positions_m)
+    assert np.array_equal(runs[0].rotvec_rad, runs[1].rotvec_rad)  # type: ignore[arg-type]
+    assert np.array_equal(runs[0].sums.s2, runs[1].sums.s2)
 
 
 def test_the_compiled_kernels_release_the_gil(compiled: kernels.MonteCarloKernels) -> None:
