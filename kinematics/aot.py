@@ -17,6 +17,7 @@ the same results bit for bit. ``AUGUR_KERNELS=jit`` asks for them.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib.machinery
@@ -73,6 +74,12 @@ def _failure_path() -> Path:
     return module_path().with_suffix(".failed.txt")
 
 
+def _record_failure(exc: BaseException) -> None:
+    """Keep why the module could not be built or loaded, where the cache can be written."""
+    with contextlib.suppress(OSError):
+        _failure_path().write_text(f"{type(exc).__name__}: {exc}\n")
+
+
 def compiler() -> str | None:
     """Return the path of the C compiler that extension modules are built with, or None."""
     import shutil
@@ -113,8 +120,9 @@ def load() -> ModuleType | None:
         module = importlib.util.module_from_spec(spec)
         loader.exec_module(module)
     except ImportError as exc:  # e.g. a library it links to has gone: say so, run the JIT
-        _failure_path().write_text(f"ImportError: {exc}\n")
-        path.unlink(missing_ok=True)
+        _record_failure(exc)
+        with contextlib.suppress(OSError):
+            path.unlink()
         return None
     return module
 
@@ -137,6 +145,6 @@ def build() -> Path:
             built = aot_build.compile_module(module_name(), Path(tmp), target.name)
             os.replace(built, target)
     except Exception as exc:
-        _failure_path().write_text(f"{type(exc).__name__}: {exc}\n")
+        _record_failure(exc)
         raise
     return target
