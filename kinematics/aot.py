@@ -32,8 +32,26 @@ import numpy as np
 
 ENV_KERNELS = "AUGUR_KERNELS"
 ENV_CACHE_DIR = "AUGUR_CACHE_DIR"
-# The files whose code ends up in the module (the kernels, the layouts they share, the exports).
-_SOURCES = ("batch.py", "batch_full.py", "sample_kernels.py", "kernel_layout.py", "aot_build.py")
+# The files whose code ends up in the module (the kernels, the layouts they share, the exports
+# and their argument types here).
+_SOURCES = (
+    "batch.py",
+    "batch_full.py",
+    "sample_kernels.py",
+    "kernel_layout.py",
+    "aot_build.py",
+    "aot.py",
+)
+_V, _M, _I = "f8[::1]", "f8[:, ::1]", "i8[::1]"
+# Each export's arguments in numba's notation: what the compiled wrappers take without
+# checking (a wrong dtype or shape there reads out of bounds), so ``kernels`` checks them.
+ARGUMENTS = {
+    "positions_chunk": (_V, _M, _V, _M),
+    "chunk_with_sums": (_V, _M, _V, _M, _V, _M, _M, _V),
+    "add_sums": (_M, _M, _V, _V),
+    "summary_kernel": (_M, _V, _V, _V, _M, _V, _V, "f8", _M, _M, _I),
+    "full_poses_chunk": (_V, _I, _M, _V, _M, _M, _M, "b1"),
+}
 
 
 def forced_jit() -> bool:

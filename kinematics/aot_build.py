@@ -25,22 +25,14 @@ from typing import Any
 
 from numba import types
 
-from kinematics import batch, batch_full, sample_kernels
+from kinematics import aot, batch, batch_full, sample_kernels
 
 # The C API's GIL release and re-acquisition, as numba external functions (called by symbol).
 _save_thread: Any = types.ExternalFunction("PyEval_SaveThread", types.voidptr())
 _restore_thread: Any = types.ExternalFunction("PyEval_RestoreThread", types.void(types.voidptr))
 
-_V = "f8[::1]"
-_M = "f8[:, ::1]"
-# Export name -> signature (status int64 for the kernel's arguments, as the callers pass them).
-SIGNATURES = {
-    "positions_chunk": f"i8({_V}, {_M}, {_V}, {_M})",
-    "chunk_with_sums": f"i8({_V}, {_M}, {_V}, {_M}, {_V}, {_M}, {_M}, {_V})",
-    "add_sums": f"i8({_M}, {_M}, {_V}, {_V})",
-    "summary_kernel": f"i8({_M}, {_V}, {_V}, {_V}, {_M}, {_V}, {_V}, f8, {_M}, {_M}, i8[::1])",
-    "full_poses_chunk": f"i8({_V}, i8[::1], {_M}, {_V}, {_M}, {_M}, {_M}, b1)",
-}
+# Export name -> signature: a status (int64) for the kernel's arguments.
+SIGNATURES = {name: f"i8({', '.join(args)})" for name, args in aot.ARGUMENTS.items()}
 
 _positions_chunk = batch.positions_chunk
 _chunk_with_sums = batch.chunk_with_sums

@@ -69,22 +69,39 @@ def aot_kernels(module: ModuleType) -> MonteCarloKernels:
 
 
 def _checked(module: ModuleType, name: str) -> Callable[..., None]:
-    """Return ``module.name`` as a kernel that raises where the compiled code reports an error.
+    """Return ``module.name`` as a kernel that checks its arguments and raises on an error.
 
-    The compiled wrappers take each array as C-contiguous float64 (int64 for ``sizes``)
-    without checking its layout, so the arguments are checked here.
+    The compiled wrappers take each array as the dtype, dimensions and C layout of their
+    signature (``aot.ARGUMENTS``) without checking (a wrong one reads out of bounds), so
+    they are checked here, a few microseconds a call.
     """
     kernel = getattr(module, name)
+    specs = [_spec(text) for text in aot.ARGUMENTS[name]]
 
     def call(*args: object) -> None:
-        for arg in args:
-            if isinstance(arg, np.ndarray) and not arg.flags.c_contiguous:
-                raise ValueError(f"{name}: every array must be C-contiguous, got {arg.strides}")
+        if len(args) != len(specs):
+            raise TypeError(f"{name} takes {len(specs)} arguments, got {len(args)}")
+        for i, (arg, (dtype, ndim)) in enumerate(zip(args, specs, strict=True)):
+            if ndim and not (
+                isinstance(arg, np.ndarray)
+                and arg.dtype == dtype
+                and arg.ndim == ndim
+                and arg.flags.c_contiguous
+            ):
+                raise TypeError(
+                    f"{name}: argument {i} must be a C-contiguous {ndim}-D {dtype} array, got "
+                    f"{getattr(arg, 'dtype', type(arg).__name__)} {getattr(arg, 'shape', '')}"
+                )
         if kernel(*args):
             raise RuntimeError(f"the compiled kernel {name} failed on its input")
 
     call.__name__ = name
     return call
+
+
+def _spec(text: str) -> tuple[np.dtype, int]:
+    """Return (dtype, dimensions; 0 for a scalar) of a type in numba's notation (``f8[:, ::1]``)."""
+    return np.dtype(text[:2]), text.count(",") + 1 if "[" in text else 0
 
 
 def jit_kernels() -> MonteCarloKernels:

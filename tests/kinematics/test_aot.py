@@ -186,11 +186,21 @@ def test_the_compiled_kernels_release_the_gil(compiled: kernels.MonteCarloKernel
     assert count > 10_000
 
 
-def test_a_kernel_refuses_a_strided_array(compiled: kernels.MonteCarloKernels) -> None:
-    nominal, deviations, c = _chunk(4)
-    out = np.empty((3, deviations.shape[1])).T  # (n, 3) but column-major
-    with pytest.raises(ValueError, match="positions_chunk: every array must be C-contiguous"):
-        compiled.positions_chunk(nominal, deviations, c, out)
+@pytest.mark.parametrize(
+    ("index", "bad"),
+    [
+        (3, np.empty((3, 5000)).T),  # (n, 3) but column-major
+        (0, NOMINAL.astype(np.float32)),  # the compiled wrapper would read 8-byte floats
+        (2, np.zeros((51, 1))),  # a matrix where a vector goes
+    ],
+)
+def test_a_kernel_refuses_what_its_signature_does_not_take(
+    compiled: kernels.MonteCarloKernels, index: int, bad: np.ndarray
+) -> None:
+    args: list[object] = [*_chunk(4), np.empty((5000, 3))]
+    args[index] = bad
+    with pytest.raises(TypeError, match=f"positions_chunk: argument {index} must be a C-contig"):
+        compiled.positions_chunk(*args)
 
 
 def test_a_module_that_does_not_load_is_reported_and_the_jit_runs(
