@@ -28,7 +28,7 @@ def announce_compiling(command: str) -> bool:
         _say(
             command,
             "compiling the Monte Carlo kernels ahead of time for this machine, once "
-            f"(about a minute), into {aot.cache_dir()}",
+            f"(5-60 s), into {aot.cache_dir()}",
         )
         return True
     if not aot.forced_jit():
