@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -58,6 +59,7 @@ from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering
 from app.dashboard.tables import summary_markdown
+from app.dashboard.throttle import Throttle
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.budget import UncertaintyBudget
 from app.formats.report import FIGURE_TITLES, ReportBundle, save_report
@@ -220,6 +222,8 @@ class Dashboard:
         self.results_panel.dock_below(gui.main_panel)
         client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
 
+        self.figure_throttle = Throttle(self._draw_held_figures)
+        self._figures_version = -1  # the result the figures on screen show
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
             compute, self._show
         )
@@ -490,6 +494,8 @@ class Dashboard:
         """Worker callback: draw a new result, or report why it failed (worker thread)."""
         if outcome.error is not None:
             self._set_message(f"analysis failed: {outcome.error}. Showing the last good state.")
+            if self.figure_throttle.due():  # a result whose figures were held back
+                self._draw_held_figures()
             return
         assert outcome.result is not None
         with self._display_lock:
@@ -497,10 +503,14 @@ class Dashboard:
                 return
             previous = self.shown
             self.shown = Shown(outcome.version, outcome.result)
-            # A newer request is already queued (a slider being dragged): show the numbers
-            # and the scene, leave the figures, the browser's most expensive redraw, to
-            # the last result.
-            self._draw(outcome.result, figures=outcome.version >= self.worker.latest_version)
+            # The numbers and the scene follow every result; the figures, the browser's
+            # most expensive redraw, not a result that a newer one follows already (a
+            # slider being dragged) and at most once per throttle interval, always
+            # ending on the newest (``_draw_held_figures``).
+            figures = outcome.version >= self.worker.latest_version and self.figure_throttle.due()
+            self._draw(outcome.result, figures=figures)
+            if figures:
+                self._figures_version = outcome.version
             if previous is not None:
                 for view in self.views.values():
                     view.follow_end_point(
@@ -509,6 +519,19 @@ class Dashboard:
             if self._reframe_at is not None and outcome.version >= self._reframe_at:
                 self._reframe_at = None
                 self.scene.frame_clients(outcome.result.pose)
+
+    def _draw_held_figures(self) -> None:
+        """Draw the figures of the result on screen where they were held back (timer thread)."""
+        with self._display_lock:
+            shown = self.shown
+            if shown is None or shown.version <= self._figures_version:
+                return
+            self._figures_version = shown.version
+            with self.server.atomic():
+                for display in list(self.displays.values()):
+                    if display.client.client_id in self.server.get_clients():
+                        display.draw_figures(shown.computed)
+                self.budget_plot.figure = budget_figure(shown.computed.result.budget)
 
     def redraw(self, display: BrowserDisplay | None = None) -> None:
         """Redraw the last good result in ``display``'s browser (every browser: None)."""
@@ -702,10 +725,14 @@ class Dashboard:
         )
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
-        """Block until the worker has shown the newest submission; False on timeout."""
-        return self.worker.wait_idle(timeout)
+        """Block until the newest submission is shown, figures included; False on timeout."""
+        start = time.monotonic()
+        if not self.worker.wait_idle(timeout):
+            return False
+        return self.figure_throttle.wait_idle(max(timeout - (time.monotonic() - start), 0.0))
 
     def close(self) -> None:
         """Stop the worker and the poll thread (the caller stops server and backend)."""
         self.machine.close()
+        self.figure_throttle.close()
         self.worker.close()

@@ -166,6 +166,10 @@ class BrowserDisplay:
             f"\n\n*3-D view: {n}.*" for n in notes
         )
         if figures:
-            height = round(PANEL_FIGURE_WIDTH_PX * float(self.pdf_plot.aspect))
-            self.pdf_plot.figure = pdf_figure(result, self.pdf_index, columns=2, height=height)
+            self.draw_figures(computed)
         return factor
+
+    def draw_figures(self, computed: Computed) -> None:
+        """Draw the PDF figure of ``computed`` with this browser's panel (a) input."""
+        height = round(PANEL_FIGURE_WIDTH_PX * float(self.pdf_plot.aspect))
+        self.pdf_plot.figure = pdf_figure(computed.result, self.pdf_index, columns=2, height=height)

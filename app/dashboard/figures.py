@@ -164,6 +164,9 @@ def _axes_layout(
         "ticks": "outside",
         "gridcolor": "#e5e5e5",
         "zeroline": False,
+        # "allow": plotly skips measuring every tick label against the div's edge, the
+        # largest part of a redraw after the text layout (labels stay inside anyway).
+        "ticklabeloverflow": "allow",
     }
     return {
         f"xaxis{suffix}": {
@@ -607,7 +610,12 @@ def budget_figure(budget: Budget | None, height: int | None = None) -> go.Figure
                 "font": {"size": 10, "color": "#555"},
             }
         )
-    axis_style = {"showline": True, "linecolor": "#444", "ticks": "outside"}
+    axis_style = {
+        "showline": True,
+        "linecolor": "#444",
+        "ticks": "outside",
+        "ticklabeloverflow": "allow",  # see _axes_layout
+    }
     layout: dict[str, Any] = {
         "barmode": "stack",
         "font": _FONT,

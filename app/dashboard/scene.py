@@ -9,12 +9,11 @@ module only draws it.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import viser
 from numpy.typing import NDArray
 
+from app.dashboard import meshes
 from app.dashboard.geometry import (
     ScenePose,
     StageGeometry,
@@ -68,12 +67,11 @@ class RobotScene:
             section_size=0.5,
             position=(0.0, 0.0, -0.001),
         )
-        with warnings.catch_warnings():
-            # yourdfpy + trimesh 5 emit DeprecationWarnings while loading the meshes.
-            warnings.simplefilter("ignore", DeprecationWarning)
-            from viser.extras import ViserUrdf
+        from viser.extras import ViserUrdf
 
-            self.urdf = ViserUrdf(server, ur5_urdf_path(), root_node_name="/ur5")
+        # Simplified meshes (app.dashboard.meshes): within 0.5 mm, 40 % of the triangles.
+        urdf = meshes.load_urdf(ur5_urdf_path())
+        self.urdf = ViserUrdf(server, urdf, root_node_name="/ur5")
         self.skeleton = scene.add_line_segments(
             "/dh_skeleton",
             np.zeros((6, 2, 3), np.float32),

@@ -207,3 +207,22 @@ def test_an_arm_without_meshes_is_drawn_as_its_dh_skeleton(dashboard: Dashboard)
     assert "DH skeleton" in dashboard.summary.content
     settle(dashboard, LINEAR)
     assert scene.urdf.show_visual and not scene.skeleton.visible
+
+
+def test_after_a_burst_of_changes_the_figures_show_the_newest_result(
+    dashboard: Dashboard, display: BrowserDisplay
+) -> None:
+    from app.dashboard.figures import budget_figure
+
+    settle(dashboard, LINEAR)
+    for q1 in range(1, 11):  # faster than the figure throttle: most figures are held back
+        dashboard.controls.joints[0].value = float(q1)
+    assert dashboard.wait_idle(30.0)  # waits for the held-back figures too
+    shown = dashboard.shown
+    assert shown is not None and shown.computed.settings.joints_deg[0] == 10.0
+    expected = budget_figure(shown.computed.result.budget)
+    assert dashboard.budget_plot.figure.to_json() == expected.to_json()
+    # The browser's PDF figure, at its own panel (a) input, is of the same result.
+    pdf = display.pdf_plot.figure
+    display.draw_figures(shown.computed)
+    assert display.pdf_plot.figure.to_json() == pdf.to_json()
