@@ -57,7 +57,7 @@ from app.dashboard.geometry import (
 from app.dashboard.machine import MachinePanel
 from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.plan_panel import PlanPanel
-from app.dashboard.scene import RobotScene, offer_light_rendering
+from app.dashboard.scene import RobotScene, offer_light_rendering, start_light
 from app.dashboard.tables import summary_markdown
 from app.dashboard.throttle import Throttle
 from app.dashboard.worker import CoalescingWorker, Outcome
@@ -159,6 +159,7 @@ class Dashboard:
         # A fixed width: the docked panel's width otherwise followed its content and
         # changed between page loads at the same viewport.
         server.gui.main_panel.set_width(PANEL_WIDTH_PX)
+        start_light(server)
         robot = robot_model(initial.robot)
         self.scene = RobotScene(
             server, travel_m=robot.stage.travel_m, geometry=load_stage_geometry(assets_dir)

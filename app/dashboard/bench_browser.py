@@ -163,24 +163,18 @@ def bench_browser(repeats: int = 5) -> tuple[list[tuple[str, float]], list[str]]
             backend.close()
 
 
-def _wait_for_light_rendering(page: Any, timeout_s: float = 60.0) -> bool:
-    """Return whether the page ticked its light-rendering box (software WebGL) in time."""
-    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+def _wait_for_light_rendering(console: list[str], timeout_s: float = 60.0) -> bool:
+    """Return whether the page kept light rendering (a software renderer), once it said.
 
-    from app.dashboard.scene import LIGHT_RENDERING_LABEL
-
-    script = f"""(() => {{
-      const label = Array.from(document.querySelectorAll("label"))
-        .find((l) => l.textContent.trim() === "{LIGHT_RENDERING_LABEL}");
-      const box = label && document.getElementById(label.htmlFor);
-      return Boolean(box && box.checked);
-    }})()"""
-    try:
-        page.wait_for_function(script, timeout=timeout_s * 1000)
-    except PlaywrightTimeout:  # a browser with hardware WebGL keeps it off
-        return False
-    time.sleep(1.0)  # the last full-quality frames drain
-    return True
+    The page's detection script (``scene.offer_light_rendering``) logs what it found.
+    """
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        said = [line for line in console if line.startswith("augur: WebGL renderer")]
+        if said:
+            return "light 3-D rendering kept" in said[0]
+        time.sleep(0.05)
+    return False
 
 
 def _measure(
@@ -188,6 +182,8 @@ def _measure(
 ) -> tuple[list[tuple[str, float]], list[str]]:
     page = browser.new_page(viewport={"width": 1920, "height": 1080})
     page.add_init_script(_LONG_TASKS_JS)
+    console: list[str] = []
+    page.on("console", lambda message: console.append(message.text))
     start = time.perf_counter()
     page.goto(f"http://127.0.0.1:{server.get_port()}")
     page.get_by_text(mean_text(dashboard)).first.wait_for(timeout=120_000)
@@ -197,7 +193,7 @@ def _measure(
         " const i = gl && gl.getExtension('WEBGL_debug_renderer_info');"
         " return i ? gl.getParameter(i.UNMASKED_RENDERER_WEBGL) : 'unknown'; })()"
     )
-    light = _wait_for_light_rendering(page)
+    light = _wait_for_light_rendering(console)
     base = float(dashboard.shown.computed.settings.joints_deg[0])
     typed = [
         typed_change_seconds(page, dashboard, base + (1.0 if i % 2 == 0 else 0.0))

@@ -135,41 +135,58 @@ LIGHT_RENDERING_LABEL = "Light 3-D rendering"
 # WebGL renderer names of software rasterisers (Chrome's SwiftShader, Mesa's llvmpipe
 # and softpipe, Windows' basic render driver): no GPU, so every redraw costs CPU.
 SOFTWARE_RENDERERS = "SwiftShader|llvmpipe|softpipe|Software|Basic Render"
-# Run in the browser: read the WebGL renderer and, where it is a software one, tick the
-# light-rendering box (a click, as a user would), which reports back like any control.
+# Run in the browser: read the WebGL renderer and, where it is not a software one, untick
+# the light-rendering box (a click, as a user would), which reports back like any
+# control; either way say in the console what was found.
 _DETECT_SOFTWARE_JS = """
 (() => {
   const gl = document.createElement("canvas").getContext("webgl2")
     || document.createElement("canvas").getContext("webgl");
   const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
   const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
-  if (!new RegExp("RENDERERS", "i").test(name)) return;
-  const tick = (tries) => {
+  const software = new RegExp("RENDERERS", "i").test(name);
+  const verdict = software ? "software, light 3-D rendering kept" : "full 3-D rendering";
+  console.info(`augur: WebGL renderer "${name}": ${verdict}`);
+  if (software) return;
+  const untick = (tries) => {
     const label = Array.from(document.querySelectorAll("label"))
       .find((l) => l.textContent.trim() === "LABEL");
     const box = label && document.getElementById(label.htmlFor);
-    if (box) { if (!box.checked) box.click(); return; }
-    if (tries > 0) setTimeout(() => tick(tries - 1), 500);
+    if (box) { if (box.checked) box.click(); return; }
+    if (tries > 0) setTimeout(() => untick(tries - 1), 500);
   };
-  tick(1200);  // the panel may take a minute to appear on a loaded machine
+  untick(1200);  // the panel may take a minute to appear on a loaded machine
 })();
 """.replace("RENDERERS", SOFTWARE_RENDERERS).replace("LABEL", LIGHT_RENDERING_LABEL)
 
 
+def start_light(server: viser.ViserServer) -> None:
+    """Make light rendering what every browser gets first, before its own box is set.
+
+    A browser's first frames are its most expensive (shader compilation, and with an
+    environment map its prefiltering): a software renderer that began with the full
+    look would pay for it before the detection script could switch it off.
+    """
+    server.scene.configure_environment_map(None)
+    server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+
+
 def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle:
-    """Give ``client`` a light-rendering box, ticked by itself under software WebGL.
+    """Give ``client`` a light-rendering box, unticked by itself under hardware WebGL.
 
     Light rendering drops the environment map and the shadow cascades for this browser
     only (each browser renders its own view): what makes a software-rendered frame cost
-    seconds. The box stays a normal control the user can untick.
+    seconds. Every browser starts light (``start_light``); the script sent here unticks
+    the box where the browser's WebGL renderer is not a software one, or cannot be read.
+    The box stays a normal control the user can tick or untick.
     """
     from viser import _messages  # the JavaScript message viser itself uses for plotly
 
     box = client.gui.add_checkbox(
         LIGHT_RENDERING_LABEL,
-        initial_value=False,
-        hint="No environment map or shadows: for browsers without a GPU (software WebGL), "
-        "ticked by itself when this browser reports one.",
+        initial_value=True,
+        hint="No environment map or shadows: for browsers without a GPU (software WebGL); "
+        "unticked by itself when this browser reports a GPU.",
         order=1e6,
     )
 

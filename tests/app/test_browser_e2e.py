@@ -62,11 +62,21 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 1280, "height": 800})
+            console: list[str] = []
+            page.on("console", lambda message: console.append(message.text))
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             shot = wait_for_stable_canvas(page, timeout_s=90.0)
-            # Headless Chromium renders WebGL in software: the page ticks its own
-            # light-rendering box (no environment map, no shadows) by itself.
-            page.wait_for_function(LIGHT_BOX_CHECKED, timeout=30000)
+            # Headless Chromium renders WebGL in software: the page's script finds it and
+            # keeps the light rendering every browser starts with (no environment map,
+            # no shadows).
+            _wait_until(
+                lambda: any(line.startswith("augur: WebGL renderer") for line in console),
+                30.0,
+                "the page's WebGL renderer check",
+            )
+            said = next(line for line in console if line.startswith("augur: WebGL renderer"))
+            assert "SwiftShader" in said and "light 3-D rendering kept" in said, said
+            assert page.evaluate(LIGHT_BOX_CHECKED) is True
             # The robot is drawn: hiding its meshes changes a good share of the canvas
             # (about 9 % of this view here; the grid and background stay).
             dash.scene.urdf.show_visual = False

@@ -36,12 +36,12 @@ def _box_of(lab: Lab, client: RawClient, known: set[int]):  # type: ignore[no-un
 def test_a_browser_sets_its_own_light_box_and_only_its_value(guarded: Lab) -> None:
     with RawClient(guarded.port, token="v1ew") as viewer:
         _, box = _box_of(guarded, viewer, set())
-        viewer.update(box, value=True)
-        wait_for(lambda: box.value is True, 5.0, "a viewer's own box ticked")
-        viewer.update(box, disabled=True, value=False)  # more than a value: dropped
-        viewer.update(box, value="yes")  # not a flag: dropped
         viewer.update(box, value=False)
-        wait_for(lambda: box.value is False, 5.0, "the box unticked")
+        wait_for(lambda: box.value is False, 5.0, "a viewer's own box unticked")
+        viewer.update(box, disabled=True, value=True)  # more than a value: dropped
+        viewer.update(box, value="yes")  # not a flag: dropped
+        viewer.update(box, value=True)
+        wait_for(lambda: box.value is True, 5.0, "the box ticked")
         assert box.disabled is False
 
 
@@ -50,8 +50,38 @@ def test_no_browser_reaches_another_browser_s_box(guarded: Lab) -> None:
         first_id, first_box = _box_of(guarded, first, set())
         with RawClient(guarded.port, token="full-t0ken") as second:
             _, second_box = _box_of(guarded, second, {first_id})
-            second.update(first_box, value=True)
-            second.update(second_box, value=True)
-            wait_for(lambda: second_box.value is True, 5.0, "its own box ticked")
+            # Every box starts ticked (light): the second browser tries to untick both.
+            second.update(first_box, value=False)
+            second.update(second_box, value=False)
+            wait_for(lambda: second_box.value is False, 5.0, "its own box unticked")
             guarded.settle(second)
-            assert first_box.value is False
+            assert first_box.value is True
+
+
+def test_the_software_renderers_are_told_from_gpus() -> None:
+    import re
+
+    from app.dashboard.scene import SOFTWARE_RENDERERS
+
+    software = [
+        "ANGLE (Google, Vulkan 1.3.0 (SwiftShader Device (Subzero) (0x0000C0DE)), "
+        "SwiftShader driver)",
+        "llvmpipe (LLVM 15.0.6, 256 bits)",
+        "Microsoft Basic Render Driver",
+    ]
+    gpus = [
+        "ANGLE (NVIDIA, NVIDIA GeForce RTX 3060 (0x00002503) Direct3D11 vs_5_0 ps_5_0, D3D11)",
+        "Mesa Intel(R) UHD Graphics 620 (KBL GT2)",
+        "AMD Radeon Pro 5500M OpenGL Engine",
+        "",  # the name hidden (resist fingerprinting): full rendering, as before
+    ]
+    assert all(re.search(SOFTWARE_RENDERERS, name, re.IGNORECASE) for name in software)
+    assert not any(re.search(SOFTWARE_RENDERERS, name, re.IGNORECASE) for name in gpus)
+
+
+def test_every_browser_starts_light_until_its_page_says_it_has_a_gpu(guarded: Lab) -> None:
+    with RawClient(guarded.port, token="full-t0ken") as browser:
+        _, box = _box_of(guarded, browser, set())
+        assert box.value is True  # a raw client runs no script: it stays light
+        browser.update(box, value=False)  # what the page's script does on a GPU
+        wait_for(lambda: box.value is False, 5.0, "the box unticked")
