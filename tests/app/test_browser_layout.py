@@ -3,6 +3,7 @@ and at 1920 x 1080 (issue 11, item 7). Skipped where Chromium or playwright is m
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -60,8 +61,14 @@ def test_the_four_pdfs_are_on_screen_without_scrolling(url: str, size: tuple[int
             page = browser.new_page(viewport={"width": width, "height": height})
             page.goto(url)
             page.wait_for_function(f"({BOXES})().length === 8", timeout=90_000)
-            page.wait_for_timeout(1000)  # the figure settles at the window's height
-            boxes = page.evaluate(BOXES)
+            # The figure settles at the window's height: the same boxes 0.5 s apart.
+            boxes, deadline = page.evaluate(BOXES), time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                page.wait_for_timeout(500)
+                again = page.evaluate(BOXES)
+                if again == boxes:
+                    break
+                boxes = again
         finally:
             browser.close()
     texts = [b[0] for b in boxes]
