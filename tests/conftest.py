@@ -11,7 +11,14 @@ a time, so that no worker is left with a long test at the end while the other is
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
+
+REPO = Path(__file__).resolve().parents[1]
 
 # Lower starts earlier; tests without these markers keep their place after them.
 _FIRST = ("browser", "slow", "emulator")
@@ -21,11 +28,30 @@ _FIRST = ("browser", "slow", "emulator")
 def pytest_sessionstart(session: pytest.Session) -> None:
     if hasattr(session.config, "workerinput"):
         return  # an xdist worker: the controller has warmed the cache already
-    from kinematics import kernels
+    from kinematics import aot, kernels
 
-    if not kernels.cached():
-        print("\ncompiling the Monte Carlo kernels once for this run (numba's cache is empty)")
-    kernels.warm()
+    jit_env = {aot.ENV_KERNELS: "jit"}
+    if not kernels.cached() or aot.unavailable() is None and not aot.module_path().exists():
+        print("\ncompiling the Monte Carlo kernels once for this run (their cache is empty)")
+    # Both kinds a test can meet, side by side: numba's JIT kernels in a process of their
+    # own (where the compiled module exists, an analysis here would not call them all,
+    # and a JIT test in a fresh process would then compile and say so), and the module
+    # compiled ahead of time in this one.
+    jit = subprocess.Popen(
+        [sys.executable, "-c", "from kinematics import kernels; kernels.warm()"],
+        cwd=REPO,
+        env={**os.environ, "PYTHONPATH": _with_repo(os.environ.get("PYTHONPATH")), **jit_env},
+    )
+    try:
+        kernels.warm()
+    finally:
+        if jit.wait() != 0:
+            raise RuntimeError("warming numba's JIT kernels failed (see the output above)")
+
+
+def _with_repo(path: str | None) -> str:
+    """Return ``PYTHONPATH`` with this tree first: the sources the tests import."""
+    return os.pathsep.join([str(REPO), *([path] if path else [])])
 
 
 def pytest_configure(config: pytest.Config) -> None:
