@@ -61,6 +61,16 @@ def pytest_configure(config: pytest.Config) -> None:
         config.option.maxschedchunk = 1
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """``-n auto``: one worker more than the cores, as many tests wait on sockets and
+    subprocesses (on 2 cores a whole run took 109 s with 3 workers, 124 s with 2, at the
+    same load). ``PYTEST_XDIST_AUTO_NUM_WORKERS`` and ``-n logical`` keep xdist's own."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS") or config.option.numprocesses != "auto":
+        return None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (cores or 1) + 1
+
+
 def _start_rank(item: pytest.Item) -> int:
     for rank, name in enumerate(_FIRST):
         if item.get_closest_marker(name) is not None:
