@@ -43,6 +43,7 @@ from app.dashboard.controls import (
     build_controls,
     on_any,
 )
+from app.dashboard.debounce import Debounce
 from app.dashboard.display import DEFAULT_MAGNIFICATION, BrowserDisplay, Places
 from app.dashboard.editors import SharedEdits
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
@@ -59,7 +60,6 @@ from app.dashboard.nextsteps import NextStepsPanel
 from app.dashboard.plan_panel import PlanPanel
 from app.dashboard.scene import RobotScene, offer_light_rendering, start_light
 from app.dashboard.tables import summary_markdown
-from app.dashboard.throttle import Throttle
 from app.dashboard.worker import CoalescingWorker, Outcome
 from app.formats.budget import UncertaintyBudget
 from app.formats.report import FIGURE_TITLES, ReportBundle, save_report
@@ -223,7 +223,7 @@ class Dashboard:
         self.results_panel.dock_below(gui.main_panel)
         client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
 
-        self.figure_throttle = Throttle(self._draw_held_figures)
+        self.figure_debounce = Debounce(self._draw_held_figures)
         self._figures_version = -1  # the result the figures on screen show
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
             compute, self._show
@@ -495,8 +495,6 @@ class Dashboard:
         """Worker callback: draw a new result, or report why it failed (worker thread)."""
         if outcome.error is not None:
             self._set_message(f"analysis failed: {outcome.error}. Showing the last good state.")
-            if self.figure_throttle.due():  # a result whose figures were held back
-                self._draw_held_figures()
             return
         assert outcome.result is not None
         with self._display_lock:
@@ -505,13 +503,9 @@ class Dashboard:
             previous = self.shown
             self.shown = Shown(outcome.version, outcome.result)
             # The numbers and the scene follow every result; the figures, the browser's
-            # most expensive redraw, not a result that a newer one follows already (a
-            # slider being dragged) and at most once per throttle interval, always
-            # ending on the newest (``_draw_held_figures``).
-            figures = outcome.version >= self.worker.latest_version and self.figure_throttle.due()
-            self._draw(outcome.result, figures=figures)
-            if figures:
-                self._figures_version = outcome.version
+            # most expensive redraw, once the results rest (``_draw_held_figures``).
+            self._draw(outcome.result, figures=False)
+            self.figure_debounce.hold()
             if previous is not None:
                 for view in self.views.values():
                     view.follow_end_point(
@@ -522,7 +516,7 @@ class Dashboard:
                 self.scene.frame_clients(outcome.result.pose)
 
     def _draw_held_figures(self) -> None:
-        """Draw the figures of the result on screen where they were held back (timer thread)."""
+        """Draw the figures of the result on screen, once the results rest (timer thread)."""
         with self._display_lock:
             shown = self.shown
             if shown is None or shown.version <= self._figures_version:
@@ -730,10 +724,10 @@ class Dashboard:
         start = time.monotonic()
         if not self.worker.wait_idle(timeout):
             return False
-        return self.figure_throttle.wait_idle(max(timeout - (time.monotonic() - start), 0.0))
+        return self.figure_debounce.wait_idle(max(timeout - (time.monotonic() - start), 0.0))
 
     def close(self) -> None:
         """Stop the worker and the poll thread (the caller stops server and backend)."""
         self.machine.close()
-        self.figure_throttle.close()
+        self.figure_debounce.close()
         self.worker.close()

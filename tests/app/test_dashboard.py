@@ -215,7 +215,7 @@ def test_after_a_burst_of_changes_the_figures_show_the_newest_result(
     from app.dashboard.figures import budget_figure
 
     settle(dashboard, LINEAR)
-    for q1 in range(1, 11):  # faster than the figure throttle: most figures are held back
+    for q1 in range(1, 11):  # faster than the figure debounce: the figures wait for the last
         dashboard.controls.joints[0].value = float(q1)
     assert dashboard.wait_idle(30.0)  # waits for the held-back figures too
     shown = dashboard.shown
