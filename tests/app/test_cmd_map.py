@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -72,18 +73,10 @@ def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert rows[0].startswith("x_mm,y_mm,z_mm,best_m") and len(rows) == 1 + 36
 
 
-@pytest.mark.slow
-def test_a_local_dask_cluster_on_loopback_gives_the_same_map() -> None:
+@pytest.fixture(scope="module")
+def loopback_client() -> Iterator[object]:
+    """A dask client of a two-worker cluster on 127.0.0.1, shared by this module's tests."""
     distributed = pytest.importorskip("distributed")
-    request = MapRequest(
-        settings=AnalysisSettings(),
-        plane="y",
-        plane_mm=-200.0,
-        extent_mm=(-700.0, 300.0, 100.0, 700.0),
-        grid=5,
-        objective=make_objective("max-axis"),
-    )
-    local = run_map(request)
     with (
         distributed.LocalCluster(
             n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
@@ -93,7 +86,21 @@ def test_a_local_dask_cluster_on_loopback_gives_the_same_map() -> None:
         assert all(
             addr.startswith("tcp://127.0.0.1:") for addr in client.scheduler_info()["workers"]
         )
-        remote = run_map(request, client=client, chunk_points=7)
+        yield client
+
+
+@pytest.mark.slow
+def test_a_local_dask_cluster_on_loopback_gives_the_same_map(loopback_client: object) -> None:
+    request = MapRequest(
+        settings=AnalysisSettings(),
+        plane="y",
+        plane_mm=-200.0,
+        extent_mm=(-700.0, 300.0, 100.0, 700.0),
+        grid=5,
+        objective=make_objective("max-axis"),
+    )
+    local = run_map(request)
+    remote = run_map(request, client=loopback_client, chunk_points=7)
     assert remote.tasks == 4
     np.testing.assert_array_equal(remote.best_branch, local.best_branch)
     np.testing.assert_allclose(remote.best, local.best, rtol=1e-12, equal_nan=True)
@@ -183,21 +190,13 @@ def test_monte_carlo_per_point_is_analyze_at_that_configuration_with_seed_plus_i
 
 
 @pytest.mark.slow
-def test_a_volume_with_monte_carlo_on_a_loopback_cluster_equals_one_process_bit_for_bit() -> None:
-    distributed = pytest.importorskip("distributed")
+def test_a_volume_with_monte_carlo_on_a_loopback_cluster_equals_one_process_bit_for_bit(
+    loopback_client: object,
+) -> None:
     request = _volume_request(grid=3, mc_samples=500, seed=3)
     grid = dataclasses.replace(request, grid=3)
     local = run_map(grid, chunk_points=27)
-    with (
-        distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
-        ) as cluster,
-        distributed.Client(cluster) as client,
-    ):
-        assert all(
-            addr.startswith("tcp://127.0.0.1:") for addr in client.scheduler_info()["workers"]
-        )
-        remote = run_map(grid, client=client, chunk_points=5)
+    remote = run_map(grid, client=loopback_client, chunk_points=5)
     assert local.tasks == 1 and remote.tasks == 6
     assert remote.best.shape == (3, 3, 3)
     for name in ("best", "best_branch", "branch_value", "reachable", "best_x"):
