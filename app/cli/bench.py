@@ -284,9 +284,10 @@ def run(args: argparse.Namespace) -> int:
     if args.dashboard:
         from app.dashboard.bench import bench_dashboard
 
-        print("\ndashboard (server side, slider change to every handle updated)")
+        print("\ndashboard (server side, medians)")
         for name, seconds in bench_dashboard():
-            print(f"  {name:<40} {seconds * 1e3:9.2f} ms   (target median < 50 ms)")
+            target = "(target median < 50 ms)" if "slider" in name else ""
+            print(f"  {name:<48} {seconds * 1e3:9.2f} ms   {target}")
         print_browser()
         from app.dashboard.stopbench import print_stop_bench
 
