@@ -2,8 +2,8 @@
 
 example-robot-data's UR5 visual meshes hold about 96 000 triangles. A browser without a
 GPU driver (headless Chromium, many lab PCs) rasterises every one of them in software
-on every frame: with the full meshes a frame took about twice as long as with
-the arm hidden (``augur bench --dashboard``). Each part
+on every frame: with the full meshes, hiding the arm halved the longest block of the
+page's main thread while a slider was dragged (``augur bench --dashboard``). Each part
 is simplified here by quadric edge collapse (``fast_simplification``) after merging the
 duplicate vertices of the COLLADA files (unmerged, the collapse cannot join the
 triangles of a surface and moves its borders). ``PART_FACES`` gives each part's
