@@ -35,10 +35,9 @@ def _camera(server: viser.ViserServer) -> np.ndarray:
     return np.concatenate([client.camera.position, client.camera.look_at])
 
 
-def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.ndarray:
+def _quiet_camera(server: viser.ViserServer, deadline: float) -> np.ndarray:
     """Return the camera once the browser has sent no change of it for ``QUIET_S``."""
     (client,) = server.get_clients().values()
-    deadline = time.monotonic() + timeout_s
     last = _camera(server)
     while time.monotonic() < deadline:
         time.sleep(0.1)
@@ -49,6 +48,23 @@ def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.nd
         if np.abs(now - last).max() >= 1e-5:
             last = now
     return last
+
+
+def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.ndarray:
+    """Return the camera once two quiet spells ``QUIET_S`` apart find it in the same place.
+
+    One quiet spell is not enough on a loaded machine: a page busy with slow software
+    frames may send nothing for longer than ``QUIET_S`` while its camera still moves.
+    """
+    deadline = time.monotonic() + timeout_s
+    settled = _quiet_camera(server, deadline)
+    while time.monotonic() < deadline:
+        time.sleep(QUIET_S)
+        again = _quiet_camera(server, deadline)
+        if np.abs(again - settled).max() < 1e-5:
+            return again
+        settled = again
+    return settled
 
 
 def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> None:
