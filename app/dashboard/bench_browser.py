@@ -61,8 +61,27 @@ def mean_text(dashboard: Any) -> str:
     return f"Mean (mm): x {dashboard.shown.computed.result.mean_m[0] * M_TO_MM:.4f}"
 
 
+def wait_for_quiet_page(page: Any, quiet_s: float = 0.5, timeout_s: float = 30.0) -> None:
+    """Wait until the page's main thread has had no long task for ``quiet_s``.
+
+    Needs ``_LONG_TASKS_JS`` installed before the page loaded.
+    """
+    script = f"""(() => {{
+      const ends = (window.__augurLongTasks || []).map(([t, d]) => t + d);
+      return performance.now() - Math.max(0, ...ends) > {quiet_s * 1e3};
+    }})()"""
+    page.wait_for_function(script, timeout=timeout_s * 1000, polling=100)
+
+
 def typed_change_seconds(page: Any, dashboard: Any, value: float, timeout_s: float = 60.0) -> float:
-    """Type ``value`` into q1 and return seconds until the new mean is on the page."""
+    """Type ``value`` into q1 and return seconds until the new mean is on the page.
+
+    Timed from a settled page: the previous change's figures drawn (they follow 0.3 s
+    after a result) and no long task on the page's main thread for half a second, as
+    when a person types a value after looking at the last one.
+    """
+    dashboard.wait_idle(timeout_s)
+    wait_for_quiet_page(page)
     start = time.perf_counter()
     box = joint_box(page)
     box.fill(f"{value:g}")
@@ -127,7 +146,7 @@ def blocking_events(trace: bytes, top: int = 4) -> list[tuple[str, float]]:
     return sorted(totals.items(), key=lambda item: -item[1])[:top]
 
 
-def bench_browser(repeats: int = 5) -> tuple[list[tuple[str, float]], list[str]]:
+def bench_browser(repeats: int = 7) -> tuple[list[tuple[str, float]], list[str]]:
     """Return (name, seconds) figures of the dashboard in headless Chromium, and notes.
 
     Raises:
