@@ -224,7 +224,6 @@ class Dashboard:
         client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
 
         self.figure_debounce = Debounce(self._draw_held_figures)
-        self._figures_version = -1  # the result the figures on screen show
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
             compute, self._show
         )
@@ -504,7 +503,7 @@ class Dashboard:
             self.shown = Shown(outcome.version, outcome.result)
             # The numbers and the scene follow every result; the figures, the browser's
             # most expensive redraw, once the results rest (``_draw_held_figures``).
-            self._draw(outcome.result, figures=False)
+            self._draw(outcome.result)
             self.figure_debounce.hold()
             if previous is not None:
                 for view in self.views.values():
@@ -516,12 +515,14 @@ class Dashboard:
                 self.scene.frame_clients(outcome.result.pose)
 
     def _draw_held_figures(self) -> None:
-        """Draw the figures of the result on screen, once the results rest (timer thread)."""
+        """Draw the figures of the result on screen, once the results rest (timer thread).
+
+        The debounce runs this only after a new result was shown (``_show``).
+        """
         with self._display_lock:
             shown = self.shown
-            if shown is None or shown.version <= self._figures_version:
+            if shown is None:
                 return
-            self._figures_version = shown.version
             with self.server.atomic():
                 for display in list(self.displays.values()):
                     if display.client.client_id in self.server.get_clients():
@@ -556,11 +557,12 @@ class Dashboard:
             "budget": report_figure(budget, FIGURE_TITLES["budget"], caption, *REPORT_BUDGET_SIZE),
         }
 
-    def _draw(self, computed: Computed, figures: bool = True) -> None:
+    def _draw(self, computed: Computed) -> None:
         # One batch for every browser: the scene and the panel change in one render
-        # (a software-WebGL browser pays each render); viser drops unchanged values.
+        # (a software-WebGL browser pays each render); viser drops unchanged values. The
+        # figures follow once the results rest (``_draw_held_figures``).
         with self.server.atomic():
-            self._draw_batch(computed, figures)
+            self._draw_batch(computed)
 
     def _draw_browser(self, display: BrowserDisplay, computed: Computed, figures: bool) -> None:
         """Draw ``computed`` in one browser at its own display settings."""
@@ -572,13 +574,11 @@ class Dashboard:
             cloud = cloud_points(computed.result, factor)
             view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
 
-    def _draw_batch(self, computed: Computed, figures: bool) -> None:
+    def _draw_batch(self, computed: Computed) -> None:
         meshes = computed.settings.robot == URDF_ROBOT
         self.scene.set_pose(computed.request.joints_rad, computed.pose, meshes=meshes)
         for display in list(self.displays.values()):
-            self._draw_browser(display, computed, figures)
-        if figures:
-            self.budget_plot.figure = budget_figure(computed.result.budget)
+            self._draw_browser(display, computed, figures=False)
         skeleton = (
             ""
             if meshes

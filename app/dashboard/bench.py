@@ -2,12 +2,11 @@
 
 Measures, on a real viser server with one raw websocket client as its browser, the time
 from a slider change (the value set from Python runs the same ``on_update`` callbacks a
-browser event does) until
-the worker has computed the new state and assigned the handles that follow every result:
-scene nodes, statistics, summary. Reported as the median over repeats, for the
-first-order method and for Monte Carlo at the dashboard's default sample count. The
-figures follow once the results rest (``app.dashboard.debounce``, 0.3 s after the last):
-their own cost, building and assigning them, is timed apart.
+browser event does) until the worker has computed the new state and assigned the handles
+that follow every result: scene nodes, statistics, summary. Reported as the median over
+repeats, for the first-order method and for Monte Carlo at the dashboard's default sample
+count. The figures follow once the results rest (``app.dashboard.debounce``, 0.3 s after
+the last): their own cost, building and assigning them, is timed apart.
 """
 
 from __future__ import annotations
@@ -61,7 +60,6 @@ def _figure_time(dashboard: object, repeats: int = 9) -> float:
     assert isinstance(dashboard, Dashboard)
     times = []
     for _ in range(repeats):
-        dashboard._figures_version = -1  # the figures on screen are taken as stale
         start = time.perf_counter()
         dashboard._draw_held_figures()
         times.append(time.perf_counter() - start)
