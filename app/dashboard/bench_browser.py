@@ -187,11 +187,13 @@ def _wait_for_light_rendering(console: list[str], timeout_s: float = 60.0) -> bo
 
     The page's detection script (``scene.offer_light_rendering``) logs what it found.
     """
+    from app.dashboard.scene import LIGHT_KEPT, renderer_line
+
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        said = [line for line in console if line.startswith("augur: WebGL renderer")]
-        if said:
-            return "light 3-D rendering kept" in said[0]
+        said = renderer_line(console)
+        if said is not None:
+            return LIGHT_KEPT in said
         time.sleep(0.05)
     return False
 

@@ -9,6 +9,8 @@ module only draws it.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 import viser
 from numpy.typing import NDArray
@@ -135,6 +137,9 @@ LIGHT_RENDERING_LABEL = "Light 3-D rendering"
 # WebGL renderer names of software rasterisers (Chrome's SwiftShader, Mesa's llvmpipe
 # and softpipe, Windows' basic render driver): no GPU, so every redraw costs CPU.
 SOFTWARE_RENDERERS = "SwiftShader|llvmpipe|softpipe|Software|Basic Render"
+RENDERER_LOG = "augur: WebGL renderer"
+"""How the detection script's console line starts; ``LIGHT_KEPT`` ends it in software."""
+LIGHT_KEPT = "software, light 3-D rendering kept"
 # Run in the browser: read the WebGL renderer and, where it is not a software one, untick
 # the light-rendering box (a click, as a user would), which reports back like any
 # control; either way say in the console what was found.
@@ -145,8 +150,8 @@ _DETECT_SOFTWARE_JS = """
   const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
   const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
   const software = new RegExp("RENDERERS", "i").test(name);
-  const verdict = software ? "software, light 3-D rendering kept" : "full 3-D rendering";
-  console.info(`augur: WebGL renderer "${name}": ${verdict}`);
+  const verdict = software ? "KEPT" : "full 3-D rendering";
+  console.info(`LOG "${name}": ${verdict}`);
   if (software) return;
   const untick = (tries) => {
     const label = Array.from(document.querySelectorAll("label"))
@@ -158,6 +163,18 @@ _DETECT_SOFTWARE_JS = """
   untick(1200);  // the panel may take a minute to appear on a loaded machine
 })();
 """.replace("RENDERERS", SOFTWARE_RENDERERS).replace("LABEL", LIGHT_RENDERING_LABEL)
+_DETECT_SOFTWARE_JS = _DETECT_SOFTWARE_JS.replace("KEPT", LIGHT_KEPT).replace("LOG", RENDERER_LOG)
+
+
+def renderer_line(console: Iterable[str]) -> str | None:
+    """Return the detection script's line among a page's console messages, or None yet."""
+    return next((line for line in console if line.startswith(RENDERER_LOG)), None)
+
+
+def _configure_look(scene: viser.SceneApi, light: bool) -> None:
+    """Light (no environment map, no shadows) or the full look, for ``scene``'s browsers."""
+    scene.configure_environment_map(None if light else "warehouse")
+    scene.configure_default_lights(enabled=True, cast_shadow=not light)
 
 
 def start_light(server: viser.ViserServer) -> None:
@@ -167,8 +184,7 @@ def start_light(server: viser.ViserServer) -> None:
     environment map its prefiltering): a software renderer that began with the full
     look would pay for it before the detection script could switch it off.
     """
-    server.scene.configure_environment_map(None)
-    server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+    _configure_look(server.scene, light=True)
 
 
 def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle:
@@ -192,9 +208,7 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
 
     @box.on_update
     def _(_: object) -> None:
-        light = bool(box.value)
-        client.scene.configure_environment_map(None if light else "warehouse")
-        client.scene.configure_default_lights(enabled=True, cast_shadow=not light)
+        _configure_look(client.scene, light=bool(box.value))
 
     client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
         _messages.RunJavascriptMessage(source=_DETECT_SOFTWARE_JS)

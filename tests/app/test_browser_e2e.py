@@ -17,7 +17,7 @@ import pytest
 import viser
 
 from app.dashboard.app import Dashboard
-from app.dashboard.scene import LIGHT_RENDERING_LABEL
+from app.dashboard.scene import LIGHT_KEPT, LIGHT_RENDERING_LABEL, renderer_line
 from hardware.sim import SimulatedBackend
 from tests.app.browser import (
     CHROMIUM,
@@ -70,12 +70,10 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
             # keeps the light rendering every browser starts with (no environment map,
             # no shadows).
             _wait_until(
-                lambda: any(line.startswith("augur: WebGL renderer") for line in console),
-                30.0,
-                "the page's WebGL renderer check",
+                lambda: renderer_line(console) is not None, 30.0, "the page's WebGL renderer check"
             )
-            said = next(line for line in console if line.startswith("augur: WebGL renderer"))
-            assert "SwiftShader" in said and "light 3-D rendering kept" in said, said
+            said = renderer_line(console)
+            assert said is not None and "SwiftShader" in said and LIGHT_KEPT in said, said
             assert page.evaluate(LIGHT_BOX_CHECKED) is True
             # The robot is drawn: hiding its meshes changes a good share of the canvas
             # (about 9 % of this view here; the grid and background stay).
