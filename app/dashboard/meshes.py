@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from app.formats.units import M_TO_MM
+
 if TYPE_CHECKING:
     import trimesh
     import yourdfpy
@@ -50,8 +52,6 @@ PART_FACES: dict[str, int] = {
 # The simplified surface stays within this of the original (and the original within it
 # of the simplified): under a pixel for the 1.5 m the default view spans in 1920 pixels.
 TOLERANCE_M = 0.5e-3
-# fast_simplification works in single precision internally: collapse in mm, not m.
-_M_TO_MM = 1e3
 _FRACTIONS = (0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7)
 _SMALL_PART = 1000
 
@@ -95,8 +95,11 @@ def simplified(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
         return mesh
     merged = mesh.copy()
     merged.merge_vertices(merge_tex=True, merge_norm=True)
+    # In mm, not m: fast_simplification's collapse threshold is an absolute error, and at
+    # the errors of metre coordinates (10^6 times smaller) the edges of a part collapse in
+    # no useful order (a wrist part came 2.7 mm off its surface in m, 0.12 mm in mm).
     points, triangles = fast_simplification.simplify(
-        np.asarray(merged.vertices) * _M_TO_MM,
+        np.asarray(merged.vertices) * M_TO_MM,
         np.asarray(merged.faces),
         target_count=faces,
     )
@@ -108,7 +111,7 @@ def simplified(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
         visual = trimesh.visual.TextureVisuals(material=source.material)
     elif isinstance(source, trimesh.visual.ColorVisuals):
         visual = trimesh.visual.ColorVisuals(face_colors=source.main_color)
-    return trimesh.Trimesh(points / _M_TO_MM, triangles, visual=visual, process=False)
+    return trimesh.Trimesh(points / M_TO_MM, triangles, visual=visual, process=False)
 
 
 def surface_deviation(a: trimesh.Trimesh, b: trimesh.Trimesh, samples: int = 4000) -> float:
