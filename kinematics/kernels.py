@@ -176,6 +176,16 @@ def cached() -> bool:
     return True
 
 
+def build_ahead_of_time() -> None:
+    """Build the ahead-of-time module where it can be and is missing.
+
+    A failure is kept beside the module, and ``aot.unavailable`` reports it from then on.
+    """
+    if aot.unavailable() is None and not aot.module_path().exists():
+        with contextlib.suppress(Exception):
+            aot.build()
+
+
 def warm() -> float:
     """Build the ahead-of-time module where it can be and is missing, then load (or compile,
     once per machine) every JIT kernel by a small analysis; return seconds."""
@@ -186,10 +196,7 @@ def warm() -> float:
     from kinematics.montecarlo import draw
 
     start = time.perf_counter()
-    if aot.unavailable() is None and not aot.module_path().exists():
-        # A failure is kept beside the module, and ``aot.unavailable`` reports it from then on.
-        with contextlib.suppress(Exception):
-            aot.build()
+    build_ahead_of_time()
     load_monte_carlo()  # the JIT kernels too, for a process where the module is missing
     robot = make_robot("ur5")
     nominal = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0, 0.0, 0.0, 0.0])

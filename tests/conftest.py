@@ -36,14 +36,14 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     # Both kinds a test can meet, side by side: numba's JIT kernels in a process of their
     # own (where the compiled module exists, an analysis here would not call them all,
     # and a JIT test in a fresh process would then compile and say so), and the module
-    # compiled ahead of time in this one.
+    # compiled ahead of time in this one (only that: the JIT kernels compile once, there).
     jit = subprocess.Popen(
         [sys.executable, "-c", "from kinematics import kernels; kernels.warm()"],
         cwd=REPO,
         env={**os.environ, "PYTHONPATH": _with_repo(os.environ.get("PYTHONPATH")), **jit_env},
     )
     try:
-        kernels.warm()
+        kernels.build_ahead_of_time()
     finally:
         if jit.wait() != 0:
             raise RuntimeError("warming numba's JIT kernels failed (see the output above)")

@@ -1,8 +1,8 @@
 """The kernels compiled ahead of time: the JIT's results bit for bit, GIL-free, their fallback.
 
-The module is built once per test run (``kernels.warm`` in ``tests/conftest.py``); where
-it cannot be built here (no C compiler) the comparisons are skipped, saying why, and the
-fallback tests still run.
+The module is built once per test run (``kernels.build_ahead_of_time`` in
+``tests/conftest.py``); where it cannot be built here (no C compiler) the comparisons are
+skipped, saying why, and the fallback tests still run.
 """
 
 from __future__ import annotations
