@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 import viser
@@ -17,18 +19,25 @@ from hardware.sim import SimulatedBackend
 LINEAR = DEFAULT_SETTINGS.replace(method="linear")
 
 
+@contextmanager
+def simulated_dashboard(reports: Path, seed: int) -> Iterator[Dashboard]:
+    """A dashboard on 127.0.0.1 (port 0) with the simulated backend, first result shown."""
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    backend = SimulatedBackend(seed=seed)
+    dash = Dashboard(server, backend, reports, initial=LINEAR, png_figures=False)
+    try:
+        assert dash.wait_idle(60.0)
+        yield dash
+    finally:
+        dash.close()
+        server.stop()
+        backend.close()
+
+
 @pytest.fixture(scope="session")
 def dashboard(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    backend = SimulatedBackend(seed=1)
-    dash = Dashboard(
-        server, backend, tmp_path_factory.mktemp("reports"), initial=LINEAR, png_figures=False
-    )
-    assert dash.wait_idle(60.0)
-    yield dash
-    dash.close()
-    server.stop()
-    backend.close()
+    with simulated_dashboard(tmp_path_factory.mktemp("reports"), seed=1) as dash:
+        yield dash
 
 
 def drawn(display: BrowserDisplay) -> bool:

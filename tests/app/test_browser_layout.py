@@ -8,12 +8,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import viser
 
-from app.dashboard.app import Dashboard
-from hardware.sim import SimulatedBackend
 from tests.app.browser import CHROMIUM, CHROMIUM_ARGS, chromium_missing_reason
-from tests.app.conftest import LINEAR
+from tests.app.conftest import simulated_dashboard
 
 REASON = chromium_missing_reason()
 pytestmark = [
@@ -37,17 +34,8 @@ BOXES = """() => {
 
 @pytest.fixture(scope="module")
 def url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    backend = SimulatedBackend(seed=3)
-    reports = Path(tmp_path_factory.mktemp("reports"))
-    dash = Dashboard(server, backend, reports, initial=LINEAR, png_figures=False)
-    try:
-        assert dash.wait_idle(60.0)
-        yield f"http://127.0.0.1:{server.get_port()}"
-    finally:
-        dash.close()
-        server.stop()
-        backend.close()
+    with simulated_dashboard(Path(tmp_path_factory.mktemp("reports")), seed=3) as dash:
+        yield f"http://127.0.0.1:{dash.server.get_port()}"
 
 
 @pytest.mark.parametrize("size", [(1366, 768), (1920, 1080)])

@@ -6,28 +6,18 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-import viser
 
 from app.dashboard.app import Dashboard
 from app.formats.budget import budget_from_text
-from hardware.sim import SimulatedBackend
 from kinematics.parameters import PARAMETER_NAMES
-from tests.app.conftest import LINEAR
+from tests.app.conftest import simulated_dashboard
 
 
 @pytest.fixture(scope="module")
 def dashboard(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
     """A dashboard of its own: loading the calibrated model changes its budget."""
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    backend = SimulatedBackend(seed=2)
-    dash = Dashboard(
-        server, backend, tmp_path_factory.mktemp("reports"), initial=LINEAR, png_figures=False
-    )
-    assert dash.wait_idle(60.0)
-    yield dash
-    dash.close()
-    server.stop()
-    backend.close()
+    with simulated_dashboard(tmp_path_factory.mktemp("reports"), seed=2) as dash:
+        yield dash
 
 
 def test_fit_shows_residuals_and_coverage_then_the_model_switches(dashboard: Dashboard) -> None:
