@@ -20,6 +20,14 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
+# pytest rewrites the asserts of every test module it imports, and keeps the result as
+# bytecode in __pycache__ unless writing bytecode is off (PYTHONDONTWRITEBYTECODE, set on
+# some machines, this one included): then each of the run's workers rewrote all 70 test
+# modules again on every run, about 5 CPU-seconds each. The bytecode of this tree's own
+# modules, imported from here on, is written for the next run (and for the subprocesses
+# the tests start, which read it whatever their environment says).
+sys.dont_write_bytecode = False
+
 # Lower starts earlier; tests without these markers keep their place after them.
 _FIRST = ("browser", "slow", "emulator")
 
