@@ -10,14 +10,30 @@ triangles of a surface and moves its borders). ``PART_FACES`` gives each part's
 triangles: each part is collapsed only as far as it stays within ``TOLERANCE_M`` of the
 original surface both ways (``tests/app/test_meshes.py`` measures it with trimesh's
 closest points). The materials (one colour per part) are kept.
+
+Loading the COLLADA files (pycollada) and simplifying them costs about a second of CPU,
+in every process that starts a dashboard and again for every dashboard it builds. The
+simplified parts are therefore kept: once per process (``_PARTS``), and on disk beside
+the compiled kernels (``kinematics.aot.cache_dir``, ``ur5_meshes_<key>.npz``), keyed by
+the URDF, the size and time of each mesh file, this module's source (the table and the
+code that applies it) and the libraries' versions. The file holds plain arrays and JSON,
+no pickle; one that cannot be read or does not hold what it should is rebuilt.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import tempfile
+import threading
 import warnings
-from functools import partial
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import cache, partial
+from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -56,31 +72,77 @@ _FRACTIONS = (0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6, 0.7)
 _SMALL_PART = 1000
 
 
-def load_urdf(path: Path, simplify: bool = True) -> yourdfpy.URDF:
+def load_urdf(path: Path, simplify: bool = True, cached: bool = True) -> yourdfpy.URDF:
     """Return the URDF at ``path`` with its visual meshes, simplified where ``simplify``.
+
+    The simplified parts come from this process's or the disk's cache where they are
+    kept (the module's docstring), else from the files, and are then kept. Each call
+    returns a URDF of its own (its configuration is its own), with meshes of its own.
 
     Args:
         path: The URDF file; ``package://`` mesh paths resolve next to it.
         simplify: Collapse the parts named in ``PART_FACES`` to their triangle counts
             (any other part, e.g. of another URDF, is left as it is).
+        cached: Use and fill the caches; False reads and simplifies the files, always.
     """
+    if not simplify or not cached:
+        urdf = _read_urdf(path, load_meshes=True)
+        if simplify:
+            _simplify_scene(urdf)
+        return urdf
+    key = cache_key(path)
+    with _PARTS_LOCK:
+        parts = _PARTS.get(key)
+    if parts is None:
+        file = cache_file(key)
+        parts = read_parts(file)
+        if parts is None:
+            urdf = _read_urdf(path, load_meshes=True)
+            _simplify_scene(urdf)
+            parts = parts_of(urdf)
+            if parts is not None:
+                write_parts(file, parts)
+                with _PARTS_LOCK:
+                    _PARTS[key] = parts
+            return urdf
+        with _PARTS_LOCK:
+            _PARTS[key] = parts
+    urdf = _read_urdf(path, load_meshes=False)
+    for part in parts:
+        urdf.scene.add_geometry(
+            part.mesh(),
+            node_name=part.name,
+            geom_name=part.name,
+            parent_node_name=part.parent,
+            transform=part.transform.copy(),
+        )
+    return urdf
+
+
+def _read_urdf(path: Path, load_meshes: bool) -> yourdfpy.URDF:
+    """Return yourdfpy's URDF at ``path``, with its visual meshes read where ``load_meshes``."""
     import yourdfpy
 
     with warnings.catch_warnings():
         # yourdfpy + trimesh 5 emit DeprecationWarnings while loading the meshes.
         warnings.simplefilter("ignore", DeprecationWarning)
-        urdf = yourdfpy.URDF.load(
+        return yourdfpy.URDF.load(
             path,
+            load_meshes=load_meshes,
             build_collision_scene_graph=False,
             load_collision_meshes=False,
             filename_handler=partial(yourdfpy.filename_handler_magic, dir=path.parent),
         )
-    if simplify and urdf.scene is not None:
-        geometry = urdf.scene.geometry
-        for name, faces in PART_FACES.items():
-            if name in geometry:
-                geometry[name] = simplified(geometry[name], faces)
-    return urdf
+
+
+def _simplify_scene(urdf: yourdfpy.URDF) -> None:
+    """Collapse the parts of ``urdf``'s scene named in ``PART_FACES`` (in place)."""
+    if urdf.scene is None:
+        return
+    geometry = urdf.scene.geometry
+    for name, faces in PART_FACES.items():
+        if name in geometry:
+            geometry[name] = simplified(geometry[name], faces)
 
 
 def simplified(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
@@ -141,6 +203,253 @@ def tolerance_table(path: Path, tolerance_m: float = TOLERANCE_M) -> dict[str, i
                 table[name] = len(candidate.faces)
                 break
     return table
+
+
+# --- the cache of the simplified parts ------------------------------------------------
+
+# Bump when the file's layout changes: an older file is then simply not found.
+_CACHE_FORMAT = 1
+_CACHE_PREFIX = "ur5_meshes_"
+# Libraries whose versions decide what a load and a simplification produce.
+_LIBRARIES = ("numpy", "trimesh", "yourdfpy", "pycollada", "fast-simplification")
+_PARTS: dict[str, tuple[Part, ...]] = {}
+_PARTS_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class Part:
+    """One visual mesh of a URDF's scene, as plain data: what ``load_urdf`` puts back.
+
+    Attributes:
+        name: Its geometry's name and its node's (yourdfpy gives both the same name).
+        parent: The link frame it hangs from.
+        transform: Shape (4, 4), its place in that frame (the visual's origin).
+        vertices: Shape (n, 3), m.
+        faces: Shape (m, 3), vertex indices.
+        normals: Shape (n, 3), the vertex normals the mesh carried, or None: viser's GLB
+            holds them only where the mesh has them.
+        material: The ``trimesh.visual.material.PBRMaterial`` fields.
+        metadata: The mesh's metadata.
+    """
+
+    name: str
+    parent: str
+    transform: np.ndarray
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None
+    material: dict[str, Any]
+    metadata: dict[str, Any]
+
+    def mesh(self) -> trimesh.Trimesh:
+        """Return a new mesh of this part (arrays of its own, as read from its file)."""
+        import trimesh
+        from trimesh.visual.material import PBRMaterial
+
+        extra = {} if self.normals is None else {"vertex_normals": self.normals.copy()}
+        return trimesh.Trimesh(
+            self.vertices.copy(),
+            self.faces.copy(),
+            visual=trimesh.visual.TextureVisuals(material=PBRMaterial(**_material(self.material))),
+            metadata=json.loads(json.dumps(self.metadata)),
+            process=False,
+            **extra,
+        )
+
+
+def cache_key(path: Path) -> str:
+    """Return the key of ``path``'s simplified parts: what decides them, hashed."""
+    import yourdfpy
+
+    digest = hashlib.sha256(f"{_CACHE_FORMAT} {path.resolve()}".encode())
+    digest.update(path.read_bytes())
+    for name in sorted(set(_mesh_names(path))):
+        mesh = Path(yourdfpy.filename_handler_magic(name, dir=path.parent))
+        stat = mesh.stat() if mesh.is_file() else None
+        found = "missing" if stat is None else f"{stat.st_size} {stat.st_mtime_ns}"
+        digest.update(f"{name} {mesh} {found}".encode())
+    digest.update(_own_source())
+    digest.update(json.dumps(PART_FACES, sort_keys=True).encode())  # also when set at run time
+    digest.update(" ".join(_version(lib) for lib in _LIBRARIES).encode())
+    return digest.hexdigest()[:20]
+
+
+def cache_file(key: str) -> Path:
+    """Return the file that keeps the simplified parts of ``key``."""
+    from kinematics.aot import cache_dir
+
+    return cache_dir() / f"{_CACHE_PREFIX}{key}.npz"
+
+
+def _mesh_names(path: Path) -> list[str]:
+    return [m.get("filename", "") for m in ET.parse(path).getroot().iter("mesh")]
+
+
+@cache
+def _own_source() -> bytes:
+    return Path(__file__).read_bytes()
+
+
+def _version(library: str) -> str:
+    try:
+        return f"{library}={metadata.version(library)}"
+    except metadata.PackageNotFoundError:
+        return f"{library}=absent"
+
+
+def parts_of(urdf: yourdfpy.URDF) -> tuple[Part, ...] | None:
+    """Return the visual meshes of ``urdf``'s scene as parts; None where one is not plain.
+
+    Plain: a triangle mesh on one node of its own name, with a PBR material of numbers
+    and no texture. Anything else (another URDF's textures, say) is not kept.
+    """
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    scene = urdf.scene
+    if scene is None:
+        return None
+    forest = scene.graph.transforms
+    parts = []
+    for name, mesh in scene.geometry.items():
+        nodes = [n for n, data in forest.node_data.items() if data.get("geometry") == name]
+        visual = getattr(mesh, "visual", None)
+        if (
+            nodes != [name]
+            or not isinstance(mesh, trimesh.Trimesh)
+            or not isinstance(visual, trimesh.visual.TextureVisuals)
+            or visual.uv is not None
+            or not isinstance(visual.material, PBRMaterial)
+        ):
+            return None
+        material = _plain(visual.material._data)
+        metadata = _plain(dict(mesh.metadata))
+        if material is None or metadata is None:
+            return None
+        parent = forest.parents[name]
+        edge = forest.edge_data[(parent, name)]
+        if edge.get("metadata") is not None:
+            return None
+        normals = mesh._cache.cache.get("vertex_normals")
+        parts.append(
+            Part(
+                name=str(name),
+                parent=str(parent),
+                transform=np.array(edge["matrix"], dtype=np.float64),
+                vertices=np.array(mesh.vertices, dtype=np.float64),
+                faces=np.array(mesh.faces, dtype=np.int64),
+                normals=None if normals is None else np.array(normals, dtype=np.float64),
+                material=material,
+                metadata=metadata,
+            )
+        )
+    return tuple(parts)
+
+
+def _plain(data: dict[str, Any]) -> dict[str, Any] | None:
+    """Return ``data`` as JSON values (arrays as ``{"array", "dtype"}``), None if it cannot be."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+            out[key] = {"array": value.tolist(), "dtype": value.dtype.str}
+        elif value is None or isinstance(value, (bool, int, float, str)):
+            out[key] = value
+        else:
+            return None
+    return out
+
+
+def _material(plain: dict[str, Any]) -> dict[str, Any]:
+    """Return the PBRMaterial arguments of a ``_plain`` dict: its arrays back as arrays."""
+    return {
+        key: np.array(value["array"], dtype=value["dtype"]) if isinstance(value, dict) else value
+        for key, value in plain.items()
+    }
+
+
+def write_parts(file: Path, parts: tuple[Part, ...]) -> None:
+    """Keep ``parts`` in ``file``: written beside it and renamed, so a reader sees all or none.
+
+    A folder that cannot be written leaves the parts uncached (the next process loads
+    the files again); nothing is raised.
+    """
+    arrays: dict[str, np.ndarray] = {}
+    index = []
+    for i, part in enumerate(parts):
+        arrays[f"transform{i}"] = part.transform
+        arrays[f"vertices{i}"] = part.vertices
+        arrays[f"faces{i}"] = part.faces
+        if part.normals is not None:
+            arrays[f"normals{i}"] = part.normals
+        index.append(
+            {
+                "name": part.name,
+                "parent": part.parent,
+                "normals": part.normals is not None,
+                "material": part.material,
+                "metadata": part.metadata,
+            }
+        )
+    arrays["index"] = np.array(json.dumps({"format": _CACHE_FORMAT, "parts": index}))
+    try:
+        file.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=file.parent, prefix=file.name, suffix=".tmp")
+        try:
+            with os.fdopen(handle, "wb") as out:
+                np.savez(out, **arrays)  # type: ignore[arg-type]
+            os.replace(temporary, file)
+        finally:
+            if os.path.exists(temporary):
+                os.unlink(temporary)
+    except OSError:
+        pass
+
+
+def read_parts(file: Path) -> tuple[Part, ...] | None:
+    """Return the parts kept in ``file``; None where it is missing or not what it should be."""
+    try:
+        with np.load(file, allow_pickle=False) as data:
+            index = json.loads(str(data["index"]))
+            if index["format"] != _CACHE_FORMAT:
+                return None
+            parts = []
+            for i, entry in enumerate(index["parts"]):
+                part = Part(
+                    name=str(entry["name"]),
+                    parent=str(entry["parent"]),
+                    transform=data[f"transform{i}"],
+                    vertices=data[f"vertices{i}"],
+                    faces=data[f"faces{i}"],
+                    normals=data[f"normals{i}"] if entry["normals"] else None,
+                    material=dict(entry["material"]),
+                    metadata=dict(entry["metadata"]),
+                )
+                _check(part)
+                _material(part.material)  # arrays that cannot be rebuilt fail here
+                parts.append(part)
+    except Exception:  # missing, truncated, not a zip, bad JSON, wrong shapes: rebuild
+        return None
+    return tuple(parts)
+
+
+def _check(part: Part) -> None:
+    """Raise ValueError unless ``part``'s arrays have the shapes and types of a mesh."""
+    n = len(part.vertices)
+    if not (
+        part.transform.shape == (4, 4)
+        and part.transform.dtype == np.float64
+        and part.vertices.ndim == 2
+        and part.vertices.shape[1] == 3
+        and part.vertices.dtype == np.float64
+        and part.faces.ndim == 2
+        and part.faces.shape[1] == 3
+        and part.faces.dtype == np.int64
+        and (part.faces.size == 0 or (part.faces.min() >= 0 and part.faces.max() < n))
+        and (part.normals is None or part.normals.shape == part.vertices.shape)
+        and np.isfinite(part.vertices).all()
+        and np.isfinite(part.transform).all()
+    ):
+        raise ValueError(f"cached part {part.name!r} is not a mesh")
 
 
 if __name__ == "__main__":
