@@ -7,8 +7,8 @@ Monte Carlo draws are made at most once per call, whether for ``mc``, for valida
 for both.
 
 Imports are kept to what a method runs: first order needs numpy and pinocchio only; the
-compiled Monte Carlo kernels (numba) and lotus' scipy.stats load with the first method
-that uses them.
+compiled Monte Carlo kernels (numba) and lotus' (numba, scipy.special) load with the first
+method that uses them.
 """
 
 from __future__ import annotations

@@ -50,7 +50,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
 
 from kinematics import parameters as params
 from kinematics.model import AugmentedRobot
@@ -567,6 +566,9 @@ def fit_calibration(
             f"{data.count} poses give {3 * data.count} coordinates for {k + 6} unknowns "
             f"({k} parameters and the tracker's 6); measure at least {(k + 9) // 3} poses"
         )
+    # Here: scipy.optimize costs about 0.15 s of every process that imports it.
+    from scipy.optimize import least_squares
+
     problem = _Problem(robot, data, free, start, cte_per_k)
     solution = least_squares(
         problem.residuals,

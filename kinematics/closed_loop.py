@@ -38,7 +38,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
 from kinematics.batch import batch_positions
 from kinematics.fine_positioning import (
@@ -169,6 +168,9 @@ def closed_loop_covariance(
         return reg + f0
     cy = f0 + tracker
     z = accept_radius_m**2 / (np.trace(cy) / 3.0)
+    # Here: scipy.stats costs about 0.6 s of every process that imports it (the dashboard).
+    from scipy import stats
+
     c = float(stats.chi2.cdf(z, 5) / stats.chi2.cdf(z, 3))
     gain = f0 @ np.linalg.inv(cy)
     return reg + f0 - gain @ f0 + c * gain @ cy @ gain.T
@@ -302,6 +304,8 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Return the exact (Clopper-Pearson) two-sided interval of a binomial proportion k / n."""
     if not 0 <= k <= n or n < 1:
         raise ValueError(f"need 0 <= k <= n and n >= 1, got k = {k}, n = {n}")
+    from scipy import stats
+
     alpha = 1.0 - level
     low = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
     high = 1.0 if k == n else float(stats.beta.ppf(1 - alpha / 2, k + 1, n - k))

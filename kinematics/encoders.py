@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats as sps
 
 from kinematics.inputs import InputModel, make_inputs
 from kinematics.model import N_INPUTS, N_JOINTS
@@ -233,6 +232,9 @@ def joint_statistics(
             "below the encoder step, so skewness, kurtosis and normality are undefined"
         )
     else:
+        # Here: scipy.stats costs about 0.6 s of every process that imports it (the dashboard).
+        from scipy import stats as sps
+
         skew = float(sps.skew(q, bias=False))
         kurt = float(sps.kurtosis(q, fisher=True, bias=False))
         assert step is not None

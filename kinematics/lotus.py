@@ -13,7 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
+
+# The normal CDF as scipy.stats.norm.cdf computes it (the same ndtr, bit for bit), without
+# scipy.stats' 0.6 s import: the dashboard imports this module for MAX_INPUTS alone.
+from scipy.special import ndtr
 
 from kinematics.batch import chain_constants, poses_chunk
 from kinematics.batch_full import full_deviated, needs_full_model
@@ -68,7 +71,7 @@ def input_grid(
     centres = 0.5 * (edges[1:] + edges[:-1])
     t = edges / half  # in [-1, 1]
     if kind == "normal":
-        cdf = stats.norm.cdf(edges / u)
+        cdf = ndtr(edges / u)
     elif kind == "uniform":
         cdf = 0.5 * (t + 1.0)
     elif kind == "triangular":

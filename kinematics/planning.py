@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize
 
 from kinematics.analysis import analyze
 from kinematics.batch import chain_constants
@@ -563,6 +562,8 @@ def _refine(
         value = evaluate(spec, bounds[:, 0] + u * scale).objective[0, branch]
         # A finite stand-in for unreachable keeps L-BFGS-B's line search defined.
         return float(value) if np.isfinite(value) else 1e30
+
+    from scipy import optimize  # here: about 0.15 s of every process that imports it
 
     u0 = (start - bounds[:, 0]) / scale
     res = optimize.minimize(

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats as sps
 
 from kinematics import statistics
 from kinematics.results import Ellipsoid
@@ -144,6 +143,9 @@ def clopper_pearson(successes: int, trials: int, level: float = 0.95) -> tuple[f
     """
     if trials < 1 or not 0 <= successes <= trials:
         raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {successes}/{trials}")
+    # Here: scipy.stats costs about 0.6 s of every process that imports it (the dashboard).
+    from scipy import stats as sps
+
     alpha = 1.0 - level
     low = (
         0.0 if successes == 0 else float(sps.beta.ppf(alpha / 2, successes, trials - successes + 1))

@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from scipy import stats
 
@@ -51,3 +52,20 @@ def test_help_imports_no_subcommand() -> None:
     )
     assert not {m for m in loaded if m.startswith(("kinematics", "hardware", "numpy"))}
     assert "app.cli.analyze" not in loaded
+
+
+def test_lotus_normal_cdf_is_scipy_stats_bit_for_bit() -> None:
+    from kinematics.lotus import ndtr
+
+    x = np.concatenate([np.linspace(-40.0, 40.0, 20001), [np.inf, -np.inf, 0.0, -0.0, 1e-300]])
+    np.testing.assert_array_equal(ndtr(x), stats.norm.cdf(x))
+
+
+def test_what_the_dashboard_imports_loads_no_scipy_stats() -> None:
+    # scipy.stats costs about 0.6 s of every process that imports it; these modules use it
+    # only in functions the dashboard's start never calls (lotus for its MAX_INPUTS).
+    loaded = _modules_after(
+        "import kinematics.tracker_compare, kinematics.calibration, kinematics.closed_loop\n"
+        "import kinematics.encoders, kinematics.planning, kinematics.lotus"
+    )
+    assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
