@@ -1,7 +1,5 @@
 """Allow ``python -m app``."""
 
-import sys
+from app.cli import entry
 
-from app.cli import main
-
-sys.exit(main())
+entry()

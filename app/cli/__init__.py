@@ -11,6 +11,7 @@ line on stderr with exit status 2, never as a traceback.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 import warnings
@@ -115,5 +116,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     return int(status or 0)
 
 
+def entry() -> NoReturn:
+    """The ``augur`` command (and ``python -m app``): run ``main``, exit with its status.
+
+    The interpreter's teardown collects the garbage of every module it clears: in a
+    process that has loaded viser, trimesh, numba and pinocchio (``augur serve``) that
+    took 0.5-0.8 s of CPU and over a second after "stopped". The command is done by
+    then (its files closed, its servers stopped), so the objects alive at the end are
+    frozen (``gc.freeze``): teardown still runs every ``atexit`` hook and frees what
+    reference counting frees, and leaves any remaining cycles to the end of the process.
+    Only here: ``main`` itself also runs inside other processes (the tests).
+    """
+    status = main()
+    gc.freeze()
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
