@@ -119,3 +119,16 @@ def test_an_address_not_on_this_machine_is_one_line(
     assert main(["serve", "--host", host, "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
+
+
+def test_the_command_exits_with_mains_status_after_freezing_the_heap(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import app.cli as cli
+
+    calls: list[str] = []
+    monkeypatch.setattr(cli, "main", lambda: calls.append("main") or 2)
+    monkeypatch.setattr(cli.gc, "freeze", lambda: calls.append("freeze"))
+    with pytest.raises(SystemExit) as exited:
+        cli.entry()
+    assert exited.value.code == 2 and calls == ["main", "freeze"]  # the work first
