@@ -290,6 +290,7 @@ def _own_source() -> bytes:
     return Path(__file__).read_bytes()
 
 
+@cache
 def _version(library: str) -> str:
     try:
         return f"{library}={metadata.version(library)}"
