@@ -6,11 +6,15 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from tests.app.browser import CHROMIUM, CHROMIUM_ARGS, chromium_missing_reason
+from app.dashboard.app import Dashboard
+from app.dashboard.display import BrowserDisplay, pdf_aspect
+from tests.app.browser import CANVAS, chromium, chromium_missing_reason, page_url
 from tests.app.conftest import simulated_dashboard
+from tests.hardware.emulator_process import wait_for
 
 REASON = chromium_missing_reason()
 pytestmark = [
@@ -18,47 +22,86 @@ pytestmark = [
     pytest.mark.slow,
     pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}"),
 ]
-# The four panel titles and the four x-axis titles (the bottom of each panel) of the PDF
-# figure, as page boxes [left, top, right, bottom] in CSS px.
-BOXES = """() => {
-  const boxes = (els) => els.map((e) => { const r = e.getBoundingClientRect();
-    return [e.textContent, r.left, r.top, r.right, r.bottom]; });
+# What the page shows: its canvas's pixel height (what it reports as its camera's
+# image_height, from which the server sizes the PDF figure), the PDF figure's height over
+# width as last drawn (viser draws a plot at its panel's width times the aspect the server
+# gave it), and the figure's four panel titles and four x-axis titles (the bottom of each
+# panel) as page boxes [text, left, top, right, bottom] in CSS px.
+PAGE = f"""() => {{
+  const canvas = document.querySelector({CANVAS!r});
+  const boxes = (els) => els.map((e) => {{ const r = e.getBoundingClientRect();
+    return [e.textContent, r.left, r.top, r.right, r.bottom]; }});
   const titles = Array.from(document.querySelectorAll("text.annotation-text"))
     .filter((t) => /^[abcd]\\) PDF/.test(t.textContent));
-  const svg = titles.length ? titles[0].closest(".js-plotly-plot") : null;
-  const axes = svg ? Array.from(svg.querySelectorAll("text.xtitle, text.x2title, text.x3title, "
-    + "text.x4title")) : [];
-  return boxes(titles).concat(boxes(axes));
-}"""
+  const plot = titles.length ? titles[0].closest(".js-plotly-plot") : null;
+  const axes = plot ? Array.from(plot.querySelectorAll("text.xtitle, text.x2title, "
+    + "text.x3title, text.x4title")) : [];
+  const drawn = plot && plot.layout && plot.layout.width
+    ? plot.layout.height / plot.layout.width : null;
+  return [canvas ? canvas.height : null, drawn, boxes(titles).concat(boxes(axes))];
+}}"""
+# The layout is in CSS pixels: the canvas at one pixel per CSS pixel, as on most screens.
+# viser's adaptive density would lower it on a slow page, re-sizing the canvas's pixels
+# and not the canvas, which the browser does not report.
+DPR = 1.0
+STABLE_S = 0.5
 
 
 @pytest.fixture(scope="module")
-def url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    with simulated_dashboard(Path(tmp_path_factory.mktemp("reports")), seed=3) as dash:
-        yield f"http://127.0.0.1:{dash.server.get_port()}"
+def dash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
+    with simulated_dashboard(Path(tmp_path_factory.mktemp("reports")), seed=3) as dashboard:
+        yield dashboard
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    """One Chromium for both window sizes (a launch costs about a CPU-second)."""
+    with chromium() as launched:
+        yield launched
+
+
+def _fitted_boxes(page: Any, dash: Dashboard, display: BrowserDisplay) -> list[Any]:
+    """Return the figure's boxes once the page shows the figure fitted to its window.
+
+    The browser reports its canvas size with its camera, the server refits the figure to
+    it (``BrowserDisplay.fit_to_window``) and sends it, the page draws it: until then the
+    boxes are those of a figure for another height. Then they move for a while more
+    (plotly's automatic margins redraw it): they are taken once unchanged for ``STABLE_S``.
+    """
+    deadline = time.monotonic() + 90.0
+    boxes: list[Any] = []
+    while time.monotonic() < deadline:
+        canvas_height, drawn, again = page.evaluate(PAGE)
+        aspect = pdf_aspect(canvas_height or 0)
+        fitted = (
+            display.client.camera.image_height == canvas_height
+            and abs(float(display.pdf_plot.aspect) - aspect) < 1e-3
+            and dash.wait_idle(0.0)
+            and drawn is not None
+            and abs(drawn - aspect) < 1e-3
+            and len(again) == 8
+        )
+        if fitted and again == boxes:
+            return boxes
+        boxes = again if fitted else []
+        page.wait_for_timeout(STABLE_S * 1000)
+    raise AssertionError(f"the PDF figure did not settle at the window's height: {boxes}")
 
 
 @pytest.mark.parametrize("size", [(1366, 768), (1920, 1080)])
-def test_the_four_pdfs_are_on_screen_without_scrolling(url: str, size: tuple[int, int]) -> None:
-    from playwright.sync_api import sync_playwright
-
+def test_the_four_pdfs_are_on_screen_without_scrolling(
+    dash: Dashboard, browser: Any, size: tuple[int, int]
+) -> None:
     width, height = size
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": width, "height": height})
-            page.goto(url)
-            page.wait_for_function(f"({BOXES})().length === 8", timeout=90_000)
-            # The figure settles at the window's height: the same boxes 0.5 s apart.
-            boxes, deadline = page.evaluate(BOXES), time.monotonic() + 60.0
-            while time.monotonic() < deadline:
-                page.wait_for_timeout(500)
-                again = page.evaluate(BOXES)
-                if again == boxes:
-                    break
-                boxes = again
-        finally:
-            browser.close()
+    before = set(dash.displays)
+    page = browser.new_page(viewport={"width": width, "height": height})
+    try:
+        page.goto(page_url(dash.server.get_port(), dpr=DPR))
+        wait_for(lambda: set(dash.displays) - before, 90.0, "the browser's display")
+        (client_id,) = set(dash.displays) - before
+        boxes = _fitted_boxes(page, dash, dash.displays[client_id])
+    finally:
+        page.close()
     texts = [b[0] for b in boxes]
     assert sum(t.startswith(("a)", "b)", "c)", "d)")) for t in texts) == 4, texts
     for text, left, top, right, bottom in boxes:
