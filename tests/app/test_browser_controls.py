@@ -12,11 +12,7 @@ import viser
 
 from app.dashboard.app import Dashboard
 from hardware.sim import SimulatedBackend
-from tests.app.browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
-    chromium_missing_reason,
-)
+from tests.app.browser import CANVAS, chromium, chromium_missing_reason, page_url
 from tests.app.conftest import LINEAR
 
 REASON = chromium_missing_reason()
@@ -68,21 +64,18 @@ def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.nd
 
 
 def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> None:
-    from playwright.sync_api import sync_playwright
-
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     backend = SimulatedBackend(seed=3)
     dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
     errors: list[str] = []
     try:
         assert dash.wait_idle(60.0)
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": 1920, "height": 1080})
+        with chromium() as browser:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.set_default_timeout(120_000)  # software WebGL on a loaded machine is slow
             page.on("pageerror", lambda exc: errors.append(str(exc)))
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.goto(page_url(server.get_port()))
             # The key guard needs the page, not a finished frame: wait for the controls and
             # for the browser's camera to reach the server, then let it settle.
             page.wait_for_selector('[role="slider"]', timeout=180_000)
@@ -91,7 +84,7 @@ def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> 
                 time.sleep(0.05)
             initial = _settled_camera(server)
             # Control: on the 3-D view the keys move the camera, and the browser reports it.
-            page.locator("canvas[data-engine]").click(position={"x": 400, "y": 400})
+            page.locator(CANVAS).click(position={"x": 400, "y": 400})
             pressed = time.monotonic()
             page.keyboard.down("ArrowLeft")
             time.sleep(1.5)
@@ -118,7 +111,6 @@ def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(tmp_path: Path) -> 
             # Three presses used to orbit the view by degrees (centimetres at 1.6 m); allow
             # a residue of the eased stop of the control move above, far below that.
             np.testing.assert_allclose(after, before, atol=2e-3)
-            browser.close()
     finally:
         dash.close()
         server.stop()

@@ -20,9 +20,9 @@ from app.dashboard.app import Dashboard
 from app.dashboard.scene import LIGHT_KEPT, LIGHT_RENDERING_LABEL, renderer_line
 from hardware.sim import SimulatedBackend
 from tests.app.browser import (
-    CHROMIUM,
-    CHROMIUM_ARGS,
+    chromium,
     chromium_missing_reason,
+    page_url,
     wait_for_stable_canvas,
 )
 from tests.app.conftest import LINEAR
@@ -52,19 +52,17 @@ def _wait_until(predicate, timeout_s: float, what: str) -> None:  # type: ignore
 
 def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Path) -> None:
     from PIL import Image
-    from playwright.sync_api import sync_playwright
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     backend = SimulatedBackend(seed=2)
     dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
     try:
         assert dash.wait_idle(60.0)
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        with chromium() as browser:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             console: list[str] = []
             page.on("console", lambda message: console.append(message.text))
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.goto(page_url(server.get_port()))
             shot = wait_for_stable_canvas(page, timeout_s=90.0)
             # Headless Chromium renders WebGL in software: the page's script finds it and
             # keeps the light rendering every browser starts with (no environment map,
@@ -118,14 +116,13 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
             page.close()
             # A browser joining late sees the shared current state (no 3-D frame needed).
             late = browser.new_page(viewport={"width": 1280, "height": 800})
-            late.goto(f"http://127.0.0.1:{server.get_port()}")
+            late.goto(page_url(server.get_port()))
             late.get_by_text(new_mean).first.wait_for(timeout=30000)
             late_row = late.locator(
                 "div.mantine-Flex-root", has=late.get_by_text("q1 (°)", exact=True)
             )
             assert late_row.locator("input.mantine-NumberInput-input").first.input_value() == "25"
             late.close()
-            browser.close()
         folders = list(tmp_path.glob("augur-report-*"))
         assert len(folders) == 1
         names = {p.name for p in folders[0].iterdir()}

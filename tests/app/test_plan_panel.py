@@ -13,7 +13,7 @@ import viser
 from app.dashboard.app import Dashboard
 from app.dashboard.plan_panel import candidates_markdown, rank_color
 from hardware.sim import SimulatedBackend
-from tests.app.browser import CHROMIUM, CHROMIUM_ARGS, chromium_missing_reason
+from tests.app.browser import LOW_DPR, chromium, chromium_missing_reason, page_url
 from tests.app.conftest import LINEAR
 
 REASON = chromium_missing_reason()
@@ -75,8 +75,6 @@ def test_a_bad_vector_is_one_message(dashboard: Dashboard) -> None:
 def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_pose(
     tmp_path: Path,
 ) -> None:
-    from playwright.sync_api import sync_playwright
-
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     backend = SimulatedBackend(seed=3)
     dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
@@ -85,12 +83,14 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
     try:
         assert dash.wait_idle(60.0)
         before = dash.shown.computed.result.std_m.copy()
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": 1920, "height": 1080})
+        with chromium() as browser:
+            # The screenshots at the sizes a person looks at; else a smaller page, its
+            # 3-D view at half density (nothing here looks at it: the CPU it costs).
+            width, height, dpr = (1920, 1080, None) if shots else (1280, 800, LOW_DPR)
+            page = browser.new_page(viewport={"width": width, "height": height})
             # Software WebGL on a loaded machine: a screenshot can take most of a minute.
             page.set_default_timeout(180_000)
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.goto(page_url(server.get_port(), dpr=dpr))
             page.wait_for_selector("canvas[data-engine]")
             # The tab strip keeps re-laying out while the 3-D view loads: playwright never
             # finds the tab "stable", so the click is forced (it is still a real click).
@@ -121,7 +121,6 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
                 page.set_viewport_size({"width": 1366, "height": 768})
                 page.wait_for_timeout(2000)
                 page.screenshot(path=str(Path(shots) / "plan-1366x768.png"))
-            browser.close()
     finally:
         dash.close()
         server.stop()
