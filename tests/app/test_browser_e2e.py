@@ -135,6 +135,8 @@ def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Pa
             "inputs.json",
             "command.txt",
         } <= names
+        # The size the server asks for (``RENDER_SIZE``); the page draws it at its canvas's
+        # density (half here, page_url) and scales it to that size.
         view = Image.open(folders[0] / "view.png")
         assert view.size == (1280, 960)
         levels = np.asarray(view.convert("L"), dtype=np.int16)
