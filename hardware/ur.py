@@ -4,7 +4,11 @@ The only module that imports ``rtde_receive``/``rtde_control``. A poll thread re
 joints through ``RTDEReceiveInterface`` with a small recipe, watches ``isConnected()`` and
 the controller timestamp, and rebuilds the connection with backoff when it is lost. A
 reading is returned only while it is fresh: ur_rtde keeps returning the last values after
-a connection loss, so age is checked again on every :meth:`URArm.reading`.
+a connection loss, so age is checked again on every :meth:`URArm.reading`. The age that
+counts is the time the poll thread spent looking without seeing a new controller timestamp,
+not the wall time since the last sample: a pause of this whole process (CPU starvation on a
+loaded machine, the GIL held by a C extension for half a second) holds back the poll thread
+as much as the caller, while the controller streams on.
 
 ur_rtde's constructors block while holding the GIL; against an unreachable host that would
 freeze every Python thread (the dashboard included) for the OS connect timeout. So each
@@ -19,6 +23,7 @@ motion was allowed. Without it, :meth:`URArm.stop` uses the dashboard server's `
 
 from __future__ import annotations
 
+import ctypes
 import socket
 import struct
 import threading
@@ -54,6 +59,13 @@ RECIPE = ["timestamp", "actual_q", "actual_qd", "robot_mode", "safety_mode", "ru
 # A reading older than this is stale: 30 RTDE periods at 125 Hz, so a lost connection
 # shows within a quarter of a second even when isConnected() has not noticed yet.
 STALE_AFTER_S = 0.25
+# A gap between two looks of the poll thread longer than this (or two poll periods) was a
+# pause of this process, not silence of the controller: it counts as this long. On 2 busy
+# cores the test suite saw such pauses of 0.2-0.8 s.
+_LOOK_GAP_S = 0.05
+# A poll thread that has not looked for this long (blocked, not paused with the whole
+# process) no longer vouches for its last sample: the time since then counts in full.
+_OVERDUE_S = 1.0
 _PROBE_TIMEOUT_S = 0.5
 _CONTROL_RETRY_S = 5.0
 # stopJ deceleration: firm but not a hard stop (UR5 joints allow up to ~40 rad/s^2).
@@ -218,13 +230,22 @@ class JointReading:
     time_s: float
 
 
-def _disconnect_quietly(receiver: rtde_receive.RTDEReceiveInterface | None) -> None:
-    if receiver is None:
-        return
+def _release(interface: object) -> None:
+    """Disconnect a ur_rtde interface, then keep it for the life of the process.
+
+    ur_rtde 1.6.5's destructors call ``disconnect()`` again, which ends with a fixed 0.5 s
+    sleep (``rtde_receive_interface.cpp``, ``rtde_control_interface.cpp``), and pybind11
+    runs a destructor with the GIL held: every thread of the process (the dashboard's STOP
+    included) stood still for 0.5 s per interface, 1 s at each close or reconnection. The
+    explicit ``disconnect()`` releases the GIL; after it the object holds no connection or
+    thread, only a few kB, so it is never destroyed (one extra reference, never dropped:
+    also not at interpreter exit, which would pay the sleeps there).
+    """
     try:
-        receiver.disconnect()
+        interface.disconnect()  # type: ignore[attr-defined]
     except RuntimeError:
         pass  # connection already gone; nothing left to release
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(interface))
 
 
 class URArm:
@@ -276,6 +297,10 @@ class URArm:
         self._control: rtde_control.RTDEControlInterface | None = None
         self._q: NDArray[np.float64] | None = None
         self._q_time: float | None = None
+        # The poll thread's last look at the stream, and how long it has looked since the
+        # last new timestamp without seeing one (see _silence_s).
+        self._looked = 0.0
+        self._silent_s = 0.0
         self._connected = False
         self._message = "connecting"
         self._motion_message = "motion not allowed" if not allow_motion else "connecting"
@@ -290,20 +315,22 @@ class URArm:
         with self._lock:
             if not self._connected or self._q is None or self._q_time is None:
                 return None
-            if time.monotonic() - self._q_time > self.stale_after_s:
+            if self._silence_s(time.monotonic()) > self.stale_after_s:
                 return None
             return JointReading(self._q.copy(), self._q_time)
 
     def health(self) -> DeviceHealth:
         """Return whether the arm streams fresh data now, when it last did, and why not."""
         with self._lock:
+            now = time.monotonic()
             last = self._q_time
-            age = None if last is None else time.monotonic() - last
-            connected = self._connected and age is not None and age <= self.stale_after_s
+            age = None if last is None else now - last
+            silence = self._silence_s(now)
+            connected = self._connected and age is not None and silence <= self.stale_after_s
             if connected:
                 message = self._message
             elif self._connected and age is not None:
-                message = f"no new RTDE data for {age:.1f} s"
+                message = f"no new RTDE data for {silence:.1f} s"
             else:
                 message = self._message
                 if age is not None:
@@ -382,24 +409,42 @@ class URArm:
         with self._lock:
             self._connected, self._message = connected, message
 
+    def _silence_s(self, now: float) -> float:
+        """Return how long the controller has sent nothing new, as the poll thread saw it.
+
+        Called with ``_lock`` held. The poll thread adds up the time it looked without a new
+        timestamp (a pause between two looks counts as at most ``_LOOK_GAP_S``), so neither
+        a pause of the process nor a caller that runs before the poll thread after one
+        makes a streaming controller look lost; a poll thread that stopped looking does
+        once it is ``_OVERDUE_S`` late.
+        """
+        overdue = now - self._looked
+        return self._silent_s + (overdue if overdue > _OVERDUE_S else 0.0)
+
     def _drop(self, message: str, stop_script: bool = False) -> None:
         """Forget both ur_rtde objects (disconnecting them if they still can)."""
+        # Not connected from now on: the disconnects below take half a second.
+        self._set(False, message)
         receiver, self._receiver = self._receiver, None
         # ur_rtde's disconnect() sleeps 0.5 s (without holding the GIL): run the receiver's
         # beside the control interface's instead of one after the other.
-        closer = threading.Thread(target=_disconnect_quietly, args=(receiver,), daemon=True)
-        closer.start()
+        closer = None
+        if receiver is not None:
+            closer = threading.Thread(target=_release, args=(receiver,), daemon=True)
+            closer.start()
+        del receiver  # the thread's reference is the last; _release keeps the object
         with self._control_lock:
             control, self._control = self._control, None
             if control is not None:
                 try:
                     if stop_script and control.isConnected():
                         control.stopScript()
-                    control.disconnect()
                 except RuntimeError:
-                    pass  # connection already gone; nothing left to release
-        closer.join()
-        self._set(False, message)
+                    pass  # connection already gone; nothing to stop
+                _release(control)
+                del control
+        if closer is not None:
+            closer.join()
 
     def _connect(self) -> None:
         """Connect RTDE receive (and control when allowed); raises BackendError."""
@@ -433,8 +478,11 @@ class URArm:
         # each read fell behind the stream (119 of 125 Hz against the emulator) and
         # dropped samples an encoder recording needs.
         period = 0.5 / self.frequency_hz
+        look_gap = max(_LOOK_GAP_S, 2.0 * period)
         last_stamp = None
-        stamp_time = control_retry = next_poll = time.monotonic()
+        stamp_time = control_retry = next_poll = looked = time.monotonic()
+        with self._lock:
+            self._looked, self._silent_s = looked, 0.0
         while True:
             next_poll += period
             delay = next_poll - time.monotonic()
@@ -452,8 +500,13 @@ class URArm:
                 return "RTDE connection lost"
             stamp = receiver.getTimestamp()
             now = time.monotonic()
+            gap, looked = min(now - looked, look_gap), now
             if stamp == last_stamp:
-                if now - stamp_time > self.stale_after_s:
+                with self._lock:
+                    self._looked = now
+                    self._silent_s += gap
+                    silent = self._silent_s
+                if silent > self.stale_after_s:
                     return f"controller timestamp stopped at {stamp:.3f} s"
                 continue
             last_stamp, stamp_time = stamp, now
@@ -466,6 +519,7 @@ class URArm:
             )
             with self._lock:
                 self._q, self._q_time = q, now
+                self._looked, self._silent_s = now, 0.0
                 self._connected, self._message = True, message
         return None
 
