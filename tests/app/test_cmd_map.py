@@ -75,11 +75,23 @@ def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str])
 
 @pytest.fixture(scope="module")
 def loopback_client() -> Iterator[object]:
-    """A dask client of a two-worker cluster on 127.0.0.1, shared by this module's tests."""
+    """A dask client of a two-worker cluster on 127.0.0.1, shared by this module's tests.
+
+    The workers are threads of this process talking TCP on loopback, not processes: every
+    task, argument and result still crosses a socket as dask serialises it, so chunking,
+    pickling and putting the map back together are what these tests check. Worker
+    processes (about 4 s of CPU each to start and import the kinematics) are what
+    ``--workers`` starts, and its test runs in them.
+    """
     distributed = pytest.importorskip("distributed")
     with (
         distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+            n_workers=2,
+            threads_per_worker=1,
+            processes=False,
+            protocol="tcp://",
+            host="127.0.0.1",
+            dashboard_address=None,
         ) as cluster,
         distributed.Client(cluster) as client,
     ):
