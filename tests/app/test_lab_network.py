@@ -89,7 +89,21 @@ class Lab:
 
 @pytest.fixture
 def lab(tmp_path: Path) -> Iterator[Lab]:
+    """A fresh lab, for tests that need its reports folder, rate limits or panels untouched."""
     setup = Lab(tmp_path, allow_motion=False, access=Access(token=None))
+    yield setup
+    setup.close()
+
+
+@pytest.fixture(scope="module")
+def shared_lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
+    """One lab for the tests whose attacks leave nothing behind they would see.
+
+    Each of them checks only what it did itself (counts of stops before and after, the
+    controls it attacked), and none writes a file, starts a recording or a report, or
+    allows motion. A dashboard on the emulator costs about 1.2 s of CPU to build.
+    """
+    setup = Lab(tmp_path_factory.mktemp("lab"), allow_motion=False, access=Access(token=None))
     yield setup
     setup.close()
 
@@ -114,7 +128,8 @@ def test_without_the_gate_viser_lets_a_client_set_any_attribute() -> None:
     [{"update_cb": []}, {"removed": True}, {"value": True, "update_cb": []}, {"props": None}],
     ids=["update_cb", "removed", "value+update_cb", "props"],
 )
-def test_stop_cannot_be_switched_off(lab: Lab, updates: dict[str, object]) -> None:
+def test_stop_cannot_be_switched_off(shared_lab: Lab, updates: dict[str, object]) -> None:
+    lab = shared_lab
     stops = [lab.dash.machine.stop_button, lab.dash.next_steps.stop_button]
     with lab.connect() as attacker:
         for button in stops:
@@ -150,13 +165,15 @@ def test_after_the_attack_stop_still_reaches_the_arm_and_the_stages(tmp_path: Pa
 
 
 def test_disabled_and_read_only_controls_change_nothing(
-    lab: Lab, caplog: pytest.LogCaptureFixture
+    shared_lab: Lab, caplog: pytest.LogCaptureFixture
 ) -> None:
+    lab = shared_lab
     dash = lab.dash
     # The stage sliders mirror the emulated stages (at 0 mm); the joints keep their values.
     wait_for(lambda: all(h.value == 0.0 for h in dash.controls.stage), 5.0, "the live mirror")
     pose = ([h.value for h in dash.controls.joints], [h.value for h in dash.controls.stage])
     assert dash.next_steps.run_button.disabled  # no --allow-motion
+    stops = lab.stops()
     caplog.set_level(logging.WARNING, logger="app.dashboard.guard")
     with lab.connect() as attacker:
         attacker.click(dash.next_steps.run_button)  # disabled "Run closed loop"
@@ -170,7 +187,7 @@ def test_disabled_and_read_only_controls_change_nothing(
         assert dash.server.get_clients()  # the attacker is still connected: drops are silent
     assert [h.value for h in dash.controls.joints] == pose[0]
     assert [h.value for h in dash.controls.stage] == pose[1]
-    assert lab.stops() == 0 and lab.chain.motion_requests() == []
+    assert lab.stops() == stops and lab.chain.motion_requests() == []
     assert "Closed loop" not in dash.next_steps.loop_status.content
     warnings = [r for r in caplog.records if ": dropped " in r.getMessage()]
     assert len(warnings) == 1  # logged once per browser (then counted)
@@ -271,7 +288,9 @@ def test_report_and_upload_floods_are_bounded(lab: Lab, monkeypatch: pytest.Monk
     assert size < 6e6  # one plotly.js (4.8 MB), not one per bundle
 
 
-def test_a_real_upload_passes_the_gate(lab: Lab, tmp_path: Path) -> None:
+def test_a_real_upload_passes_the_gate(shared_lab: Lab, tmp_path: Path) -> None:
+    lab = shared_lab
+    before = lab.dash.next_steps.recording
     t = np.arange(200) * 0.008
     path = tmp_path / "rec.csv"
     write_recording(path, t, np.zeros((200, 6)) + np.sin(t)[:, None] * 1e-5)
@@ -297,7 +316,11 @@ def test_a_real_upload_passes_the_gate(lab: Lab, tmp_path: Path) -> None:
                 part_index=i,
                 content=chunk,
             )
-        wait_for(lambda: lab.dash.next_steps.recording is not None, 10.0, "the upload analysed")
+        wait_for(
+            lambda: (r := lab.dash.next_steps.recording) is not None and r is not before,
+            10.0,
+            "the upload analysed",
+        )
     recording = lab.dash.next_steps.recording
     assert recording is not None and recording.t_s.size == 200
 
@@ -366,9 +389,14 @@ def _get(url: str, headers: dict[str, str] | None = None) -> tuple[int, str, dic
         return exc.code, exc.read().decode(errors="replace"), dict(exc.headers)
 
 
-@pytest.fixture
-def guarded(tmp_path: Path) -> Iterator[Lab]:
-    setup = Lab(tmp_path, allow_motion=False, access=Access(token="full-t0ken", view_token="v1ew"))
+@pytest.fixture(scope="module")
+def guarded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
+    """A lab with tokens, shared: its tests write no file and count only their own stops."""
+    setup = Lab(
+        tmp_path_factory.mktemp("guarded"),
+        allow_motion=False,
+        access=Access(token="full-t0ken", view_token="v1ew"),
+    )
     yield setup
     setup.close()
 
@@ -413,11 +441,11 @@ def test_a_viewer_sees_but_changes_nothing_except_stop(guarded: Lab) -> None:
         wait_for(lambda: guarded.stops() > stops, 2.0, "a viewer's STOP at the emulator")
 
 
-def test_without_a_token_only_loopback_host_names_are_let_in(lab: Lab) -> None:
-    base = f"http://127.0.0.1:{lab.port}/"
+def test_without_a_token_only_loopback_host_names_are_let_in(shared_lab: Lab) -> None:
+    base = f"http://127.0.0.1:{shared_lab.port}/"
     assert _get(base)[0] == 200
     # DNS rebinding: a page from another site resolving its name to 127.0.0.1.
-    assert _get(base, {"Host": f"attacker.example:{lab.port}"})[0] == 403
+    assert _get(base, {"Host": f"attacker.example:{shared_lab.port}"})[0] == 403
 
 
 def test_server_made_names_are_unique_and_confined(tmp_path: Path) -> None:
