@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -143,14 +144,32 @@ def test_unknown_robot_is_refused_by_argparse(capsys: pytest.CaptureFixture[str]
 MC_ARGS = ["analyze", "--method", "mc", "--samples", "20000", "--seed", "4", "--json"]
 
 
-def _mc_in_a_fresh_process(env: dict[str, str]) -> tuple[dict, str]:
-    """Return (the JSON without its compute time, stderr) of ``augur analyze --method mc``."""
+# ``python -m app`` whose C compiler step copies a module built before (argv[1]) instead:
+# ``kinematics.aot.build`` imports ``aot_build`` when it builds, and finds this one.
+_COPYING_COMPILER = """
+import shutil, sys, types
+prebuilt = sys.argv.pop(1)
+def compile_module(name, directory, file_name):
+    shutil.copyfile(prebuilt, directory / file_name)
+    return directory / file_name
+sys.modules["kinematics.aot_build"] = types.SimpleNamespace(compile_module=compile_module)
+from app.cli import main
+sys.exit(main())
+"""
+
+
+def _mc_in_a_fresh_process(env: dict[str, str], prebuilt: Path | None = None) -> tuple[dict, str]:
+    """Return (the JSON without its compute time, stderr) of ``augur analyze --method mc``.
+
+    With ``prebuilt``, a build in that process copies this module instead of compiling.
+    """
     import os
     import subprocess
     import sys
 
+    command = ["-m", "app"] if prebuilt is None else ["-c", _COPYING_COMPILER, str(prebuilt)]
     done = subprocess.run(
-        [sys.executable, "-m", "app", *MC_ARGS],
+        [sys.executable, *command, *MC_ARGS],
         capture_output=True,
         text=True,
         check=True,
@@ -177,12 +196,23 @@ def test_without_a_c_compiler_the_jit_runs_saying_so_in_one_line(
 
 @pytest.mark.slow
 def test_a_first_run_compiles_ahead_of_time_saying_so_then_loads(tmp_path) -> None:
+    """An empty cache: the first run says so in one line and leaves one module, which the
+    next process loads silently, with the same numbers.
+
+    The compiler step itself (numba.pycc and cc, about 10 s of CPU) is the one the session
+    start ran (``tests/conftest.py``) into the usual cache, whose module ``test_aot``
+    compares kernel by kernel with the JIT; the first run here copies that module where
+    its own build puts its result, so all of ``aot.build`` but the compiling still runs.
+    A compiler step that fails fails the session's build, and then this test.
+    """
     from kinematics import aot
 
     if aot.compiler() is None:
         pytest.skip("no C compiler here")
+    prebuilt = aot.module_path()
+    assert prebuilt.exists(), f"the session start did not build the module: {aot.unavailable()}"
     env = {"AUGUR_CACHE_DIR": str(tmp_path)}
-    first, err = _mc_in_a_fresh_process(env)
+    first, err = _mc_in_a_fresh_process(env, prebuilt)
     assert err.count("\n") == 1 and "compiling the Monte Carlo kernels ahead of time" in err
     assert len(list(tmp_path.glob("augur_kernels_*"))) == 1
     second, err = _mc_in_a_fresh_process(env)
