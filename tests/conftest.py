@@ -15,6 +15,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -59,6 +60,23 @@ def pytest_configure(config: pytest.Config) -> None:
     # collection order: with the long tests first, one worker would get all of them.
     if getattr(config.option, "maxschedchunk", "absent") is None:
         config.option.maxschedchunk = 1
+    # Plain -n: "loadgroup", which hands out tests one at a time like "load" but keeps a
+    # module marked ``xdist_group`` on one worker, so that its costly module fixture (a
+    # served dashboard, a pose plan, a cluster) is built once, not once per worker that
+    # happens to run one of its tests. Not reordered by group size: the order above holds.
+    if getattr(config.option, "dist", None) == "load":
+        config.option.dist = "loadgroup"
+        config.option.loadscopereorder = False
+    # A worker parses the command line again, without "loadgroup": told below, it sends
+    # its tests' group names.
+    if getattr(config, "workerinput", {}).get("augur_loadgroup"):
+        config.option.loadgroup = True
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node: Any) -> None:
+    """xdist, in the controller: tell each worker whether tests are grouped."""
+    node.workerinput["augur_loadgroup"] = node.config.getvalue("dist") == "loadgroup"
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:

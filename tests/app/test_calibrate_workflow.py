@@ -15,6 +15,8 @@ from kinematics.model import check_inputs, make_robot
 from kinematics.parameters import apply_deviations
 
 ROBOT = make_robot("ur5")
+# One worker for the module: its pose plan (3-4 s of CPU) is made once (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("calibrate_workflow")
 
 
 @pytest.fixture(scope="module")

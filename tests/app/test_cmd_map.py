@@ -17,6 +17,9 @@ from kinematics.chain import build_chain, end_jacobian, end_pose
 from kinematics.model import make_robot
 from kinematics.planning import make_objective
 
+# One worker for the module: its loopback cluster is started once (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("cmd_map")
+
 SMALL = ["--plane", "z=300", "--extent=-1200,600,-600,600", "--grid", "6"]
 
 

@@ -34,7 +34,8 @@ from hardware.live import LiveBackend
 from tests.app.conftest import LINEAR
 from tests.hardware.emulator_process import start_ur_emulator, wait_for
 
-pytestmark = pytest.mark.emulator
+# One worker for the module: its shared labs are built once (tests/conftest.py).
+pytestmark = [pytest.mark.emulator, pytest.mark.xdist_group("lab_network")]
 
 _probe = itertools.count(1)
 

@@ -25,7 +25,8 @@ from tests.hardware.emulator_process import (
     wait_for,
 )
 
-pytestmark = pytest.mark.emulator
+# One worker for the module: its refusing arm is started once (tests/conftest.py).
+pytestmark = [pytest.mark.emulator, pytest.mark.xdist_group("ur")]
 
 # The emulator's starting pose, rad.
 Q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
