@@ -56,6 +56,8 @@ def _with_repo(path: str | None) -> str:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    # pytest-xdist registers it too; without xdist (-p no:xdist) --strict-markers needs it.
+    config.addinivalue_line("markers", "xdist_group(name): run these tests on one xdist worker")
     # xdist's load scheduling sends each worker a quarter of its share up front, in
     # collection order: with the long tests first, one worker would get all of them.
     if getattr(config.option, "maxschedchunk", "absent") is None:
@@ -79,6 +81,7 @@ def pytest_configure_node(node: Any) -> None:
     node.workerinput["augur_loadgroup"] = node.config.getvalue("dist") == "loadgroup"
 
 
+@pytest.hookimpl(optionalhook=True)
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
     """``-n auto``: one worker more than the cores, as many tests wait on sockets and
     subprocesses (on 2 cores a whole run took 109 s with 3 workers, 124 s with 2, at the
