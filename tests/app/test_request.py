@@ -23,7 +23,7 @@ from app.formats.request import AnalysisSettings, FieldError, build_request
 from hardware.config import LabConfig
 from hardware.factory import open_backend
 from tests.app.conftest import LINEAR, settle
-from tests.hardware.emulator_process import start_ur_emulator
+from tests.hardware.emulator_process import start_ur_emulator, wait_for
 
 Q0 = np.array([0.3, -1.2, 1.4, -0.6, 1.1, 0.2])
 DTHETA1 = 0.01
@@ -180,9 +180,8 @@ def test_on_the_controller_table_the_report_and_next_steps_use_it(
     live_dashboard: Dashboard, capsys: pytest.CaptureFixture[str]
 ) -> None:
     dash = live_dashboard
-    for _ in range(200):  # the first RTDE reading arrives within a few polls
-        if dash.machine.poll_once().joints_rad is not None:
-            break
+    # Until the first RTDE reading has arrived (a count of polls ran out under load).
+    wait_for(lambda: dash.machine.poll_once().joints_rad is not None, 15.0, "an RTDE reading")
     assert dash.wait_idle(30.0) and dash.shown is not None
     np.testing.assert_allclose(np.radians(dash.shown.computed.settings.joints_deg), Q0, atol=1e-9)
     nominal_p = np.array(dash.shown.computed.result.nominal_position_m)
