@@ -219,6 +219,7 @@ def test_closed_loop_on_the_emulated_ur_and_zaber_chain() -> None:
     have no error of their own); the loop must correct those errors with the stage.
     """
     pytest.importorskip("rtde_receive")
+    from hardware.base import BackendError
     from hardware.config import LabConfig, ZaberSpec
     from hardware.emulators.zaber import ZaberChainEmulator
     from hardware.live import LiveBackend
@@ -262,17 +263,21 @@ def test_closed_loop_on_the_emulated_ur_and_zaber_chain() -> None:
                 seed=66,
                 joint_offset_rad=rng.normal(0.0, math.radians(0.05), 6),
             )
-            run = run_fine_positioning(
-                backend,
-                tracker,
-                robot,
-                DEFAULT_TRACKER2BASE,
-                target,
-                q0,
-                tolerance_m=30e-6,
-                readings=20,
-                settle_timeout_s=10.0,
-            )
+            try:
+                run = run_fine_positioning(
+                    backend,
+                    tracker,
+                    robot,
+                    DEFAULT_TRACKER2BASE,
+                    target,
+                    q0,
+                    tolerance_m=30e-6,
+                    readings=20,
+                    settle_timeout_s=10.0,
+                )
+            except BackendError as exc:  # say which device, and why: the message does not
+                devices = [(d.name, d.connected, d.message) for d in backend.state().devices]
+                pytest.fail(f"{exc}; devices now: {devices}")
     finally:
         stages.close()
         ur.kill()
