@@ -17,7 +17,7 @@ import pytest
 from hardware.base import BackendError, MotionNotAllowedError
 from hardware.emulators.ur import calibration_from_deltas
 from hardware.limits import UR5_JOINT_LIMITS_RAD
-from hardware.ur import STALE_AFTER_S, URArm, read_calibration
+from hardware.ur import STALE_AFTER_S, JointReading, URArm, read_calibration
 from tests.hardware.emulator_process import (
     UrEmulatorProcess,
     start_ur_emulator,
@@ -104,9 +104,18 @@ def test_stop_halts_a_move(emulator: UrEmulatorProcess) -> None:
         arm.move_to(Q0 + 1.0)  # 2 s at 0.5 rad/s
         wait_for(lambda: abs(_joints(arm)[0] - Q0[0]) > 0.05, 2.0, "motion start")
         arm.stop()  # synchronous stopJ: returns once the controller reports standstill
-        # The reading lags the controller by up to two RTDE periods (16 ms at 125 Hz).
-        time.sleep(0.05)
-        halted = _joints(arm)
+        # Our reading lags the controller (two RTDE periods, more on a loaded machine): wait
+        # for two successive samples that agree. An arm still moving never gives them.
+        samples: list[JointReading] = []
+
+        def standing() -> bool:
+            reading = arm.reading()
+            if reading is not None and (not samples or reading.time_s != samples[-1].time_s):
+                samples.append(reading)
+            return len(samples) > 1 and np.array_equal(*(r.joints_rad for r in samples[-2:]))
+
+        wait_for(standing, 5.0, "two equal readings after the stop")
+        halted = samples[-1].joints_rad
         time.sleep(0.2)
         np.testing.assert_array_equal(_joints(arm), halted)
         # Stopped well short of the target (0.05 rad in, 4 rad/s^2 deceleration).
