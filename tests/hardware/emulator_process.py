@@ -9,19 +9,36 @@ from __future__ import annotations
 
 import itertools
 import os
+import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 READY = "Ctrl-C stops"
-# Host numbers handed out to UR tests; the pid offset keeps two concurrent runs apart.
-_HOSTS = itertools.count(20 + os.getpid() % 50 * 4)
+
+
+def _host_numbers() -> Iterator[int]:
+    """Host numbers for this process's UR tests, none shared with another xdist worker.
+
+    Worker w of W takes every W-th number from an offset of the run's pid (the controller's
+    for a worker), which keeps two concurrent runs apart; before, each worker counted up
+    from its own pid's offset and ran into the next worker's numbers after a few tests.
+    """
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    index = int(worker[2:]) if worker and worker[2:].isdigit() else 0
+    count = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    run = os.getppid() if worker else os.getpid()
+    return (20 + run % 50 * 4 + index + count * k for k in itertools.count())
+
+
+# Host numbers handed out to UR tests (127.0.0.2 to 127.0.0.251).
+_HOSTS = _host_numbers()
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> float:
@@ -104,5 +121,15 @@ def start_ur_emulator(extra_args: Sequence[str] = ()) -> UrEmulatorProcess:
 
 
 def unused_ur_host() -> str:
-    """Return a loopback address with no UR emulator on it."""
-    return f"127.0.0.{next(_HOSTS) % 250 + 2}"
+    """Return a loopback address on which nothing listens on the RTDE port now.
+
+    Checked, since another run on the machine may serve an emulator there.
+    """
+    for _ in range(250):
+        host = f"127.0.0.{next(_HOSTS) % 250 + 2}"
+        try:
+            with socket.create_connection((host, 30004), timeout=1.0):
+                continue  # taken
+        except ConnectionRefusedError:
+            return host
+    raise RuntimeError("no loopback address without a UR emulator on it")
