@@ -85,10 +85,11 @@ def test_serve_prints_the_real_url_serves_the_page_and_stops_on_ctrl_c(tmp_path:
                 break
             first = re.match(r"first analysis \((\S+)\) computed in (\d+) ms$", line.strip())
         # The kernels are loaded before the URL is printed, so the first analysis runs
-        # compiled code from the start: tens of ms (the target is 300 ms); 1 s is well
-        # below the 2-20 s a load or compile inside it took on this machine.
+        # compiled code from the start: tens of ms on a quiet machine (the target is
+        # 300 ms), 1.7 s seen with the suite beside three other test runs (load 10). A
+        # compile inside it took 10-30 s on this machine: 5 s is generous and still tells.
         assert first is not None, "augur serve did not report its first analysis"
-        assert int(first.group(2)) < 1000
+        assert int(first.group(2)) < 5000
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20.0) == 0
     finally:
