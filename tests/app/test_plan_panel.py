@@ -13,7 +13,7 @@ import viser
 from app.dashboard.app import Dashboard
 from app.dashboard.plan_panel import candidates_markdown, rank_color
 from hardware.sim import SimulatedBackend
-from tests.app.browser import LOW_DPR, chromium, chromium_missing_reason, page_url
+from tests.app.browser import CANVAS, LOW_DPR, chromium, chromium_missing_reason, page_url
 from tests.app.conftest import LINEAR
 
 REASON = chromium_missing_reason()
@@ -91,7 +91,7 @@ def test_in_the_browser_a_reachable_target_gives_candidates_and_use_moves_the_po
             # Software WebGL on a loaded machine: a screenshot can take most of a minute.
             page.set_default_timeout(180_000)
             page.goto(page_url(server.get_port(), dpr=dpr))
-            page.wait_for_selector("canvas[data-engine]")
+            page.wait_for_selector(CANVAS)
             # The tab strip keeps re-laying out while the 3-D view loads: playwright never
             # finds the tab "stable", so the click is forced (it is still a real click).
             page.get_by_role("tab", name="Plan").click(force=True)
