@@ -9,17 +9,19 @@ numba compiles each JIT kernel on its first call and caches the machine code on 
 is read-only); a later process only loads it, a few milliseconds a kernel once numba's
 own machinery is up (about 0.3-0.5 s). ``warm`` builds the ahead-of-time module where it
 can and makes the JIT kernels' first calls on a small problem, so that no user's first
-analysis pays for either: ``augur serve`` runs it before it prints its address, the
-command line says in one line when it must compile, and the test suite runs it once per
-session.
+analysis pays for either: ``augur serve`` runs it before it prints its address where its
+first analysis needs it (a build, a compile, the JIT Monte Carlo), else in the background
+after its first result; the command line says in one line when it must compile, and the
+test suite runs it once per session.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from types import ModuleType
 
@@ -186,31 +188,49 @@ def build_ahead_of_time() -> None:
             aot.build()
 
 
-def warm() -> float:
+def warm(stop: threading.Event | None = None) -> float:
     """Build the ahead-of-time module where it can be and is missing, then load (or compile,
-    once per machine) every JIT kernel by a small analysis; return seconds."""
+    once per machine) every JIT kernel by a small analysis; return seconds.
+
+    Args:
+        stop: Once set, the warm-up ends after the step it is in (``augur serve`` warms in
+            the background after its first result, and may be stopped before it is done).
+    """
+    start = time.perf_counter()
+    for _ in _warming_steps():
+        if stop is not None and stop.is_set():
+            break
+    return time.perf_counter() - start
+
+
+def _warming_steps() -> Iterator[None]:
+    """Load (or compile) the kernels, a few at a time: ``warm`` may stop between two steps."""
     from kinematics import batch, sample_kernels
     from kinematics.analysis import analyze
     from kinematics.inputs import make_inputs
     from kinematics.model import INPUT_NAMES, make_robot
     from kinematics.montecarlo import draw
 
-    start = time.perf_counter()
     build_ahead_of_time()
-    load_monte_carlo()  # the JIT kernels too, for a process where the module is missing
+    # The Monte Carlo's own kernels: the compiled module's, or where it is missing the JIT
+    # ones (loading those where the module runs would load, or compile, unused code).
+    monte_carlo()
+    yield
     robot = make_robot("ur5")
     nominal = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0, 0.0, 0.0, 0.0])
     nominal[6:] = (0.01, 0.02, 0.03)
     inputs = make_inputs(nominal, [1e-3] * 6 + [1e-5] * 3)
     # Every kernel of mc and its validation, with the array layouts they see in use.
     analyze(robot, inputs, "mc", samples=5000, seed=0, validate=True)
+    yield
     extended = make_inputs(
         np.append(nominal, 0.0), [1e-3] * 6 + [1e-5] * 4, names=(*INPUT_NAMES, "d2")
     )
     draw(robot, extended, 100, 0, np.eye(3))  # the full model's kernel
+    yield
     positions = batch.batch_positions(robot, nominal[None, :] + np.zeros((64, 9)))
     batch.batch_deviated(robot, nominal, np.zeros((64, 9)), np.eye(3))
+    yield
     sample_kernels.tails(positions, 3)
     sample_kernels.mean_and_central_moments(positions)
     sample_kernels.histograms(positions, positions.min(axis=0), positions.max(axis=0), 8)
-    return time.perf_counter() - start

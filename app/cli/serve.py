@@ -18,6 +18,7 @@ from app.cli.warming import start_warming
 
 if TYPE_CHECKING:
     from app.dashboard.access import Access
+    from app.dashboard.app import Dashboard
     from hardware.base import Backend
 
 DEFAULT_PORT = 8080
@@ -230,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
     check_listen_address(args.host)
-    warming = start_warming("serve")  # alongside the imports and checks below
+    warming = start_warming("serve")  # where needed first, alongside the imports and checks
     from app.dashboard.geometry import load_stage_geometry
 
     try:
@@ -251,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
 
     server = dashboard = None
     try:
-        warming.join()  # no first analysis, and no URL, before the kernels are ready
+        warming.ready_for_first_analysis()  # no first analysis, and no URL, before that
         server, dashboard = open_dashboard(
             args.host,
             args.port,
@@ -272,18 +273,26 @@ def run(args: argparse.Namespace) -> int:
         for line in access_lines(access, args.host, port):
             print(line, flush=True)
         print(f"reports go to {args.reports_dir.resolve()}; Ctrl+C stops.", flush=True)
-        if dashboard.wait_idle(60.0) and dashboard.shown is not None:
-            result = dashboard.shown.computed.result
-            ms = result.elapsed_s * 1e3
-            print(f"first analysis ({result.method}) computed in {ms:.0f} ms", flush=True)
+        _print_first_analysis(dashboard)
+        if not stopping.is_set():  # a signal during start-up: no kernels to load now
+            warming.finish_in_background()
         while not stopping.wait(1.0):
             pass
     except KeyboardInterrupt:
         pass  # a second Ctrl+C during start-up: the same clean path
     finally:
         shut_down(dashboard, server, dashboard.backend if dashboard is not None else backend)
+        warming.stop()  # after the machine's STOP, which must not wait for a kernel
     print("augur serve: stopped", flush=True)
     return 0
+
+
+def _print_first_analysis(dashboard: Dashboard) -> None:
+    """Wait (a minute at most) for the dashboard's first result and say how long it took."""
+    if dashboard.wait_idle(60.0) and dashboard.shown is not None:
+        result = dashboard.shown.computed.result
+        ms = result.elapsed_s * 1e3
+        print(f"first analysis ({result.method}) computed in {ms:.0f} ms", flush=True)
 
 
 def _on_termination(stopping: threading.Event) -> None:

@@ -57,17 +57,63 @@ def prepare_kernels(command: str) -> None:
         _say(command, f"compiling failed ({type(exc).__name__}: {first}); numba's JIT kernels run")
 
 
-def start_warming(command: str) -> threading.Thread:
-    """Build or load (compiling, saying so) every compiled kernel on a thread; return it.
+class Warming:
+    """Every compiled kernel, built or loaded (compiling, saying so) on a thread of its own.
+
+    ``augur serve`` starts it before its slow imports where its first analysis needs it
+    (``needed_first``: the module to build, a kernel to compile, or the JIT Monte Carlo
+    where the module cannot run), and joins it before that analysis. Otherwise the first
+    analysis runs the module compiled ahead of time and needs no numba kernel: the other
+    kernels (lotus, the validation, the batched forward kinematics) are only loaded from
+    numba's cache, after the first result, while the user opens the page, instead of
+    holding the URL back by that much (0.7-0.9 s of CPU).
+    """
+
+    def __init__(self, needed_first: bool) -> None:
+        self.needed_first = needed_first
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._background = False
+        if needed_first:
+            self._start()
+
+    def _start(self) -> None:
+        from kinematics import kernels
+
+        self._thread = threading.Thread(
+            target=kernels.warm, args=(self._stop,), name="augur-warm", daemon=True
+        )
+        self._thread.start()
+
+    def ready_for_first_analysis(self) -> None:
+        """Wait for what the first analysis needs (nothing where it was not started first)."""
+        if self._thread is not None:
+            self._thread.join()
+
+    def finish_in_background(self) -> None:
+        """Load the remaining kernels on the thread, unless done or started already."""
+        if self._thread is None and not self._stop.is_set():
+            self._background = True
+            self._start()
+
+    def stop(self) -> None:
+        """End the warm-up after its current step, waiting for that where it runs in the
+        background (it only loads, no kernel is left half loaded at the exit). One started
+        first may be compiling (a minute): a Ctrl+C then does not wait for it, as before."""
+        self._stop.set()
+        if self._background and self._thread is not None:
+            self._thread.join()
+
+
+def start_warming(command: str) -> Warming:
+    """Start the warm-up of every compiled kernel where a command's first analysis needs it.
 
     Started before the slow imports of a long-running command (``serve``) so that both
-    proceed together, and joined before its first analysis, which then finds every
-    kernel ready. A one-shot command only prepares the Monte Carlo's (``prepare_kernels``):
+    proceed together. A one-shot command only prepares the Monte Carlo's (``prepare_kernels``):
     its own analysis loads the few kernels it uses faster than a warm-up of all of them.
     """
-    announce_compiling(command)
-    from kinematics import kernels
+    from kinematics import aot, kernels
 
-    thread = threading.Thread(target=kernels.warm, name="augur-warm", daemon=True)
-    thread.start()
-    return thread
+    must_build = announce_compiling(command)
+    runs_jit = aot.unavailable() is not None
+    return Warming(needed_first=must_build or runs_jit or not kernels.cached())

@@ -133,3 +133,67 @@ def test_the_command_exits_with_mains_status_after_freezing_the_heap(
     with pytest.raises(SystemExit) as exited:
         cli.entry()
     assert exited.value.code == 2 and calls == ["main", "freeze"]  # the work first
+
+
+def test_viser_icons_from_one_opened_zip_are_viser_s_own() -> None:
+    import viser
+    from viser import _gui_api, _gui_handles, _icons
+
+    from app.dashboard import icons
+
+    assert icons.read_once()
+    assert _gui_api.svg_from_icon is icons.svg_from_icon  # type: ignore[attr-defined]
+    assert _gui_handles.svg_from_icon is icons.svg_from_icon  # type: ignore[attr-defined]
+    for name in (viser.Icon.HAND_STOP, viser.Icon.FILE_EXPORT, viser.Icon.PLAYER_PLAY):
+        assert icons.svg_from_icon(name) == _icons.svg_from_icon(name)
+        assert icons.svg_from_icon(name).lstrip().startswith("<svg")
+
+
+def test_the_warm_up_waits_for_the_first_result_unless_the_first_analysis_needs_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import threading
+
+    from app.cli.warming import Warming
+    from kinematics import kernels
+
+    started: list[threading.Event] = []
+    release = threading.Event()
+
+    def fake_warm(stop: threading.Event) -> float:
+        started.append(stop)
+        release.wait(10.0)
+        return 0.0
+
+    monkeypatch.setattr(kernels, "warm", fake_warm)
+    later = Warming(needed_first=False)
+    later.ready_for_first_analysis()  # nothing to wait for
+    assert not started
+    later.finish_in_background()
+    later.finish_in_background()  # once only
+    release.set()
+    later.stop()  # joined: the thread has ended
+    assert len(started) == 1 and started[0].is_set()
+    stopped = Warming(needed_first=False)
+    stopped.stop()
+    stopped.finish_in_background()  # a stop before the first result: nothing loads
+    assert len(started) == 1
+    first = Warming(needed_first=True)
+    first.ready_for_first_analysis()
+    assert len(started) == 2
+
+
+def test_a_stopped_warm_up_loads_no_kernel_beyond_the_monte_carlo_s(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import threading
+
+    from kinematics import analysis, kernels
+
+    calls: list[str] = []
+    monkeypatch.setattr(analysis, "analyze", lambda *a, **k: calls.append("analyze"))
+    monkeypatch.setattr(kernels, "build_ahead_of_time", lambda: calls.append("build"))
+    stop = threading.Event()
+    stop.set()
+    kernels.warm(stop)
+    assert calls == ["build"]  # then stopped, before the first analysis of the warm-up
