@@ -16,7 +16,7 @@ from app.cli.analyze import add_uncertainty_arguments, parse_numbers, settings_f
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.cli.plan import OBJECTIVE_HELP, parse_objective
-from app.workflows.plan import ORIENTATIONS
+from app.workflows.options import ORIENTATIONS
 from app.workflows.workspace import (
     DEFAULT_EXTENT_MM,
     PLANE_AXES,

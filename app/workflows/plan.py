@@ -28,6 +28,8 @@ from app.workflows.closed_loop import (
     predict,
     prediction_document,
 )
+from app.workflows.options import MESH_ROBOTS as MESH_ROBOTS
+from app.workflows.options import ORIENTATIONS as ORIENTATIONS
 from kinematics import statistics
 from kinematics.chain import Chain, build_chain, end_pose
 from kinematics.collision import CollisionChecker
@@ -53,11 +55,8 @@ from kinematics.planning import (
 )
 from kinematics.results import Ellipsoid
 
-ORIENTATIONS: tuple[str, ...] = ("current", "vertical", "free-z")
 DEFAULT_MC_SAMPLES = 100_000
 DEFAULT_RECHECK = 5
-MESH_ROBOTS = ("ur5",)
-"""Arms whose collision meshes ship with example-robot-data (the UR5's)."""
 # A start configuration whose end point is farther than this from the target does not
 # reach it: its figures are shown, but it is no seed of the search.
 _SAME_POINT_M = 1e-6

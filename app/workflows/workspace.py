@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from app.formats.request import AnalysisSettings
 from app.formats.robot_geometry import load_collision_model, load_stage_geometry
-from app.workflows.plan import MESH_ROBOTS, ORIENTATIONS
+from app.workflows.options import MESH_ROBOTS, ORIENTATIONS
 from kinematics.analysis import analyze
 from kinematics.chain import build_chain, end_pose
 from kinematics.collision import CollisionChecker

@@ -66,11 +66,22 @@ def test_map_values_are_those_of_their_configurations() -> None:
 
 
 @pytest.mark.slow
-def test_outputs_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_outputs_are_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import plotly.graph_objects as go
+
+    def no_static_export(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("no Chrome here")
+
+    # The PNG beside the HTML is kaleido's (a Chromium start, 1.5 s of CPU, which the
+    # report bundle's test runs for real); here its failure must cost one line, not the map.
+    monkeypatch.setattr(go.Figure, "write_image", no_static_export)
     html, csv = tmp_path / "map.html", tmp_path / "map.csv"
     assert main(["map", *SMALL, "--out", str(html), "--csv", str(csv)]) == 0
     text = capsys.readouterr().out
     assert "masked" in text and html.is_file()
+    assert "map.png not written (static export unavailable: no Chrome here)" in text
     assert "plotly" in html.read_text(encoding="utf-8").lower()
     rows = csv.read_text(encoding="utf-8").splitlines()
     assert rows[0].startswith("x_mm,y_mm,z_mm,best_m") and len(rows) == 1 + 36
@@ -255,7 +266,11 @@ def test_workers_flag_runs_a_plane_with_monte_carlo_on_loopback_with_the_same_re
     args = [*SMALL[:3], "--grid", "3", "--mc-samples", "200", "--seed", "4", "--json"]
     assert main(["map", *args]) == 0
     here = json.loads(capsys.readouterr().out)
-    assert main(["map", *args, "--workers", "2"]) == 0
+    # One worker process: what the flag adds to the loopback cluster's tests above is a
+    # cluster of worker processes (tasks pickled to another interpreter, which imports the
+    # kinematics and loads the kernels itself), and one shows it. Their two workers
+    # already take tasks out of order; a second process cost about 3 s of CPU more.
+    assert main(["map", *args, "--workers", "1"]) == 0
     there = json.loads(capsys.readouterr().out)
     assert here["mc"]["seed"] == 4 and np.isfinite(np.array(here["best"], dtype=float)).any()
     for key in ("best", "best_branch", "branch_value", "reachable", "mc"):
