@@ -1,21 +1,14 @@
-"""``augur serve``: flags, the printed URLs, and a real start and stop in a subprocess."""
+"""``augur serve``: flags, the printed URLs, one-line errors, its icons and its kernels' warm-up."""
 
 from __future__ import annotations
 
 import re
-import signal
-import subprocess
-import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
 
 from app.cli import build_parser, main
 from app.cli.serve import served_urls
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def test_flags_and_defaults() -> None:
@@ -55,47 +48,10 @@ def test_a_bad_port_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -
     assert err == ["augur serve: error: --port 70000 is not a port number (0-65535)"]
 
 
-@pytest.mark.slow
-def test_serve_prints_the_real_url_serves_the_page_and_stops_on_ctrl_c(tmp_path: Path) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "serve", "--port", "0", "--reports-dir", str(tmp_path)],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + 60.0
-        url = None
-        while url is None and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            match = re.match(r"augur dashboard: (http://127\.0\.0\.1:(\d+))$", line.strip())
-            if match and match.group(2) != "0":
-                url = match.group(1)
-        assert url is not None, "augur serve printed no URL"
-        with urllib.request.urlopen(url, timeout=10.0) as response:
-            assert response.status == 200 and b"<html" in response.read(2000).lower()
-        first = None
-        while first is None and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            first = re.match(r"first analysis \((\S+)\) computed in (\d+) ms$", line.strip())
-        # The kernels are loaded before the URL is printed, so the first analysis runs
-        # compiled code from the start: tens of ms on a quiet machine (the target is
-        # 300 ms), 1.7 s seen with the suite beside three other test runs (load 10). A
-        # compile inside it took 10-30 s on this machine: 5 s is generous and still tells.
-        assert first is not None, "augur serve did not report its first analysis"
-        assert int(first.group(2)) < 5000
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20.0) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+# A real ``augur serve`` in a process of its own, its printed URL, the page it serves, its
+# first result and its stop on Ctrl+C (SIGINT): the SIGINT case of
+# ``tests/app/test_serve_access.py::test_termination_stops_motion_then_disconnects``,
+# which starts that process anyway (each start costs 4-5 s of CPU).
 
 
 def test_missing_stage_geometry_is_one_line(

@@ -1,5 +1,8 @@
 """``augur serve`` on a lab network: who may connect, and a clean stop on SIGTERM/SIGINT.
 
+The SIGINT run is also the check of a real start as a user makes it at a terminal: its
+printed URL serves the page and its first result is reported before Ctrl+C.
+
 Nothing here binds a non-loopback address: the rules for one are checked on the functions
 that decide them, and the served process runs on 127.0.0.1 against the Zaber emulator.
 """
@@ -12,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -71,6 +75,29 @@ def test_motion_on_a_lab_address_without_a_token_is_refused(
     assert access_lines(access, "0.0.0.0", 8080)[-1].startswith("WARNING: access: anyone")
 
 
+def _serves_the_page_then_its_first_result(
+    proc: subprocess.Popen[str], lines: list[str], deadline: float
+) -> None:
+    """The real port's URL serves the page; then the first analysis is reported, fast."""
+    urls = [re.match(r"augur dashboard: (http://127\.0\.0\.1:(\d+))$", ln) for ln in lines]
+    (url,) = [m.group(1) for m in urls if m is not None and m.group(2) != "0"]
+    with urllib.request.urlopen(url, timeout=10.0) as response:
+        assert response.status == 200 and b"<html" in response.read(2000).lower()
+    assert proc.stdout is not None
+    first = None
+    while first is None and time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        first = re.match(r"first analysis \((\S+)\) computed in (\d+) ms$", line.strip())
+    # The kernels the first analysis needs are loaded before the URL is printed, so it
+    # runs compiled code from the start: tens of ms on a quiet machine (the target is
+    # 300 ms), 1.7 s seen with the suite beside three other test runs (load 10). A
+    # compile inside it took 10-30 s on this machine: 5 s is generous and still tells.
+    assert first is not None, "augur serve did not report its first analysis"
+    assert int(first.group(2)) < 5000
+
+
 @pytest.mark.slow
 @pytest.mark.emulator
 @pytest.mark.parametrize(
@@ -101,6 +128,8 @@ def test_termination_stops_motion_then_disconnects(
             if not line or line.startswith("reports go to"):
                 break
         assert any(re.match(r"augur dashboard: http://127\.0\.0\.1:\d+$", ln) for ln in lines)
+        if sig == signal.SIGINT:  # as a user at the terminal: the page, then Ctrl+C
+            _serves_the_page_then_its_first_result(proc, lines, deadline)
         wait_for(lambda: any("get pos" in text for _, text in events), 10.0, "stage polling")
         signalled = time.monotonic()
         proc.send_signal(sig)
