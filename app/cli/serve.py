@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import socket
@@ -14,7 +15,7 @@ from typing import TYPE_CHECKING
 from app.cli.arguments import whole_number
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
-from app.cli.warming import start_warming
+from app.cli.warming import Warming, start_warming
 
 if TYPE_CHECKING:
     from app.dashboard.access import Access
@@ -227,11 +228,30 @@ def access_lines(access: Access, host: str, port: int) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Start the server, print its URL(s) and serve until SIGINT or SIGTERM."""
+    """Start the server, print its URL(s) and serve until SIGINT or SIGTERM.
+
+    Python's cyclic garbage collector is off while the server starts: its imports and
+    its dashboard allocate millions of objects that live as long as the process, which
+    the collector traversed again and again (400 collections, finding about 2 000
+    objects of garbage in all) for 0.5-0.9 s of CPU, a fifth of the start. Once the
+    dashboard is built, what is alive is frozen (``gc.freeze``: later collections skip
+    it, and the start's little garbage stays) and collection resumes; also at once where
+    the kernels must be built or compiled first, and wherever the start fails.
+    """
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        return _serve(args, collecting)
+    finally:
+        if collecting:
+            gc.enable()  # also where the start failed, in a process that goes on (tests)
+
+
+def _serve(args: argparse.Namespace, collecting: bool) -> int:
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} is not a port number (0-65535)")
     check_listen_address(args.host)
-    warming = start_warming("serve")  # where needed first, alongside the imports and checks
+    warming = _start_warming(collecting)  # where needed first, beside the imports and checks
     from app.dashboard.geometry import load_stage_geometry
 
     try:
@@ -267,6 +287,7 @@ def run(args: argparse.Namespace) -> int:
         )
         if budget is not None:
             dashboard.use_budget(budget, str(args.budget))
+        _collect_from_here(collecting)
         port = server.get_port()
         if port != args.port and args.port != 0:
             print(f"port {args.port} was busy; serving on {port}")
@@ -285,6 +306,26 @@ def run(args: argparse.Namespace) -> int:
         warming.stop()  # after the machine's STOP, which must not wait for a kernel
     print("augur serve: stopped", flush=True)
     return 0
+
+
+def _start_warming(collecting: bool) -> Warming:
+    """Start the kernels' warm-up where the first analysis needs it (``start_warming``).
+
+    A build or compile on its thread makes garbage for tens of seconds: the collector
+    runs again for it (only a start without either gains from having it off).
+    """
+    warming = start_warming("serve")
+    if warming.needed_first and collecting:
+        gc.enable()
+    return warming
+
+
+def _collect_from_here(collecting: bool) -> None:
+    """Freeze the objects alive now (the start's, alive until the exit: no collection walks
+    them again) and let the collector run again if it ran before ``run``."""
+    gc.freeze()
+    if collecting:
+        gc.enable()
 
 
 def _print_first_analysis(dashboard: Dashboard) -> None:

@@ -57,9 +57,12 @@ def test_a_bad_port_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -
 def test_missing_stage_geometry_is_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    import gc
+
     assert main(["serve", "--port", "0", "--assets", str(tmp_path)]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "xlsm050a.toml not found" in line and "--assets" in line
+    assert gc.isenabled()  # off during a start only: this process goes on
 
 
 @pytest.mark.parametrize(
