@@ -1,21 +1,14 @@
-"""``augur serve``: flags, the printed URLs, and a real start and stop in a subprocess."""
+"""``augur serve``: flags, the printed URLs, one-line errors, its icons and its kernels' warm-up."""
 
 from __future__ import annotations
 
 import re
-import signal
-import subprocess
-import sys
-import time
-import urllib.request
 from pathlib import Path
 
 import pytest
 
 from app.cli import build_parser, main
 from app.cli.serve import served_urls
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def test_flags_and_defaults() -> None:
@@ -55,55 +48,21 @@ def test_a_bad_port_is_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -
     assert err == ["augur serve: error: --port 70000 is not a port number (0-65535)"]
 
 
-@pytest.mark.slow
-def test_serve_prints_the_real_url_serves_the_page_and_stops_on_ctrl_c(tmp_path: Path) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "serve", "--port", "0", "--reports-dir", str(tmp_path)],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        deadline = time.monotonic() + 60.0
-        url = None
-        while url is None and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            match = re.match(r"augur dashboard: (http://127\.0\.0\.1:(\d+))$", line.strip())
-            if match and match.group(2) != "0":
-                url = match.group(1)
-        assert url is not None, "augur serve printed no URL"
-        with urllib.request.urlopen(url, timeout=10.0) as response:
-            assert response.status == 200 and b"<html" in response.read(2000).lower()
-        first = None
-        while first is None and time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            first = re.match(r"first analysis \((\S+)\) computed in (\d+) ms$", line.strip())
-        # The kernels are loaded before the URL is printed, so the first analysis runs
-        # compiled code from the start: tens of ms on a quiet machine (the target is
-        # 300 ms), 1.7 s seen with the suite beside three other test runs (load 10). A
-        # compile inside it took 10-30 s on this machine: 5 s is generous and still tells.
-        assert first is not None, "augur serve did not report its first analysis"
-        assert int(first.group(2)) < 5000
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20.0) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+# A real ``augur serve`` in a process of its own, its printed URL, the page it serves, its
+# first result and its stop on Ctrl+C (SIGINT): the SIGINT case of
+# ``tests/app/test_serve_access.py::test_termination_stops_motion_then_disconnects``,
+# which starts that process anyway (each start costs 4-5 s of CPU).
 
 
 def test_missing_stage_geometry_is_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    import gc
+
     assert main(["serve", "--port", "0", "--assets", str(tmp_path)]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
     assert "xlsm050a.toml not found" in line and "--assets" in line
+    assert gc.isenabled()  # off during a start only: this process goes on
 
 
 @pytest.mark.parametrize(
@@ -133,3 +92,67 @@ def test_the_command_exits_with_mains_status_after_freezing_the_heap(
     with pytest.raises(SystemExit) as exited:
         cli.entry()
     assert exited.value.code == 2 and calls == ["main", "freeze"]  # the work first
+
+
+def test_viser_icons_from_one_opened_zip_are_viser_s_own() -> None:
+    import viser
+    from viser import _gui_api, _gui_handles, _icons
+
+    from app.dashboard import icons
+
+    assert icons.read_once()
+    assert _gui_api.svg_from_icon is icons.svg_from_icon  # type: ignore[attr-defined]
+    assert _gui_handles.svg_from_icon is icons.svg_from_icon  # type: ignore[attr-defined]
+    for name in (viser.Icon.HAND_STOP, viser.Icon.FILE_EXPORT, viser.Icon.PLAYER_PLAY):
+        assert icons.svg_from_icon(name) == _icons.svg_from_icon(name)
+        assert icons.svg_from_icon(name).lstrip().startswith("<svg")
+
+
+def test_the_warm_up_waits_for_the_first_result_unless_the_first_analysis_needs_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import threading
+
+    from app.cli.warming import Warming
+    from kinematics import kernels
+
+    started: list[threading.Event] = []
+    release = threading.Event()
+
+    def fake_warm(stop: threading.Event) -> float:
+        started.append(stop)
+        release.wait(10.0)
+        return 0.0
+
+    monkeypatch.setattr(kernels, "warm", fake_warm)
+    later = Warming(needed_first=False)
+    later.ready_for_first_analysis()  # nothing to wait for
+    assert not started
+    later.finish_in_background()
+    later.finish_in_background()  # once only
+    release.set()
+    later.stop()  # joined: the thread has ended
+    assert len(started) == 1 and started[0].is_set()
+    stopped = Warming(needed_first=False)
+    stopped.stop()
+    stopped.finish_in_background()  # a stop before the first result: nothing loads
+    assert len(started) == 1
+    first = Warming(needed_first=True)
+    first.ready_for_first_analysis()
+    assert len(started) == 2
+
+
+def test_a_stopped_warm_up_loads_no_kernel_beyond_the_monte_carlo_s(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import threading
+
+    from kinematics import analysis, kernels
+
+    calls: list[str] = []
+    monkeypatch.setattr(analysis, "analyze", lambda *a, **k: calls.append("analyze"))
+    monkeypatch.setattr(kernels, "build_ahead_of_time", lambda: calls.append("build"))
+    stop = threading.Event()
+    stop.set()
+    kernels.warm(stop)
+    assert calls == ["build"]  # then stopped, before the first analysis of the warm-up
