@@ -9,6 +9,7 @@ that joins starts at the defaults below, never at another user's choice.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -32,6 +33,10 @@ LABEL_OFFSET_M = (0.0, 0.0, 0.03)
 PANEL_TOP_PX = 85
 """From the middle of the window (where the figure panel starts) to the figure's top,
 plus the padding under it: the figure panel takes the lower half of the window."""
+WINDOW_HEIGHT_LABEL = "PDFs sized for a window height of, px"
+WINDOW_HEIGHT_RANGE_PX = (200, 10_000)
+"""The window heights (CSS px) the PDF figure is fitted to; 0 (or another value) in the
+box: fitted to the 3-D canvas's pixel height instead."""
 PDF_ASPECT_RANGE = (0.6, 1.35)
 """Height over width of the PDF figure: 1.35 where the window has room (1920 x 1080 and
 up), down to 0.6 so that the four panels stay on screen in short windows (1366 x 768)."""
@@ -41,14 +46,67 @@ def pdf_aspect(window_height_px: int) -> float:
     """Return the PDF figure's height/width so that it fits the lower half of the window.
 
     Args:
-        window_height_px: The browser's 3-D canvas height (the window's inner height);
-            0 or less before the browser has said (the largest aspect then).
+        window_height_px: The browser window's height in CSS pixels
+            (``window_height_px``); 0 or less before the browser has said (the largest
+            aspect then).
     """
     low, high = PDF_ASPECT_RANGE
     if window_height_px <= 0:
         return high
     room = window_height_px / 2 - PANEL_TOP_PX
     return float(min(max(room / PANEL_FIGURE_WIDTH_PX, low), high))
+
+
+# The page puts its window's height in CSS pixels (``window.innerHeight``) into the box
+# with this id, now and after each resize, the way a user would type it (the input event
+# React listens to). The server cannot learn it otherwise: viser reports the 3-D canvas's
+# size in device pixels, twice the CSS pixels on a screen at 200 %, and fewer where viser
+# lowers the density of a slow page.
+_REPORT_WINDOW_HEIGHT_JS = """
+(() => {
+  const setValue = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
+  let pending = true;  // once now, then after each resize; a typed height stays till then
+  let timer;
+  window.addEventListener("resize", () => {
+    clearTimeout(timer);
+    timer = setTimeout(() => { pending = true; }, 200);
+  });
+  setInterval(() => {
+    const box = document.getElementById("BOX");
+    if (!pending || !box || document.activeElement === box) return;
+    pending = false;
+    const height = String(Math.round(window.innerHeight));
+    if (box.value === height) return;
+    // The number field takes the focus when its value is set, and its panel scrolls to
+    // it: give the focus back and keep the panel where the user left it.
+    const before = document.activeElement;
+    const panel = box.closest(".mantine-ScrollArea-viewport");
+    const top = panel ? panel.scrollTop : 0;
+    setValue.call(box, height);
+    box.dispatchEvent(new Event("input", { bubbles: true }));
+    if (document.activeElement === box) box.blur();
+    if (before instanceof HTMLElement && before !== box) before.focus({ preventScroll: true });
+    const back = () => { if (panel) panel.scrollTop = top; };
+    back();
+    requestAnimationFrame(back);
+  }, 500);
+})();
+"""
+
+
+def window_height_px(reported: float, canvas_height_px: int) -> int:
+    """Return the window height (CSS px) to fit the PDF figure to.
+
+    Args:
+        reported: What the page put into the window-height box (CSS px), 0 before it has.
+        canvas_height_px: The 3-D canvas's height in device pixels (viser's camera
+            ``image_height``): the window's height where a CSS pixel is one device pixel,
+            taken while the page has not said, or where the box holds no usable height.
+    """
+    low, high = WINDOW_HEIGHT_RANGE_PX
+    if math.isfinite(reported) and low <= reported <= high:
+        return round(reported)
+    return canvas_height_px
 
 
 @dataclass(frozen=True)
@@ -90,6 +148,21 @@ class BrowserDisplay:
                 initial_value=DEFAULT_PDF_INPUT,
             )
             self.note = gui.add_markdown("")
+        # Beside the light-rendering box (order 1e6), which the page also sets by itself:
+        # at the top level, which every page has mounted, unlike the content of a tab
+        # that is not open.
+        self.window_height = gui.add_number(
+            WINDOW_HEIGHT_LABEL,
+            0,
+            min=0,
+            max=WINDOW_HEIGHT_RANGE_PX[1],
+            step=1,
+            hint="Filled in by this browser, now and when its window is resized: the "
+            "window's height in CSS pixels, which the PDF figure is sized to so that its "
+            "four panels fit on screen. Type another height for larger or smaller "
+            "figures; 0: sized from the 3-D view's pixel height.",
+            order=1e6 + 1,
+        )
         with places.stats_folder:
             self.stats_unit = gui.add_dropdown(
                 "spreads in",
@@ -120,12 +193,22 @@ class BrowserDisplay:
         """The magnification last drawn (bounded to the scene)."""
         for handle in (self.magnification, self.pdf_input, self.stats_unit):
             handle.on_update(lambda _e: on_change(self))
-        # The window may be resized: the browser reports its canvas size with the camera.
+        # The window may be resized: the page says its new height, and the browser
+        # reports its canvas size with the camera.
+        self.window_height.on_update(lambda _e: self.fit_to_window())
         client.camera.on_update(lambda _camera: self.fit_to_window())
+        from viser import _messages  # the JavaScript message viser itself uses for plotly
+
+        client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
+            _messages.RunJavascriptMessage(
+                source=_REPORT_WINDOW_HEIGHT_JS.replace("BOX", self.window_height._impl.uuid)
+            )
+        )
 
     def fit_to_window(self) -> None:
         """Size the PDF figure to this browser's window (all four panels on screen)."""
-        aspect = pdf_aspect(self.client.camera.image_height)
+        height = window_height_px(float(self.window_height.value), self.client.camera.image_height)
+        aspect = pdf_aspect(height)
         if abs(aspect - float(self.pdf_plot.aspect)) > 1e-3:
             self.pdf_plot.aspect = aspect
             self._on_change(self)  # the figure is drawn at the height that fits

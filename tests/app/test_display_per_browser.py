@@ -5,6 +5,7 @@ defaults, not at the previous user's choice."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -13,7 +14,13 @@ import pytest
 import viser
 
 from app.dashboard.app import Dashboard
-from app.dashboard.display import DEFAULT_MAGNIFICATION, BrowserDisplay
+from app.dashboard.display import (
+    DEFAULT_MAGNIFICATION,
+    BrowserDisplay,
+    pdf_aspect,
+    window_height_px,
+)
+from app.dashboard.figures import PANEL_FIGURE_WIDTH_PX
 from app.dashboard.geometry import ellipsoid_pose
 from app.dashboard.guard import MessageGuard
 from app.dashboard.rawclient import RawClient
@@ -109,3 +116,43 @@ def _two_browsers(
         assert c.magnification.value == DEFAULT_MAGNIFICATION and c.factor == 30.0
         assert c.pdf_input.value == "q1" and c.stats_unit.value == "µm"
         assert "q1" in _panel_a_title(c) and "std (µm)" in c.stats.content
+
+
+def test_window_height_is_the_reported_one_where_usable() -> None:
+    assert window_height_px(768.0, 1536) == 768  # a screen at 200 %: CSS px, not canvas px
+    assert window_height_px(0.0, 1080) == 1080  # not reported yet: the canvas's height
+    for unusable in (math.nan, math.inf, -5.0, 150.0, 20_000.0):
+        assert window_height_px(unusable, 900) == 900, unusable
+
+
+def test_the_pdf_figure_fits_the_window_height_the_browser_reports(dash: Dashboard) -> None:
+    """On a screen at 200 % the canvas has twice the window's pixels: the page's own
+    report of its height (CSS px), not the canvas's, sizes the figure."""
+    known: set[int] = set()
+    with RawClient(dash.server.get_port()) as raw:  # its canvas: 768 px high
+        display = _display_of(dash, known)
+        wait_for(lambda: drawn(display), 10.0, "the first drawing")
+        from_canvas = pdf_aspect(768)
+        assert float(display.pdf_plot.aspect) == pytest.approx(from_canvas)
+
+        def drawn_at(aspect: float) -> bool:
+            figure = display.pdf_plot.figure
+            return (
+                abs(float(display.pdf_plot.aspect) - aspect) < 1e-9
+                and figure.layout.height == round(PANEL_FIGURE_WIDTH_PX * aspect)
+                and dash.wait_idle(0.0)
+            )
+
+        raw.update(display.window_height, value=1080.0)  # as the page's script sends it
+        taller = pdf_aspect(1080)
+        assert taller > from_canvas + 0.1
+        wait_for(lambda: drawn_at(taller), 10.0, "the figure refitted to 1080 px")
+        # Refused by the gate (outside the box's bounds, not a number), then 0: only the
+        # 0 reaches the box (a browser's messages arrive in order).
+        reached: list[float] = []
+        display.window_height.on_update(lambda e: reached.append(e.target.value))
+        raw.update(display.window_height, value=1e9)
+        raw.update(display.window_height, value=math.nan)
+        raw.update(display.window_height, value=0.0)  # the box emptied: the canvas again
+        wait_for(lambda: drawn_at(from_canvas), 10.0, "the figure back at the canvas's height")
+        assert reached == [0.0]
