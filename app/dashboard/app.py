@@ -146,6 +146,10 @@ class Dashboard:
         self.report_limits = ReportLimits()
         self.png_figures = png_figures
         self._display_lock = threading.RLock()
+        # Browsers that connect together are welcomed one at a time: each adds its own
+        # controls inside the shared tabs (``with tab:``), which viser lets one thread
+        # enter at a time, refusing the other (a browser left without its controls).
+        self._welcome_lock = threading.Lock()
         self._submit_lock = threading.Lock()
         self._suspended = 0
         self.shown: Shown | None = None
@@ -525,7 +529,7 @@ class Dashboard:
                 return
             with self.server.atomic():
                 for display in list(self.displays.values()):
-                    if display.client.client_id in self.server.get_clients():
+                    with self._unless_gone(display.client.client_id):
                         display.draw_figures(shown.computed)
                 self.budget_plot.figure = budget_figure(shown.computed.result.budget)
 
@@ -564,15 +568,30 @@ class Dashboard:
         with self.server.atomic():
             self._draw_batch(computed)
 
+    @contextmanager
+    def _unless_gone(self, client_id: int) -> Iterator[None]:
+        """Run a drawing for browser ``client_id``; if it leaves meanwhile, drop the rest.
+
+        viser takes a leaving browser off its client list first, then removes its
+        controls, and refuses (RuntimeError) any assignment to a removed control: a
+        browser closed while it was being drawn is not an error. Any other is raised.
+        """
+        try:
+            yield
+        except RuntimeError:
+            if client_id in self.server.get_clients():
+                raise
+
     def _draw_browser(self, display: BrowserDisplay, computed: Computed, figures: bool) -> None:
         """Draw ``computed`` in one browser at its own display settings."""
         if display.client.client_id not in self.server.get_clients():
             return  # it left; its disconnect callback is on the way
-        factor = display.draw(computed, figures)
-        view = self.views.get(display.client.client_id)
-        if view is not None:
-            cloud = cloud_points(computed.result, factor)
-            view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
+        with self._unless_gone(display.client.client_id):
+            factor = display.draw(computed, figures)
+            view = self.views.get(display.client.client_id)
+            if view is not None:
+                cloud = cloud_points(computed.result, factor)
+                view.update_scene(computed.pose.end_point_m, computed.pose.end_wxyz, cloud)
 
     def _draw_batch(self, computed: Computed) -> None:
         meshes = computed.settings.robot == URDF_ROBOT
@@ -616,7 +635,12 @@ class Dashboard:
         return record
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        self.light_boxes[client.client_id] = offer_light_rendering(client)
+        with self._welcome_lock, self._unless_gone(client.client_id):
+            self._welcome(client)
+
+    def _welcome(self, client: viser.ClientHandle) -> None:
+        """Give a new browser its own controls, camera and view, and draw the result."""
+        light = offer_light_rendering(client)
         client.camera.fov = CAMERA_FOV_RAD
         client.camera.position = CAMERA_POSITION
         client.camera.look_at = CAMERA_LOOK_AT
@@ -624,6 +648,11 @@ class Dashboard:
         view = BrowserView(client, lambda: self.view_state(cid), self.reports_dir, CAMERA_FOV_RAD)
         display = BrowserDisplay(client, self.places, self.redraw)
         with self._display_lock:
+            if cid not in self.server.get_clients():
+                # It left while being welcomed, and its disconnect callback has run (it
+                # takes this lock after viser took it off the list): keep nothing of it.
+                return
+            self.light_boxes[cid] = light
             self.views[cid] = view
             self.displays[cid] = display
             if self.shown is not None:
@@ -631,6 +660,7 @@ class Dashboard:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._display_lock:
+            self.light_boxes.pop(client.client_id, None)
             self.views.pop(client.client_id, None)
             self.displays.pop(client.client_id, None)
 

@@ -209,9 +209,17 @@ class BrowserDisplay:
         """Size the PDF figure to this browser's window (all four panels on screen)."""
         height = window_height_px(float(self.window_height.value), self.client.camera.image_height)
         aspect = pdf_aspect(height)
-        if abs(aspect - float(self.pdf_plot.aspect)) > 1e-3:
+        if abs(aspect - float(self.pdf_plot.aspect)) < 1e-3:
+            return
+        try:
             self.pdf_plot.aspect = aspect
-            self._on_change(self)  # the figure is drawn at the height that fits
+        except RuntimeError:
+            # viser refuses assignments to the controls of a browser that has left
+            # (its camera's last message can arrive as it leaves); anything else is raised.
+            if not self.pdf_plot._impl.removed:
+                raise
+            return
+        self._on_change(self)  # the figure is drawn at the height that fits
 
     @property
     def pdf_index(self) -> int:

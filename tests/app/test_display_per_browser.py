@@ -6,6 +6,8 @@ defaults, not at the previous user's choice."""
 from __future__ import annotations
 
 import math
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -156,3 +158,57 @@ def test_the_pdf_figure_fits_the_window_height_the_browser_reports(dash: Dashboa
         raw.update(display.window_height, value=0.0)  # the box emptied: the canvas again
         wait_for(lambda: drawn_at(from_canvas), 10.0, "the figure back at the canvas's height")
         assert reached == [0.0]
+
+
+def test_browsers_that_connect_together_each_get_their_own_controls(dash: Dashboard) -> None:
+    """Every tab of a restarted server reconnects at once: none is left without controls."""
+    known = set(dash.displays)
+    port = dash.server.get_port()
+    clients: list[RawClient] = []
+    threads = [threading.Thread(target=lambda: clients.append(RawClient(port))) for _ in range(6)]
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        wait_for(lambda: len(set(dash.displays) - known) == 6, 20.0, "six browsers' displays")
+        new = [dash.displays[c] for c in set(dash.displays) - known]
+        wait_for(lambda: all(drawn(d) for d in new), 20.0, "every browser's first drawing")
+    finally:
+        for client in clients:
+            client.close()
+
+
+def test_a_browser_that_leaves_while_it_is_drawn_is_no_error(
+    dash: Dashboard, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Browsers closed while their first drawing, a redraw or a refit is under way: viser
+    refuses assignments to a leaving browser's controls, which must not end in errors
+    (viser prints each callback's exception as "Task failed with exception")."""
+    port = dash.server.get_port()
+    # 20 browsers, each closed at one of 15 moments: on the old code about one in six
+    # ended in an error and most left their display behind.
+    for i in range(20):
+        raw = RawClient(port)
+        time.sleep(0.01 * (i % 5))
+        dash.apply_settings(LINEAR.replace(joints_deg=(float(i), -60.0, 90.0, -120.0, -90.0, 0.0)))
+        raw.send(  # a resized window: the server refits this browser's figure
+            "ViewerCameraMessage",
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(1.0, -1.0, 1.0),
+            fov=0.7,
+            near=0.01,
+            far=100.0,
+            image_height=500 + i,
+            image_width=1366,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        )
+        time.sleep(0.01 * (i % 3))
+        raw.close()
+    assert dash.wait_idle(60.0)
+    # Nothing is kept of a browser that has left (its display, view and light box).
+    wait_for(lambda: not dash.displays, 10.0, "every browser gone")
+    assert not dash.views and not dash.light_boxes
+    errors = capfd.readouterr().err
+    assert "Task failed with exception" not in errors, errors
