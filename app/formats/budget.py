@@ -284,6 +284,13 @@ def _checked_pairs(pairs: Iterable[tuple[str, str, float]]) -> tuple[tuple[str, 
         if not math.isfinite(r) or abs(r) > 1.0:
             raise ValueError(f"correlation {a},{b} = {r!r}: it must be in [-1, 1]")
         key = (a, b) if INDEX[a] < INDEX[b] else (b, a)
+        if key in out:
+            # One source naming a pair twice is a slip (which value was meant?); a later
+            # source overrides an earlier one through ``UncertaintyBudget.merged``.
+            raise ValueError(
+                f"correlation {key[0]},{key[1]} is given twice ({out[key]:g} and {r:g}); "
+                "give each pair once"
+            )
         out[key] = float(r)
     return tuple(
         (a, b, r)

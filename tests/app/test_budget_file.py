@@ -15,6 +15,7 @@ from app.formats.budget import (
     BudgetEntry,
     UncertaintyBudget,
     budget_from_estimate,
+    budget_from_flags,
     budget_from_text,
     budget_to_toml,
     parse_correlate_flag,
@@ -71,6 +72,19 @@ def test_correlate_flag() -> None:
         parse_correlate_flag("a2,a3=1.5")
     with pytest.raises(ValueError, match="with itself"):
         parse_correlate_flag("a2,a2=0.5")
+
+
+def test_a_pair_given_twice_is_refused_and_a_later_source_overrides() -> None:
+    """Flags or a file naming one pair twice (in either order) are a slip: which value was
+    meant? Another source (flags over a file) overrides, through ``merged``."""
+    sigmas = ["theta2=0.01deg", "theta3=0.01deg"]
+    with pytest.raises(ValueError, match=r"theta2,theta3 is given twice \(0.4 and 0.5\)"):
+        budget_from_flags(sigmas, ["theta2,theta3=0.4", "theta3,theta2=0.5"])
+    with pytest.raises(ValueError, match="given twice"):
+        budget_from_flags(sigmas, ["theta2,theta3=0.4", "theta2,theta3=0.4"])
+    from_file = budget_from_flags(sigmas, ["theta2,theta3=0.4"])
+    override = budget_from_flags([], ["theta3,theta2=0.5"])
+    assert from_file.merged(override).correlations == (("theta2", "theta3", 0.5),)
 
 
 def test_example_budget_names_every_input_with_its_source() -> None:
