@@ -244,6 +244,7 @@ class Dashboard:
         self.views: dict[int, BrowserView] = {}
         self.displays: dict[int, BrowserDisplay] = {}
         c.budget.upload.on_upload(self._on_budget_upload)
+        c.budget.apply.on_click(self._on_apply_correlations)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self.request_update()
@@ -348,6 +349,17 @@ class Dashboard:
         except ValueError:
             return None  # the panel shows why; the last good state stays on screen
         return self.use_budget(budget)
+
+    def _on_apply_correlations(self, _event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+        self.apply_correlations()
+
+    def apply_correlations(self) -> int | None:
+        """Analyse with the correlations box of the σ tab; a bad pair is shown there."""
+        try:
+            self.controls.budget.apply_pairs()
+        except ValueError:
+            return None  # the panel shows why; the last good state stays on screen
+        return self.request_update()
 
     def use_budget(self, budget: UncertaintyBudget, name: str | None = None) -> int | None:
         """Put ``budget`` (a file read by ``augur serve --budget``) into the σ tab, analyse it."""

@@ -3,8 +3,12 @@
 The pose inputs (q1..q6, sx sy sz) keep their boxes above; every further input of
 ``kinematics.parameters`` gets a number box in its group's folder (collapsed by default),
 in the unit a budget shows it in (um, urad, ppm, counts, K), and each group a slider that
-multiplies all its standard uncertainties, the pose inputs' included (0 to 10x). A loaded
-file fills the boxes; its nominal deviations, distributions, correlations and expansion
+multiplies all its standard uncertainties, the pose inputs' included (0 to 10x). A
+"correlations" folder holds the correlation coefficients as text, ``theta2,theta3=0.4;
+a2,a3=-0.2`` (what ``--correlate`` takes, one pair after another), applied by its button:
+the browser sends the box at each keystroke, and a half-typed pair is no request. A
+loaded file fills
+the boxes and the correlations; its nominal deviations, distributions and expansion
 coefficient stay with it (the boxes carry standard uncertainties only). ``read`` turns
 the handles into the request's ``flag_budget`` and ``group_scale``.
 """
@@ -13,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import viser
 
@@ -23,6 +28,8 @@ from app.formats.budget import (
     budget_from_text,
     display_unit,
     from_si,
+    pairs_from_text,
+    pairs_to_text,
     to_si,
 )
 from kinematics.model import INPUT_NAMES
@@ -48,20 +55,26 @@ class BudgetPanel:
         sigma: Input name -> its number box (display unit).
         scale: Group -> its scale slider.
         cte: The expansion-coefficient box (1e-6 / K).
+        pairs: The correlations box (``NAME1,NAME2=R; ...``), a draft until applied.
+        apply: The "apply correlations" button.
         upload: The "load budget file" button.
         status: What is loaded, or why a file was refused.
         loaded: The last budget file accepted, None before any.
+        applied: The correlations analysed from now on (the box's, once applied).
     """
 
     sigma: dict[str, viser.GuiNumberHandle[float]]
     scale: dict[str, viser.GuiSliderHandle[float]]
     cte: viser.GuiNumberHandle[float]
+    pairs: viser.GuiTextHandle
+    apply: viser.GuiButtonHandle
     upload: viser.GuiUploadButtonHandle
     status: viser.GuiMarkdownHandle
     loaded: UncertaintyBudget | None = field(default=None)
+    applied: tuple[tuple[str, str, float], ...] = ()
 
     @property
-    def handles(self) -> list[viser.GuiInputHandle[float]]:
+    def handles(self) -> list[viser.GuiInputHandle[Any]]:
         """Return every handle whose change asks for a new analysis."""
         return [*self.sigma.values(), *self.scale.values(), self.cte]
 
@@ -89,7 +102,7 @@ class BudgetPanel:
             if typed == 0.0 and before is None:
                 continue
             entries.append(_entry(name, to_si(name, typed, unit), unit, before))
-        correlations = loaded.correlations if loaded is not None else ()
+        correlations = self.applied
         cte = float(self.cte.value) * 1e-6
         try:
             budget = UncertaintyBudget(tuple(entries), correlations, cte)
@@ -112,6 +125,22 @@ class BudgetPanel:
         for group, slider in self.scale.items():
             set_value(slider, factors.get(group, 1.0))
         set_value(self.cte, round(budget.cte_per_k * 1e6, 9))
+        self.applied = budget.correlations
+        set_value(self.pairs, pairs_to_text(budget.correlations))
+
+    def apply_pairs(self) -> None:
+        """Take the correlations box as the correlations to analyse.
+
+        Raises:
+            ValueError: one line quoting the first bad pair (also shown in the panel); the
+                box keeps what was typed, for mending, and nothing changes.
+        """
+        try:
+            self.applied = pairs_from_text(str(self.pairs.value))
+        except ValueError as exc:
+            self.status.content = f"**⚠ correlations not applied:** {exc}"
+            raise
+        self.status.content = f"Correlations applied: {len(self.applied)} pair(s)."
 
     def load(self, content: bytes, name: str) -> UncertaintyBudget:
         """Parse an uploaded budget file and keep it; the status shows what was loaded.
@@ -140,8 +169,8 @@ class BudgetPanel:
         self.status.content = (
             f"Loaded **{name}**: {len(budget.entries)} inputs"
             + (f", {pairs} correlation(s)" if pairs else "")
-            + ". Values, distributions and correlations come from the file; the boxes "
-            "set the standard uncertainties."
+            + ". Values and distributions come from the file; the boxes set the "
+            "standard uncertainties and the correlations."
         )
 
 
@@ -198,4 +227,22 @@ def build_budget_panel(gui: viser.GuiApi, initial: UncertaintyBudget) -> BudgetP
                     hint="linear expansion of the links; dT acts on every a and d through it",
                 )
     assert cte is not None
-    return BudgetPanel(sigma=sigma, scale=scale, cte=cte, upload=upload, status=status)
+    with gui.add_folder("correlations", expand_by_default=False):
+        pairs = gui.add_text(
+            "pairs (r)",
+            pairs_to_text(initial.correlations),
+            hint="correlation coefficients of inputs that have a σ, -1 to 1, as NAME1,NAME2=R "
+            "separated by ';' (e.g. theta2,theta3=0.4; a2,a3=-0.2); correlated inputs "
+            "must be normal. Analysed once applied.",
+        )
+        apply = gui.add_button("apply correlations", hint="analyse with the pairs above")
+    return BudgetPanel(
+        sigma=sigma,
+        scale=scale,
+        cte=cte,
+        pairs=pairs,
+        apply=apply,
+        upload=upload,
+        status=status,
+        applied=initial.correlations,
+    )

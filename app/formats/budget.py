@@ -352,6 +352,32 @@ def parse_correlate_flag(text: str) -> tuple[str, str, float]:
     return _checked_pairs([(a, b, float(r))])[0]
 
 
+def pairs_from_text(text: str) -> tuple[tuple[str, str, float], ...]:
+    """Return the correlations of ``NAME1,NAME2=R`` items separated by ``;`` or new lines.
+
+    The dashboard's correlation box (what ``pairs_to_text`` writes); empty items are
+    skipped.
+
+    Raises:
+        ValueError: one line quoting the first bad item and what is valid.
+    """
+    pairs = []
+    for item in re.split(r"[;\n]", text):
+        if not item.strip():
+            continue
+        match = _CORRELATE_FLAG.match(item)
+        if match is None:
+            raise ValueError(f"{item.strip()!r}: expected NAME1,NAME2=R, e.g. theta2,theta3=0.4")
+        a, b, r = match.groups()
+        pairs.append((a, b, float(r)))
+    return _checked_pairs(pairs)
+
+
+def pairs_to_text(pairs: Iterable[tuple[str, str, float]]) -> str:
+    """Return ``pairs`` as the text ``pairs_from_text`` reads (``a2,a3=0.4; ...``)."""
+    return "; ".join(f"{a},{b}={r:.12g}" for a, b, r in pairs)
+
+
 def budget_from_flags(
     inputs: Sequence[str], correlate: Sequence[str], cte_per_k: float | None = None
 ) -> UncertaintyBudget:

@@ -18,6 +18,8 @@ from app.formats.budget import (
     budget_from_flags,
     budget_from_text,
     budget_to_toml,
+    pairs_from_text,
+    pairs_to_text,
     parse_correlate_flag,
     parse_input_flag,
     read_budget,
@@ -72,6 +74,17 @@ def test_correlate_flag() -> None:
         parse_correlate_flag("a2,a3=1.5")
     with pytest.raises(ValueError, match="with itself"):
         parse_correlate_flag("a2,a2=0.5")
+
+
+def test_the_correlations_text_reads_back_what_it_writes() -> None:
+    pairs = pairs_from_text(" theta3,theta2=-0.5;\n a2,a3=0.125 ;; ")
+    assert pairs == (("theta2", "theta3", -0.5), ("a2", "a3", 0.125))
+    assert pairs_from_text(pairs_to_text(pairs)) == pairs
+    assert pairs_from_text("") == () and pairs_to_text(()) == ""
+    with pytest.raises(ValueError, match=r"'a2 a3 0.1': expected NAME1,NAME2=R"):
+        pairs_from_text("theta2,theta3=0.1; a2 a3 0.1")
+    with pytest.raises(ValueError, match="unknown input 'zz'"):
+        pairs_from_text("zz,a3=0.1")
 
 
 def test_a_pair_given_twice_is_refused_and_a_later_source_overrides() -> None:
