@@ -1,16 +1,31 @@
-"""End to end in headless Chromium: the page draws the robot, a typed joint value changes
-the statistics, the report button writes the bundle with the browser's 3-D render, and a
-browser that joins late sees the shared current state.
+"""End to end in headless Chromium, on one page: the page draws the robot, keys on a
+focused control leave the camera alone (issue 11, item 3), a typed joint value changes the
+statistics, the report button writes the bundle with the browser's 3-D render, the Plan
+tab finds candidates and its Use button moves the pose, and the console stays clean of
+plotly's redraw error (issue 11, item 9).
 
-Skipped, with the reason, where Chromium or playwright is missing (CI installs both).
-A first frame takes 13-19 s here (software WebGL), so this is one test doing it all.
+A page load is most of a browser test's cost (about 13 CPU-seconds of Chromium to a
+settled canvas here, software WebGL), so these checks share one dashboard, one Chromium
+and one page (``ui``), opened once for the module and kept on one xdist worker. Each check
+is its own test and makes its expectations relative to the state it finds: one that
+needs a change first asserts that the change is not already there, so an earlier check
+cannot make it pass. pytest runs them in file order; the Plan check leaves its tab, so
+the controls stay in reach whichever order they run in.
+
+(A browser that joins late and sees the shared state is checked on the layout test's
+page, ``test_browser_layout.py``.) Skipped, with the reason, where Chromium or playwright
+is missing (CI installs both).
 """
 
 from __future__ import annotations
 
 import io
+import os
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,14 +33,15 @@ import viser
 
 from app.dashboard.app import Dashboard
 from app.dashboard.scene import LIGHT_KEPT, LIGHT_RENDERING_LABEL, renderer_line
-from hardware.sim import SimulatedBackend
 from tests.app.browser import (
+    CANVAS,
+    LOW_DPR,
     chromium,
     chromium_missing_reason,
     page_url,
     wait_for_stable_canvas,
 )
-from tests.app.conftest import LINEAR
+from tests.app.conftest import drawn, simulated_dashboard
 
 REASON = chromium_missing_reason()
 LIGHT_BOX_CHECKED = f"""(() => {{
@@ -37,8 +53,49 @@ LIGHT_BOX_CHECKED = f"""(() => {{
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.slow,
+    pytest.mark.xdist_group("browser_page"),
     pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}"),
 ]
+# Screenshots of the Plan tab for a person to look at (AUGUR_SHOTS=folder); nothing checks
+# them. The page then draws its 3-D view at the browser's density, as a user's does.
+SHOTS = os.environ.get("AUGUR_SHOTS")
+# The browser sends its camera while it moves (every eased frame) and nothing while it
+# rests: this long without a camera message and the view has settled.
+QUIET_S = 1.5
+
+
+@dataclass
+class Ui:
+    """The module's dashboard, and one page on it with what its console said."""
+
+    dash: Dashboard
+    page: Any
+    reports: Path
+    console: list[str] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+
+@pytest.fixture(scope="module")
+def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Ui]:
+    """One dashboard (simulated backend) and one page on it, its statistics shown."""
+    reports = Path(tmp_path_factory.mktemp("reports"))
+    with simulated_dashboard(reports, seed=2) as dash, chromium() as browser:
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        # Software WebGL on a loaded machine: a screenshot can take most of a minute.
+        page.set_default_timeout(180_000)
+        ui = Ui(dash, page, reports)
+        page.on("console", lambda message: ui.console.append(message.text))
+        page.on("pageerror", lambda exc: ui.errors.append(str(exc)))
+        page.on("console", lambda m: ui.errors.append(m.text) if m.type == "error" else None)
+        page.goto(page_url(dash.server.get_port(), dpr=None if SHOTS else LOW_DPR))
+        _wait_until(lambda: len(dash.displays) == 1, 120.0, "the browser's display")
+        (display,) = dash.displays.values()
+        _wait_until(lambda: drawn(display), 60.0, "the browser's first drawing")
+        page.get_by_text(_mean_text(dash)).first.wait_for()
+        try:
+            yield ui
+        finally:
+            page.close()
 
 
 def _wait_until(predicate, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
@@ -50,98 +107,209 @@ def _wait_until(predicate, timeout_s: float, what: str) -> None:  # type: ignore
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def test_page_draws_the_robot_updates_statistics_and_saves_a_report(tmp_path: Path) -> None:
+def _mean_text(dash: Dashboard) -> str:
+    """The statistics' first mean coordinate as the page writes it (mm, 4 decimals)."""
+    assert dash.shown is not None
+    return f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
+
+
+def _gray(png: bytes) -> np.ndarray:
     from PIL import Image
 
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    backend = SimulatedBackend(seed=2)
-    dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
+    return np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=np.int16)
+
+
+def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
+    dash, page = ui.dash, ui.page
+    shot = wait_for_stable_canvas(page, timeout_s=90.0)
+    # Headless Chromium renders WebGL in software: the page's script finds it and keeps
+    # the light rendering every browser starts with (no environment map, no shadows).
+    _wait_until(
+        lambda: renderer_line(ui.console) is not None, 30.0, "the page's WebGL renderer check"
+    )
+    said = renderer_line(ui.console)
+    assert said is not None and "SwiftShader" in said and LIGHT_KEPT in said, said
+    assert page.evaluate(LIGHT_BOX_CHECKED) is True
+    # The robot is drawn: hiding its meshes changes a good share of the canvas (about 9 %
+    # of this view here; the grid and background stay).
+    dash.scene.urdf.show_visual = False
     try:
-        assert dash.wait_idle(60.0)
-        with chromium() as browser:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            console: list[str] = []
-            page.on("console", lambda message: console.append(message.text))
-            page.goto(page_url(server.get_port()))
-            shot = wait_for_stable_canvas(page, timeout_s=90.0)
-            # Headless Chromium renders WebGL in software: the page's script finds it and
-            # keeps the light rendering every browser starts with (no environment map,
-            # no shadows).
-            _wait_until(
-                lambda: renderer_line(console) is not None, 30.0, "the page's WebGL renderer check"
-            )
-            said = renderer_line(console)
-            assert said is not None and "SwiftShader" in said and LIGHT_KEPT in said, said
-            assert page.evaluate(LIGHT_BOX_CHECKED) is True
-            # The robot is drawn: hiding its meshes changes a good share of the canvas
-            # (about 9 % of this view here; the grid and background stay).
-            dash.scene.urdf.show_visual = False
-            bare = wait_for_stable_canvas(page, timeout_s=30.0)
-            dash.scene.urdf.show_visual = True
-            with_arm = np.asarray(Image.open(io.BytesIO(shot)).convert("L"), dtype=np.int16)
-            without = np.asarray(Image.open(io.BytesIO(bare)).convert("L"), dtype=np.int16)
-            changed = float((np.abs(with_arm - without) > 30).mean())
-            assert changed > 0.03, f"hiding the robot changed only {changed:.2%} of the view"
-
-            assert dash.shown is not None
-            before = dash.shown.computed.result.mean_m.copy()
-            (display,) = dash.displays.values()  # this browser's statistics table
-            stats_before = display.stats.content
-            row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
-            box = row.locator("input.mantine-NumberInput-input").first
-            box.fill("25")
-            box.press("Enter")
-            _wait_until(
-                lambda: (
-                    dash.shown is not None and dash.shown.computed.settings.joints_deg[0] == 25.0
-                ),
-                30.0,
-                "the typed joint value to be analysed",
-            )
-            assert (dash.shown.computed.result.mean_m != before).any()
-            # The statistics give positions in mm (4 decimals) on their own line.
-            new_mean = f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
-            page.get_by_text(new_mean).first.wait_for(timeout=15000)
-            assert display.stats.content != stats_before
-
-            # The plotly modebar offers the PNG download and no cloud button.
-            titles = page.locator(".modebar-btn").evaluate_all(
-                "els => els.map(e => e.getAttribute('data-title') || '')"
-            )
-            assert "Download plot as a PNG" in titles
-            assert not [t for t in titles if "Chart Studio" in t or "cloud" in t.lower()]
-
-            page.get_by_role("button", name="Save report bundle").click()
-            page.get_by_text("Report saved").first.wait_for(timeout=60000)
-            page.close()
-            # A browser joining late sees the shared current state (no 3-D frame needed).
-            late = browser.new_page(viewport={"width": 1280, "height": 800})
-            late.goto(page_url(server.get_port()))
-            late.get_by_text(new_mean).first.wait_for(timeout=30000)
-            late_row = late.locator(
-                "div.mantine-Flex-root", has=late.get_by_text("q1 (°)", exact=True)
-            )
-            assert late_row.locator("input.mantine-NumberInput-input").first.input_value() == "25"
-            late.close()
-        folders = list(tmp_path.glob("augur-report-*"))
-        assert len(folders) == 1
-        names = {p.name for p in folders[0].iterdir()}
-        assert {
-            "view.png",
-            "pdfs.html",
-            "budget.html",
-            "stats.csv",
-            "stats.json",
-            "inputs.json",
-            "command.txt",
-        } <= names
-        # The size the server asks for (``RENDER_SIZE``); the page draws it at its canvas's
-        # density (half here, page_url) and scales it to that size.
-        view = Image.open(folders[0] / "view.png")
-        assert view.size == (1280, 960)
-        levels = np.asarray(view.convert("L"), dtype=np.int16)
-        assert int(levels.max()) - int(levels.min()) > 40, "the saved 3-D view is blank"
+        bare = wait_for_stable_canvas(page, timeout_s=30.0)
     finally:
-        dash.close()
-        server.stop()
-        backend.close()
+        dash.scene.urdf.show_visual = True
+    changed = float((np.abs(_gray(shot) - _gray(bare)) > 30).mean())
+    assert changed > 0.03, f"hiding the robot changed only {changed:.2%} of the view"
+
+
+def test_a_typed_joint_value_changes_the_statistics_and_the_report_is_saved(ui: Ui) -> None:
+    from PIL import Image
+
+    dash, page = ui.dash, ui.page
+    assert dash.shown is not None
+    # Not 25 already (an earlier check may have moved the pose): else the wait below
+    # would pass without the typed value.
+    assert dash.shown.computed.settings.joints_deg[0] != 25.0
+    before = dash.shown.computed.result.mean_m.copy()
+    (display,) = dash.displays.values()  # this browser's statistics table
+    stats_before = display.stats.content
+    row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
+    box = row.locator("input.mantine-NumberInput-input").first
+    box.fill("25")
+    box.press("Enter")
+    _wait_until(
+        lambda: dash.shown is not None and dash.shown.computed.settings.joints_deg[0] == 25.0,
+        30.0,
+        "the typed joint value to be analysed",
+    )
+    assert (dash.shown.computed.result.mean_m != before).any()
+    # The statistics give positions in mm (4 decimals) on their own line.
+    page.get_by_text(_mean_text(dash)).first.wait_for(timeout=15000)
+    assert display.stats.content != stats_before
+
+    # The plotly modebar offers the PNG download and no cloud button.
+    titles = page.locator(".modebar-btn").evaluate_all(
+        "els => els.map(e => e.getAttribute('data-title') || '')"
+    )
+    assert "Download plot as a PNG" in titles
+    assert not [t for t in titles if "Chart Studio" in t or "cloud" in t.lower()]
+
+    earlier = set(ui.reports.glob("augur-report-*"))
+    page.get_by_role("button", name="Save report bundle").click()
+    page.get_by_text("Report saved").first.wait_for(timeout=60000)
+    folders = set(ui.reports.glob("augur-report-*")) - earlier
+    assert len(folders) == 1
+    (folder,) = folders
+    names = {p.name for p in folder.iterdir()}
+    assert {
+        "view.png",
+        "pdfs.html",
+        "budget.html",
+        "stats.csv",
+        "stats.json",
+        "inputs.json",
+        "command.txt",
+    } <= names
+    # The size the server asks for (``RENDER_SIZE``); the page draws it at its canvas's
+    # density (half here, page_url) and scales it to that size.
+    view = Image.open(folder / "view.png")
+    assert view.size == (1280, 960)
+    levels = np.asarray(view.convert("L"), dtype=np.int16)
+    assert int(levels.max()) - int(levels.min()) > 40, "the saved 3-D view is blank"
+
+
+def _camera(server: viser.ViserServer) -> np.ndarray:
+    (client,) = server.get_clients().values()
+    return np.concatenate([client.camera.position, client.camera.look_at])
+
+
+def _quiet_camera(server: viser.ViserServer, deadline: float) -> np.ndarray:
+    """Return the camera once the browser has sent no change of it for ``QUIET_S``."""
+    (client,) = server.get_clients().values()
+    last = _camera(server)
+    while time.monotonic() < deadline:
+        time.sleep(0.1)
+        now = _camera(server)
+        quiet = time.time() - client.camera.update_timestamp
+        if quiet > QUIET_S and np.abs(now - last).max() < 1e-5:
+            return now
+        if np.abs(now - last).max() >= 1e-5:
+            last = now
+    return last
+
+
+def _settled_camera(server: viser.ViserServer, timeout_s: float = 60.0) -> np.ndarray:
+    """Return the camera once two quiet spells ``QUIET_S`` apart find it in the same place.
+
+    One quiet spell is not enough on a loaded machine: a page busy with slow software
+    frames may send nothing for longer than ``QUIET_S`` while its camera still moves.
+    """
+    deadline = time.monotonic() + timeout_s
+    settled = _quiet_camera(server, deadline)
+    while time.monotonic() < deadline:
+        time.sleep(QUIET_S)
+        again = _quiet_camera(server, deadline)
+        if np.abs(again - settled).max() < 1e-5:
+            return again
+        settled = again
+    return settled
+
+
+def test_arrow_keys_on_a_slider_change_it_and_not_the_camera(ui: Ui) -> None:
+    dash, page, server = ui.dash, ui.page, ui.dash.server
+    # The key guard needs the page, not a finished frame: the controls and the browser's
+    # camera on the server (the fixture waited for both), then a settled view.
+    page.wait_for_selector('[role="slider"]')
+    initial = _settled_camera(server)
+    # Control: on the 3-D view the keys move the camera, and the browser reports it.
+    page.locator(CANVAS).click(position={"x": 400, "y": 400})
+    pressed = time.monotonic()
+    page.keyboard.down("ArrowLeft")
+    time.sleep(1.5)
+    page.keyboard.up("ArrowLeft")
+    deadline = time.monotonic() + 90.0
+    while np.abs(_camera(server) - initial).max() < 1e-3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert np.abs(_camera(server) - initial).max() > 1e-3, "keys on the view did nothing"
+    reaction_s = time.monotonic() - pressed  # key down to the camera seen moving
+    before = _settled_camera(server)
+    q4 = dash.controls.joints[3].value
+    page.locator('[role="slider"]').nth(3).focus()
+    pressed = time.monotonic()
+    for _ in range(3):
+        page.keyboard.press("ArrowLeft")
+        time.sleep(0.15)
+    deadline = time.monotonic() + 60.0
+    while dash.controls.joints[3].value == q4 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    # As long again as the control needed to see a camera move, then settled.
+    time.sleep(max(0.0, pressed + reaction_s - time.monotonic()))
+    after = _settled_camera(server)
+    assert dash.controls.joints[3].value == pytest.approx(q4 - 0.3, abs=1e-9)
+    # Three presses used to orbit the view by degrees (centimetres at 1.6 m); allow a
+    # residue of the eased stop of the control move above, far below that.
+    np.testing.assert_allclose(after, before, atol=2e-3)
+
+
+def test_the_plan_tab_gives_candidates_and_use_moves_the_pose(ui: Ui) -> None:
+    dash, page = ui.dash, ui.page
+    assert dash.shown is not None
+    before = dash.shown.computed.result.std_m.copy()
+    # The tab strip can still re-lay out while the 3-D view draws: playwright may never
+    # find the tab "stable", so the clicks are forced (they are still real clicks).
+    page.get_by_role("tab", name="Plan").click(force=True)
+    try:
+        page.get_by_role("button", name="Find configurations").click()
+        page.get_by_text("candidates for").first.wait_for(timeout=120_000)
+        assert dash.plan.result is not None
+        best = dash.plan.result.candidates[0]
+        # Not that pose already: else the wait below would pass without the Use button.
+        assert not np.allclose(dash.shown.computed.settings.joints_deg, best.joints_deg, atol=1e-5)
+        page.get_by_role("button", name="Use", exact=True).click()
+        _wait_until(
+            lambda: (
+                dash.shown is not None
+                and np.allclose(dash.shown.computed.settings.joints_deg, best.joints_deg, atol=1e-5)
+            ),
+            60.0,
+            "the candidate's pose to be analysed",
+        )
+        after = dash.shown.computed.result
+        assert not np.allclose(after.std_m, before)
+        np.testing.assert_allclose(after.nominal_position_m, dash.plan.result.target_m, atol=1e-8)
+        page.get_by_text(f"{after.mean_m[0] * 1e3:.4f}").first.wait_for(timeout=30_000)  # mm
+        if SHOTS:
+            for width, height in ((1920, 1080), (1366, 768), (1280, 800)):
+                page.set_viewport_size({"width": width, "height": height})
+                page.wait_for_timeout(2000)
+                if width != 1280:
+                    page.screenshot(path=str(Path(SHOTS) / f"plan-{width}x{height}.png"))
+    finally:
+        page.get_by_role("tab", name="Pose").click(force=True)
+
+
+def test_the_console_has_no_plotly_redraw_error(ui: Ui) -> None:
+    """Over the page's whole life so far: its load and every check above."""
+    # The figures are on the page (their first draw is where the error came).
+    ui.page.locator("text.annotation-text").first.wait_for(state="attached")
+    # plotly's auto-margin redraw of a purged plot used to throw twice per page load.
+    assert not [e for e in ui.errors if "_redrawFromAutoMarginCount" in e], ui.errors

@@ -1,10 +1,12 @@
-"""In headless Chromium: the four PDF panels are on screen without scrolling at 1366 x 768
-and at 1920 x 1080 (issue 11, item 7). Skipped where Chromium or playwright is missing."""
+"""In headless Chromium: a browser that joins late sees the shared current state, and the
+four PDF panels are on screen without scrolling at 1366 x 768 and at 1920 x 1080 (issue 11,
+item 7), all on one page (``late``). Skipped where Chromium or playwright is missing."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,7 @@ REASON = chromium_missing_reason()
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.slow,
+    pytest.mark.xdist_group("browser_layout"),
     pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}"),
 ]
 # What the page shows: its canvas's pixel height (what it reports as its camera's
@@ -45,6 +48,7 @@ PAGE = f"""() => {{
 # and not the canvas, which the browser does not report.
 DPR = 1.0
 STABLE_S = 0.5
+SIZES = [(1366, 768), (1920, 1080)]
 
 
 @pytest.fixture(scope="module")
@@ -53,11 +57,49 @@ def dash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
         yield dashboard
 
 
+@dataclass
+class Late:
+    """A page that joined after another client had changed the pose, and its display."""
+
+    page: Any
+    display: BrowserDisplay
+    mean_text: str  # the statistics' first mean coordinate (mm) when it joined
+
+
 @pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    """One Chromium for both window sizes (a launch costs about a CPU-second)."""
-    with chromium() as launched:
-        yield launched
+def late(dash: Dashboard) -> Iterator[Late]:
+    """One page for every check here, opened once another client has set q1 to 25°.
+
+    The change comes over the websocket as the browser's number box sends it (a
+    ``GuiUpdateMessage``, ``RawClient``), from a client that has left when the page
+    joins. A page load is most of a browser test's cost (about 13 CPU-seconds of
+    Chromium): the layout at both sizes is checked on this same page (see
+    ``test_the_four_pdfs_are_on_screen_without_scrolling``).
+    """
+    from app.dashboard.rawclient import RawClient
+
+    assert dash.shown is not None and dash.shown.computed.settings.joints_deg[0] != 25.0
+    with RawClient(dash.server.get_port()) as other:
+        other.update(dash.controls.joints[0], value=25.0)
+        wait_for(
+            lambda: dash.shown is not None and dash.shown.computed.settings.joints_deg[0] == 25.0,
+            60.0,
+            "the other client's joint value to be analysed",
+        )
+        assert dash.wait_idle(60.0)
+    wait_for(lambda: not dash.server.get_clients(), 30.0, "the other client to leave")
+    mean_text = f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
+    before = set(dash.displays)
+    with chromium() as browser:
+        width, height = SIZES[0]
+        page = browser.new_page(viewport={"width": width, "height": height})
+        try:
+            page.goto(page_url(dash.server.get_port(), dpr=DPR))
+            wait_for(lambda: set(dash.displays) - before, 90.0, "the browser's display")
+            (client_id,) = set(dash.displays) - before
+            yield Late(page, dash.displays[client_id], mean_text)
+        finally:
+            page.close()
 
 
 def _fitted_boxes(page: Any, dash: Dashboard, display: BrowserDisplay) -> list[Any]:
@@ -88,20 +130,32 @@ def _fitted_boxes(page: Any, dash: Dashboard, display: BrowserDisplay) -> list[A
     raise AssertionError(f"the PDF figure did not settle at the window's height: {boxes}")
 
 
-@pytest.mark.parametrize("size", [(1366, 768), (1920, 1080)])
+def test_a_browser_joining_late_sees_the_current_state(late: Late) -> None:
+    page = late.page
+    # The statistics (mm, 4 decimals) and the number box of the pose the other client set.
+    page.get_by_text(late.mean_text).first.wait_for(timeout=60_000)
+    row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
+    assert row.locator("input.mantine-NumberInput-input").first.input_value() == "25"
+
+
+@pytest.mark.parametrize("size", SIZES)
 def test_the_four_pdfs_are_on_screen_without_scrolling(
-    dash: Dashboard, browser: Any, size: tuple[int, int]
+    dash: Dashboard, late: Late, size: tuple[int, int]
 ) -> None:
+    """On the module's one page, its window set to ``size``.
+
+    A window resized to a size is laid out as one opened at it: the panel is CSS, the
+    canvas follows the window, and the browser reports the canvas's new height with its
+    camera, from which the server refits the PDF figure (``_fitted_boxes`` waits for that
+    refit and for the page to draw it, whichever size came first). Measured here: the
+    eight boxes of a page opened at 1920 x 1080 and of one opened at 1366 x 768 and then
+    resized to it agree to 0.1 px, and likewise the other way round. One page instead of
+    one per size saves a page load (about 13 CPU-seconds of Chromium).
+    """
     width, height = size
-    before = set(dash.displays)
-    page = browser.new_page(viewport={"width": width, "height": height})
-    try:
-        page.goto(page_url(dash.server.get_port(), dpr=DPR))
-        wait_for(lambda: set(dash.displays) - before, 90.0, "the browser's display")
-        (client_id,) = set(dash.displays) - before
-        boxes = _fitted_boxes(page, dash, dash.displays[client_id])
-    finally:
-        page.close()
+    page = late.page
+    page.set_viewport_size({"width": width, "height": height})
+    boxes = _fitted_boxes(page, dash, late.display)
     texts = [b[0] for b in boxes]
     assert sum(t.startswith(("a)", "b)", "c)", "d)")) for t in texts) == 4, texts
     for text, left, top, right, bottom in boxes:
