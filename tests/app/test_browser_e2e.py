@@ -304,7 +304,7 @@ def test_the_plan_tab_gives_candidates_and_use_moves_the_pose(ui: Ui) -> None:
                 if width != 1280:
                     page.screenshot(path=str(Path(SHOTS) / f"plan-{width}x{height}.png"))
     finally:
-        page.get_by_role("tab", name="Pose").click(force=True)
+        page.get_by_role("tab", name="Pose", exact=True).click(force=True, timeout=30_000)
 
 
 def test_the_console_has_no_plotly_redraw_error(ui: Ui) -> None:
