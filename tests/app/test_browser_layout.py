@@ -78,7 +78,9 @@ def late(dash: Dashboard) -> Iterator[Late]:
     """
     from app.dashboard.rawclient import RawClient
 
+    # Not the pose already, nor its numbers: else the page would show them anyway.
     assert dash.shown is not None and dash.shown.computed.settings.joints_deg[0] != 25.0
+    mean_before = f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
     with RawClient(dash.server.get_port()) as other:
         other.update(dash.controls.joints[0], value=25.0)
         wait_for(
@@ -89,10 +91,12 @@ def late(dash: Dashboard) -> Iterator[Late]:
         assert dash.wait_idle(60.0)
     wait_for(lambda: not dash.server.get_clients(), 30.0, "the other client to leave")
     mean_text = f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
+    assert mean_text != mean_before
     before = set(dash.displays)
     with chromium() as browser:
         width, height = SIZES[0]
         page = browser.new_page(viewport={"width": width, "height": height})
+        page.set_default_timeout(120_000)  # software WebGL on a loaded machine is slow
         try:
             page.goto(page_url(dash.server.get_port(), dpr=DPR))
             wait_for(lambda: set(dash.displays) - before, 90.0, "the browser's display")
