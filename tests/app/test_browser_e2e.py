@@ -9,8 +9,8 @@ settled canvas here, software WebGL), so these checks share one dashboard, one C
 and one page (``ui``), opened once for the module and kept on one xdist worker. Each check
 is its own test and makes its expectations relative to the state it finds: one that
 needs a change first asserts that the change is not already there, so an earlier check
-cannot make it pass. pytest runs them in file order; the Plan check leaves its tab, so
-the controls stay in reach whichever order they run in.
+cannot make it pass. pytest runs them in file order; the Plan check goes back to the
+Pose tab when it ends, so the controls stay in reach whichever order they run in.
 
 (A browser that joins late and sees the shared state is checked on the layout test's
 page, ``test_browser_layout.py``.) Skipped, with the reason, where Chromium or playwright
