@@ -25,8 +25,9 @@ pytestmark = [
     pytest.mark.xdist_group("browser_layout"),
     pytest.mark.skipif(REASON is not None, reason=f"browser test skipped: {REASON}"),
 ]
-# What the page shows: its canvas's pixel height (what it reports as its camera's
-# image_height, from which the server sizes the PDF figure), the PDF figure's height over
+# What the page shows: its window's height in CSS px (which its script reports for the
+# server to size the PDF figure to), its canvas's pixel height (what it reports as its
+# camera's image_height, the server's fallback), the PDF figure's height over
 # width as last drawn (viser draws a plot at its panel's width times the aspect the server
 # gave it), and the figure's four panel titles and four x-axis titles (the bottom of each
 # panel) as page boxes [text, left, top, right, bottom] in CSS px.
@@ -41,7 +42,8 @@ PAGE = f"""() => {{
     + "text.x3title, text.x4title")) : [];
   const drawn = plot && plot.layout && plot.layout.width
     ? plot.layout.height / plot.layout.width : null;
-  return [canvas ? canvas.height : null, drawn, boxes(titles).concat(boxes(axes))];
+  return [window.innerHeight, canvas ? canvas.height : null, drawn,
+    boxes(titles).concat(boxes(axes))];
 }}"""
 # The layout is in CSS pixels: the canvas at one pixel per CSS pixel, as on most screens.
 # viser's adaptive density would lower it on a slow page, re-sizing the canvas's pixels
@@ -109,18 +111,22 @@ def late(dash: Dashboard) -> Iterator[Late]:
 def _fitted_boxes(page: Any, dash: Dashboard, display: BrowserDisplay) -> list[Any]:
     """Return the figure's boxes once the page shows the figure fitted to its window.
 
-    The browser reports its canvas size with its camera, the server refits the figure to
-    it (``BrowserDisplay.fit_to_window``) and sends it, the page draws it: until then the
+    The page reports its window's height (CSS px, into its display's window-height box)
+    and its canvas size with its camera, the server refits the figure to the window
+    (``BrowserDisplay.fit_to_window``) and sends it, the page draws it: until then the
     boxes are those of a figure for another height. Then they move for a while more
     (plotly's automatic margins redraw it): they are taken once unchanged for ``STABLE_S``.
+    The box must hold the window's height: a page at 2 device pixels per CSS pixel
+    reports a canvas twice as high, which the server must not size the figure to.
     """
     deadline = time.monotonic() + 90.0
     boxes: list[Any] = []
     while time.monotonic() < deadline:
-        canvas_height, drawn, again = page.evaluate(PAGE)
-        aspect = pdf_aspect(canvas_height or 0)
+        window_height, canvas_height, drawn, again = page.evaluate(PAGE)
+        aspect = pdf_aspect(window_height)
         fitted = (
-            display.client.camera.image_height == canvas_height
+            display.window_height.value == window_height
+            and display.client.camera.image_height == canvas_height
             and abs(float(display.pdf_plot.aspect) - aspect) < 1e-3
             and dash.wait_idle(0.0)
             and drawn is not None
