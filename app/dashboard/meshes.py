@@ -185,9 +185,60 @@ def surface_deviation(a: trimesh.Trimesh, b: trimesh.Trimesh, samples: int = 400
 
     points_a, _ = trimesh.sample.sample_surface(a, samples, seed=0)
     points_b, _ = trimesh.sample.sample_surface(b, samples, seed=0)
-    a_to_b = trimesh.proximity.closest_point(b, points_a)[1]
-    b_to_a = trimesh.proximity.closest_point(a, points_b)[1]
-    return float(max(a_to_b.max(), b_to_a.max()))
+    return float(max(distance_to(b, points_a).max(), distance_to(a, points_b).max()))
+
+
+def distance_to(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """Return the distance (m) of each of ``points`` (shape (n, 3)) to ``mesh``'s surface.
+
+    Exact: the least distance to any triangle, each by trimesh's closest point on a
+    triangle, over the triangles that can be closest. ``trimesh.proximity.closest_point``
+    found those with an r-tree, built and queried from Python, three times slower here
+    (this measure is most of ``tests/app/test_meshes.py`` and of ``tolerance_table``);
+    it also returned, for a few points, a distance longer than its own nearest candidate's.
+    """
+    from scipy.spatial import cKDTree
+
+    triangles = mesh.triangles.view(np.ndarray)
+    centre = triangles.mean(axis=1)
+    # Every point of a triangle lies within ``radius`` of its centre.
+    radius = np.sqrt(((triangles - centre[:, None]) ** 2).sum(axis=2).max(axis=1))
+    # An upper bound for each point: its distance to the triangles of the 4 nearest centres.
+    nearest = cKDTree(centre).query(points, min(4, len(triangles)))[1].reshape(len(points), -1)
+    rows = np.repeat(np.arange(len(points)), nearest.shape[1])
+    best = _least_squared(triangles, points, rows, nearest.ravel(), np.full(len(points), np.inf))
+    bound = np.sqrt(best) * (1 + 1e-9) + 1e-12
+    # A triangle can be closer only where its centre is within bound + radius of the point:
+    # the 90 % of smaller triangles found by a k-d tree of their centres, the larger ones
+    # (long slivers of the CAD meshes, which would widen every search) by their boxes.
+    cut = np.quantile(radius, 0.9)
+    small, large = np.flatnonzero(radius <= cut), np.flatnonzero(radius > cut)
+    found = cKDTree(centre[small]).query_ball_point(points, bound + cut)
+    rows = np.repeat(np.arange(len(points)), [len(f) for f in found])
+    faces = small[np.concatenate(found).astype(np.intp)] if len(rows) else rows
+    close = np.linalg.norm(points[rows] - centre[faces], axis=1) - radius[faces] <= bound[rows]
+    best = _least_squared(triangles, points, rows[close], faces[close], best)
+    low, high = triangles[large].min(axis=1), triangles[large].max(axis=1)
+    for start in range(0, len(points), 256):  # 256 points at a time: bounded memory
+        chunk = points[start : start + 256, None]
+        gap = np.maximum(low - chunk, 0.0) + np.maximum(chunk - high, 0.0)
+        box = np.einsum("ijk,ijk->ij", gap, gap) <= bound[start : start + 256, None] ** 2
+        near, face = np.nonzero(box)
+        best = _least_squared(triangles, points, near + start, large[face], best)
+    return np.sqrt(best)
+
+
+def _least_squared(
+    triangles: np.ndarray, points: np.ndarray, rows: np.ndarray, faces: np.ndarray, best: np.ndarray
+) -> np.ndarray:
+    """Lower ``best`` (in place, and return it), per point, to its squared distance to
+    each pair's triangle: pair i is point ``rows[i]`` and triangle ``faces[i]``."""
+    from trimesh.triangles import closest_point
+
+    if len(rows):
+        offset = points[rows] - closest_point(triangles[faces], points[rows])
+        np.minimum.at(best, rows, np.einsum("ij,ij->i", offset, offset))
+    return best
 
 
 def tolerance_table(path: Path, tolerance_m: float = TOLERANCE_M) -> dict[str, int]:

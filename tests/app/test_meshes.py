@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,13 +14,37 @@ import pytest
 from app.dashboard import meshes
 from app.dashboard.geometry import ur5_urdf_path
 
+# One module on one xdist worker: its fresh loads (0.3 s of CPU to read the COLLADA files,
+# 0.2 s to simplify them) are made once, not once per worker that runs one of its tests.
+pytestmark = pytest.mark.xdist_group("meshes")
+
+
+@dataclass(frozen=True)
+class Fresh:
+    """A load straight from the files (``cached=False``), made once for the module.
+
+    ``parts`` and ``seen`` are taken from it before any test touches it; the tests that
+    compare a cached load with a fresh one compare with ``seen``.
+    """
+
+    urdf: Any
+    parts: tuple[meshes.Part, ...]
+    seen: dict[str, Any]
+
 
 @pytest.fixture(scope="module")
-def both() -> tuple[object, object]:
-    path = ur5_urdf_path()
+def fresh() -> Fresh:
     # Fresh from the files: the table must hold for what the simplification makes, not
-    # for a cache (whose loads are compared with fresh ones below).
-    return meshes.load_urdf(path, simplify=False), meshes.load_urdf(path, cached=False)
+    # for a cache (whose loads are compared with this one below).
+    urdf = meshes.load_urdf(ur5_urdf_path(), cached=False)
+    parts = meshes.parts_of(urdf)
+    assert parts is not None
+    return Fresh(urdf, parts, _seen(urdf))
+
+
+@pytest.fixture(scope="module")
+def both(fresh: Fresh) -> tuple[object, object]:
+    return meshes.load_urdf(ur5_urdf_path(), simplify=False), fresh.urdf
 
 
 def test_every_simplified_part_stays_within_the_tolerance_of_the_original(both) -> None:
@@ -26,10 +52,36 @@ def test_every_simplified_part_stays_within_the_tolerance_of_the_original(both) 
     for name in meshes.PART_FACES:
         original, simple = full.scene.geometry[name], light.scene.geometry[name]
         assert len(simple.faces) < len(original.faces), name
-        # Sampled two-sided distance, measured by trimesh's closest points: 400 seeded
-        # points each way (the table was chosen at 4000; this keeps the test short).
+        # Sampled two-sided distance, measured by trimesh's closest point on a triangle:
+        # 400 seeded points each way (the table was chosen at 4000; this keeps the test
+        # short).
         deviation = meshes.surface_deviation(original, simple, samples=400)
         assert deviation <= meshes.TOLERANCE_M, f"{name}: {deviation * 1e3:.2f} mm"
+
+
+def test_the_distance_to_a_surface_is_the_least_over_every_triangle(both) -> None:
+    # ``surface_deviation`` searches only the triangles that can be closest: compared here
+    # with trimesh's closest point on every triangle, for points on the other surface (as
+    # the measure uses them) and off it, both ways, on a part with long slivers.
+    import trimesh
+
+    full, light = both
+    rng = np.random.default_rng(0)
+    for mesh, other in [(full, light), (light, full)]:
+        target, source = mesh.scene.geometry["base.dae"], other.scene.geometry["base.dae"]
+        on, _ = trimesh.sample.sample_surface(source, 40, seed=1)
+        points = np.concatenate([on, on + rng.normal(scale=2e-3, size=on.shape)])
+        triangles = np.repeat(target.triangles[None], len(points), axis=0).reshape(-1, 3, 3)
+        every = np.repeat(points, len(target.faces), axis=0)
+        least = np.linalg.norm(every - trimesh.triangles.closest_point(triangles, every), axis=1)
+        # To rounding (a norm here, a squared sum there): a missed closest triangle would
+        # be off by a part of its distance, not by 1e-16 of it.
+        np.testing.assert_allclose(
+            meshes.distance_to(target, points),
+            least.reshape(len(points), -1).min(axis=1),
+            rtol=1e-12,
+            atol=0.0,
+        )
 
 
 def test_the_arm_keeps_its_parts_and_colours_with_under_half_the_triangles(both) -> None:
@@ -68,24 +120,32 @@ def _sent(urdf) -> dict[str, bytes]:
     return out
 
 
-def _same_scene(a, b) -> None:
-    assert list(a.scene.geometry) == list(b.scene.geometry)  # also in the same order
-    for name, mesh in a.scene.geometry.items():
-        other = b.scene.geometry[name]
-        np.testing.assert_array_equal(mesh.vertices, other.vertices, err_msg=name)
-        np.testing.assert_array_equal(mesh.faces, other.faces, err_msg=name)
-    assert sorted(a.scene.graph.to_edgelist(), key=str) == sorted(
-        b.scene.graph.to_edgelist(), key=str
-    )
-    assert _sent(a) == _sent(b)  # what the browsers get, to the byte (materials, normals)
+def _seen(urdf) -> dict[str, Any]:
+    """What ``_same_scene`` compares of ``urdf``: its parts, graph, GLB bytes and a pose."""
     q = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0])
-    a.update_cfg(q)
-    b.update_cfg(q)
-    np.testing.assert_array_equal(
-        a.get_transform("tool0", "base_link"), b.get_transform("tool0", "base_link")
-    )
-    for urdf in (a, b):
-        urdf.update_cfg(np.zeros(6))  # back to where a load leaves it
+    urdf.update_cfg(q)
+    tool = urdf.get_transform("tool0", "base_link").copy()
+    urdf.update_cfg(np.zeros(6))  # back to where a load leaves it
+    return {
+        "names": list(urdf.scene.geometry),
+        "vertices": {n: np.array(m.vertices) for n, m in urdf.scene.geometry.items()},
+        "faces": {n: np.array(m.faces) for n, m in urdf.scene.geometry.items()},
+        "edges": sorted(urdf.scene.graph.to_edgelist(), key=str),
+        "sent": _sent(urdf),
+        "tool": tool,
+    }
+
+
+def _same_scene(fresh: dict[str, Any], b) -> None:
+    """Check that the URDF ``b`` is the one whose ``_seen`` is ``fresh``."""
+    other = _seen(b)
+    assert other["names"] == fresh["names"]  # also in the same order
+    for name in fresh["names"]:
+        np.testing.assert_array_equal(fresh["vertices"][name], other["vertices"][name], name)
+        np.testing.assert_array_equal(fresh["faces"][name], other["faces"][name], name)
+    assert other["edges"] == fresh["edges"]
+    assert other["sent"] == fresh["sent"]  # what the browsers get, to the byte (materials, normals)
+    np.testing.assert_array_equal(other["tool"], fresh["tool"])
 
 
 @pytest.fixture
@@ -96,9 +156,8 @@ def empty_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return tmp_path
 
 
-def test_a_cached_load_gives_the_meshes_of_a_fresh_one(empty_cache: Path) -> None:
+def test_a_cached_load_gives_the_meshes_of_a_fresh_one(empty_cache: Path, fresh: Fresh) -> None:
     path = ur5_urdf_path()
-    fresh = meshes.load_urdf(path, cached=False)
     first = meshes.load_urdf(path)  # from the files, then kept in this process and on disk
     (file,) = empty_cache.glob("ur5_meshes_*.npz")
     assert file == meshes.cache_file(meshes.cache_key(path))
@@ -106,7 +165,7 @@ def test_a_cached_load_gives_the_meshes_of_a_fresh_one(empty_cache: Path) -> Non
     meshes._PARTS.clear()
     from_disk = meshes.load_urdf(path)
     for urdf in (first, in_process, from_disk):
-        _same_scene(fresh, urdf)
+        _same_scene(fresh.seen, urdf)
     # Each call has meshes and a configuration of its own.
     assert in_process.scene.geometry["base.dae"] is not from_disk.scene.geometry["base.dae"]
     in_process.update_cfg(np.radians([30.0, -45.0, 0.0, 0.0, 0.0, 0.0]))
@@ -117,10 +176,12 @@ def test_a_cached_load_gives_the_meshes_of_a_fresh_one(empty_cache: Path) -> Non
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "bad index", "bad faces"])
-def test_a_damaged_cache_file_is_rebuilt(empty_cache: Path, damage: str) -> None:
+def test_a_damaged_cache_file_is_rebuilt(empty_cache: Path, fresh: Fresh, damage: str) -> None:
     path = ur5_urdf_path()
-    meshes.load_urdf(path)
     file = meshes.cache_file(meshes.cache_key(path))
+    # The file a load from the files writes (what the test above checks it writes).
+    meshes.write_parts(file, fresh.parts)
+    assert meshes.read_parts(file) is not None
     good = file.read_bytes()
     if damage == "garbage":
         file.write_bytes(b"not a cache file")
@@ -137,20 +198,19 @@ def test_a_damaged_cache_file_is_rebuilt(empty_cache: Path, damage: str) -> None
             np.savez(out, **arrays)
     assert meshes.read_parts(file) is None
     meshes._PARTS.clear()
-    _same_scene(meshes.load_urdf(path, cached=False), meshes.load_urdf(path))
+    _same_scene(fresh.seen, meshes.load_urdf(path))  # from the files again
     assert meshes.read_parts(file) is not None  # written again, whole
     assert not list(empty_cache.glob("*.tmp"))
 
 
 def test_an_unwritable_cache_folder_only_costs_the_cache(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fresh: Fresh
 ) -> None:
     blocked = tmp_path / "file"
     blocked.write_text("a file where the folder would be")
     monkeypatch.setenv("AUGUR_CACHE_DIR", str(blocked / "cache"))
     monkeypatch.setattr(meshes, "_PARTS", {})
-    path = ur5_urdf_path()
-    _same_scene(meshes.load_urdf(path, cached=False), meshes.load_urdf(path))
+    _same_scene(fresh.seen, meshes.load_urdf(ur5_urdf_path()))
 
 
 def test_the_key_follows_the_mesh_files_and_the_table(
