@@ -29,6 +29,18 @@ REPO = Path(__file__).resolve().parents[1]
 # the tests start, which read it whatever their environment says).
 sys.dont_write_bytecode = False
 
+# Threads that spin while they wait for work, on a machine whose every core the run keeps
+# busy (its workers, subprocesses and browsers): OpenBLAS (numpy's and scipy's linear
+# algebra) runs one thread per core, and that spinning was most of the CPU of a small
+# decomposition (a 900 x 54 SVD: 83 ms of CPU instead of 1.6 ms at a load of 7 on 2
+# cores); the tests' matrices are small, one thread computes the same. numba's parallel
+# kernels run on OpenMP, whose threads spin after each loop unless told to sleep
+# (100 batched Jacobians 2 ms apart: 0.8 CPU-s instead of 0.15). Set before numpy and
+# numba load: here, in the controller, whose environment the xdist workers and every
+# subprocess inherit.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+
 # Lower starts earlier; tests without these markers keep their place after them.
 _FIRST = ("browser", "slow", "emulator")
 
