@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hardware.base import Backend, BackendError, MotionReporting
+from hardware.base import Backend, BackendError, MachineState, MotionReporting
 from hardware.tracker import Tracker
 from kinematics.fine_positioning import (
     FineStep,
@@ -91,17 +91,17 @@ def wait_until_settled(
 ) -> None:
     """Block until the machine has reached a commanded pose and stands still.
 
-    A :class:`hardware.base.MotionReporting` backend (the simulation) is asked directly.
-    Otherwise the readings must be near the target (1e-3 rad, 0.2 mm: loose, since a stage's reading
-    differs from its command by its accuracy error) and unchanged over three polls
-    (1e-4 rad, 0.5 um: above encoder noise, below any motion).
+    Call it right after the move is sent. A :class:`hardware.base.MotionReporting`
+    backend (the simulation) is asked directly. Otherwise the readings must be near the
+    target (1e-3 rad, 0.2 mm: loose, since a stage's reading differs from its command by
+    its accuracy error) and unchanged over three new readings of each device taken after
+    the call (1e-4 rad, 0.5 um: above encoder noise, below any motion).
 
     Raises:
         BackendError: Not settled within ``timeout_s``, or a device lost.
     """
     deadline = time.monotonic() + timeout_s
-    previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-    still = 0
+    stillness = _Stillness(joints_rad, stage_m, time.monotonic())
     while True:
         if stop is not None and stop.is_set():
             return
@@ -110,21 +110,45 @@ def wait_until_settled(
         if isinstance(backend, MotionReporting):
             if not backend.is_moving():
                 return
-        else:
-            state = backend.state()
-            if state.joints_rad is None or state.stage_m is None:
-                raise BackendError(f"{backend.name}: lost the joint or stage reading")
-            q, s = np.asarray(state.joints_rad), np.asarray(state.stage_m)
-            near = np.abs(q - joints_rad).max() < 1e-3 and np.abs(s - stage_m).max() < 2e-4
-            if near and previous is not None:
-                unchanged = (
-                    np.abs(q - previous[0]).max() < 1e-4 and np.abs(s - previous[1]).max() < 5e-7
-                )
-                still = still + 1 if unchanged else 0
-                if still >= 3:
-                    return
-            previous = (q, s)
+        elif stillness.settled(backend.state(), backend.name):
+            return
         time.sleep(_POLL_S)
+
+
+class _Stillness:
+    """Whether a live machine stands at a commanded pose, from its successive readings.
+
+    Only readings taken after the move was sent count, each device's newer than the one
+    before: a device is read at its own rate (the Zaber stages every 50 ms, slower on a
+    loaded machine), and the same reading seen at three polls 10 ms apart, or a reading
+    from before the command, looked like a machine at rest before a small stage move
+    (within the 0.2 mm of "near") had begun; the loop then measured the old position.
+    """
+
+    def __init__(self, joints_rad: NDArray[np.float64], stage_m: NDArray[np.float64], since: float):
+        self.joints_rad, self.stage_m = joints_rad, stage_m
+        self.times = (since, since)
+        self.previous: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.still = 0
+
+    def settled(self, state: MachineState, name: str) -> bool:
+        """Take ``state`` in; return True once three new readings in a row were unchanged."""
+        if state.joints_rad is None or state.stage_m is None:
+            raise BackendError(f"{name}: lost the joint or stage reading")
+        times = (state.joints_time_s, state.stage_time_s)
+        if not all(t is not None and t > last for t, last in zip(times, self.times, strict=True)):
+            return False  # nothing new from one of the devices yet
+        self.times = (float(times[0] or 0.0), float(times[1] or 0.0))
+        q, s = np.asarray(state.joints_rad), np.asarray(state.stage_m)
+        near = np.abs(q - self.joints_rad).max() < 1e-3 and np.abs(s - self.stage_m).max() < 2e-4
+        if near and self.previous is not None:
+            unchanged = (
+                np.abs(q - self.previous[0]).max() < 1e-4
+                and np.abs(s - self.previous[1]).max() < 5e-7
+            )
+            self.still = self.still + 1 if unchanged else 0
+        self.previous = (q, s)
+        return self.still >= 3
 
 
 def run_fine_positioning(

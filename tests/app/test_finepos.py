@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from app.cli import main
-from app.workflows.finepos import run_fine_positioning
+from app.workflows.finepos import run_fine_positioning, wait_until_settled
 from hardware.sim import SimulatedBackend
 from hardware.tracker import DEFAULT_TRACKER2BASE, SimulatedTracker
 from kinematics.chain import build_chain, end_pose
@@ -208,6 +209,39 @@ def test_command_line_refuses_bad_flags(capsys: pytest.CaptureFixture[str]) -> N
     assert "--tolerance-um must be in" in capsys.readouterr().err
     assert main(["finepos", "--target-mm=-600,-200,300", "--backend", "live"]) == 2
     assert "--allow-motion" in capsys.readouterr().err
+
+
+def test_a_live_machine_is_settled_only_on_readings_taken_after_the_move() -> None:
+    """A device read at its own rate (the stages every 50 ms) shows the same reading at
+    several polls, and a small stage move starts within the 0.2 mm of "near": neither
+    that reading polled again nor one from before the move may count as standing still."""
+    from hardware.base import DeviceHealth, MachineState
+
+    q = np.zeros(6)
+    before, target = np.full(3, 0.025), np.full(3, 0.025) + 50e-6
+
+    class Stages:
+        """A live machine whose first polls return the reading from before the move."""
+
+        name = "fake live"
+        polls = 0
+        repeated = 0.0
+
+        def state(self) -> MachineState:
+            # Polls 1-10: a reading from before the move; 11-20: one taken after it, before
+            # the stage started, polled again; then new readings at the target.
+            self.polls += 1
+            if self.polls == 11:
+                self.repeated = time.monotonic()
+            old = self.polls <= 20
+            taken = 0.0 if self.polls <= 10 else self.repeated if old else time.monotonic()
+            return MachineState(
+                q, before if old else target, taken, taken, (DeviceHealth("x", True, 0.0, ""),)
+            )
+
+    stages = Stages()
+    wait_until_settled(stages, q, target, timeout_s=10.0)  # type: ignore[arg-type]
+    assert stages.polls >= 20 + 4  # past the old reading, then 4 new ones (3 unchanged)
 
 
 @pytest.mark.emulator
