@@ -62,7 +62,7 @@ def test_every_simplified_part_stays_within_the_tolerance_of_the_original(both) 
 def test_the_distance_to_a_surface_is_the_least_over_every_triangle(both) -> None:
     # ``surface_deviation`` searches only the triangles that can be closest: compared here
     # with trimesh's closest point on every triangle, for points on the other surface (as
-    # the measure uses them) and off it, both ways, on a part with long slivers.
+    # the measure uses them) and off it (2 and 20 mm), both ways, on a part with long slivers.
     import trimesh
 
     full, light = both
@@ -70,7 +70,8 @@ def test_the_distance_to_a_surface_is_the_least_over_every_triangle(both) -> Non
     for mesh, other in [(full, light), (light, full)]:
         target, source = mesh.scene.geometry["base.dae"], other.scene.geometry["base.dae"]
         on, _ = trimesh.sample.sample_surface(source, 40, seed=1)
-        points = np.concatenate([on, on + rng.normal(scale=2e-3, size=on.shape)])
+        off = [on + rng.normal(scale=scale, size=on.shape) for scale in (2e-3, 20e-3)]
+        points = np.concatenate([on, *off])
         triangles = np.repeat(target.triangles[None], len(points), axis=0).reshape(-1, 3, 3)
         every = np.repeat(points, len(target.faces), axis=0)
         least = np.linalg.norm(every - trimesh.triangles.closest_point(triangles, every), axis=1)
