@@ -9,7 +9,8 @@ duplicate vertices of the COLLADA files (unmerged, the collapse cannot join the
 triangles of a surface and moves its borders). ``PART_FACES`` gives each part's
 triangles: each part is collapsed only as far as it stays within ``TOLERANCE_M`` of the
 original surface both ways (``tests/app/test_meshes.py`` measures it with trimesh's
-closest point on each triangle that can be the nearest). The materials (one colour per part) are kept.
+closest point on each triangle that can be the nearest). The materials (one colour per
+part) are kept.
 
 Loading the COLLADA files (pycollada) and simplifying them costs about a second of CPU,
 in every process that starts a dashboard and again for every dashboard it builds. The
