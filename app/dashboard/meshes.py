@@ -48,7 +48,7 @@ if TYPE_CHECKING:
 # (tried at 15, 20, 25, 30, 40, 50, 60 and 70 % of its own) that stay within
 # ``TOLERANCE_M`` of the original surface, both ways (``surface_deviation``); parts of
 # 1000 triangles or fewer are left as they are. 39 762 triangles instead of 95 694.
-# ``python -m app.dashboard.meshes`` measures it again (about two minutes).
+# ``python -m app.dashboard.meshes`` measures it again (under a minute).
 PART_FACES: dict[str, int] = {
     "base.dae": 538,
     "shoulder.dae": 2027,
