@@ -157,6 +157,8 @@ def test_the_pdf_figure_fits_the_window_height_the_browser_reports(dash: Dashboa
         raw.update(display.window_height, value=math.nan)
         raw.update(display.window_height, value=0.0)  # the box emptied: the canvas again
         wait_for(lambda: drawn_at(from_canvas), 10.0, "the figure back at the canvas's height")
+        # The box's callbacks run on viser's thread pool, this one maybe after the refit's.
+        wait_for(lambda: bool(reached), 10.0, "the 0 to reach the box's callbacks")
         assert reached == [0.0]
 
 
