@@ -41,18 +41,7 @@ class RawClient:
         self._reader.start()
         # viser counts a browser as connected (and runs its callbacks for it) from its
         # first camera message on, as the real client sends at once.
-        self.send(
-            "ViewerCameraMessage",
-            wxyz=(1.0, 0.0, 0.0, 0.0),
-            position=(1.0, -1.0, 1.0),
-            fov=0.7,
-            near=0.01,
-            far=100.0,
-            image_height=768,
-            image_width=1366,
-            look_at=(0.0, 0.0, 0.0),
-            up_direction=(0.0, 0.0, 1.0),
-        )
+        self.send_camera()
 
     def _read(self) -> None:
         try:
@@ -61,6 +50,22 @@ class RawClient:
                 self.received += 1
         except (ConnectionClosed, OSError):
             return
+
+    def send_camera(self, image_height: int = 768, image_width: int = 1366) -> None:
+        """Send a camera message as the browser does, its canvas ``image_width`` x
+        ``image_height`` pixels (a resized window sends a new one)."""
+        self.send(
+            "ViewerCameraMessage",
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(1.0, -1.0, 1.0),
+            fov=0.7,
+            near=0.01,
+            far=100.0,
+            image_height=image_height,
+            image_width=image_width,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        )
 
     def send(self, type_name: str, **fields: Any) -> None:
         self.ws.send(msgspec.msgpack.encode({"type": type_name, **fields}))

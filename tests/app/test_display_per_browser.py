@@ -194,18 +194,7 @@ def test_a_browser_that_leaves_while_it_is_drawn_is_no_error(
         raw = RawClient(port)
         time.sleep(0.01 * (i % 5))
         dash.apply_settings(LINEAR.replace(joints_deg=(float(i), -60.0, 90.0, -120.0, -90.0, 0.0)))
-        raw.send(  # a resized window: the server refits this browser's figure
-            "ViewerCameraMessage",
-            wxyz=(1.0, 0.0, 0.0, 0.0),
-            position=(1.0, -1.0, 1.0),
-            fov=0.7,
-            near=0.01,
-            far=100.0,
-            image_height=500 + i,
-            image_width=1366,
-            look_at=(0.0, 0.0, 0.0),
-            up_direction=(0.0, 0.0, 1.0),
-        )
+        raw.send_camera(image_height=500 + i)  # a resized window: the figure refits
         time.sleep(0.01 * (i % 3))
         raw.close()
     assert dash.wait_idle(60.0)
