@@ -7,10 +7,9 @@ multiplies all its standard uncertainties, the pose inputs' included (0 to 10x).
 "correlations" folder holds the correlation coefficients as text, ``theta2,theta3=0.4;
 a2,a3=-0.2`` (what ``--correlate`` takes, one pair after another), applied by its button:
 the browser sends the box at each keystroke, and a half-typed pair is no request. A
-loaded file fills
-the boxes and the correlations; its nominal deviations, distributions and expansion
-coefficient stay with it (the boxes carry standard uncertainties only). ``read`` turns
-the handles into the request's ``flag_budget`` and ``group_scale``.
+loaded file fills the boxes and the correlations; its nominal deviations, distributions
+and expansion coefficient stay with it (the boxes carry standard uncertainties only).
+``read`` turns the handles into the request's ``flag_budget`` and ``group_scale``.
 """
 
 from __future__ import annotations

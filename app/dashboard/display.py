@@ -46,9 +46,9 @@ def pdf_aspect(window_height_px: int) -> float:
     """Return the PDF figure's height/width so that it fits the lower half of the window.
 
     Args:
-        window_height_px: The browser window's height in CSS pixels
-            (``window_height_px``); 0 or less before the browser has said (the largest
-            aspect then).
+        window_height_px: The browser window's height in CSS pixels (what
+            ``window_height_px`` returns); 0 or less before the browser has said (the
+            largest aspect then).
     """
     low, high = PDF_ASPECT_RANGE
     if window_height_px <= 0:

@@ -343,13 +343,22 @@ def parse_input_flag(text: str) -> BudgetEntry:
     )
 
 
-def parse_correlate_flag(text: str) -> tuple[str, str, float]:
-    """Return ``(name1, name2, r)`` of ``--correlate NAME1,NAME2=R``."""
+def _pair(text: str, quoted: str) -> tuple[str, str, float]:
+    """Return ``(name1, name2, r)`` of ``NAME1,NAME2=R`` (unchecked names and value).
+
+    Raises:
+        ValueError: ``quoted`` (how the text is shown) and the valid form.
+    """
     match = _CORRELATE_FLAG.match(text)
     if match is None:
-        raise ValueError(f"--correlate {text!r}: expected NAME1,NAME2=R, e.g. theta2,theta3=0.4")
+        raise ValueError(f"{quoted}: expected NAME1,NAME2=R, e.g. theta2,theta3=0.4")
     a, b, r = match.groups()
-    return _checked_pairs([(a, b, float(r))])[0]
+    return a, b, float(r)
+
+
+def parse_correlate_flag(text: str) -> tuple[str, str, float]:
+    """Return ``(name1, name2, r)`` of ``--correlate NAME1,NAME2=R``."""
+    return _checked_pairs([_pair(text, f"--correlate {text!r}")])[0]
 
 
 def pairs_from_text(text: str) -> tuple[tuple[str, str, float], ...]:
@@ -361,16 +370,8 @@ def pairs_from_text(text: str) -> tuple[tuple[str, str, float], ...]:
     Raises:
         ValueError: one line quoting the first bad item and what is valid.
     """
-    pairs = []
-    for item in re.split(r"[;\n]", text):
-        if not item.strip():
-            continue
-        match = _CORRELATE_FLAG.match(item)
-        if match is None:
-            raise ValueError(f"{item.strip()!r}: expected NAME1,NAME2=R, e.g. theta2,theta3=0.4")
-        a, b, r = match.groups()
-        pairs.append((a, b, float(r)))
-    return _checked_pairs(pairs)
+    items = (item.strip() for item in re.split(r"[;\n]", text))
+    return _checked_pairs([_pair(item, repr(item)) for item in items if item])
 
 
 def pairs_to_text(pairs: Iterable[tuple[str, str, float]]) -> str:
