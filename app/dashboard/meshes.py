@@ -310,13 +310,15 @@ class Part:
 
 
 def cache_key(path: Path) -> str:
-    """Return the key of ``path``'s simplified parts: what decides them, hashed."""
-    import yourdfpy
+    """Return the key of ``path``'s simplified parts: what decides them, hashed.
 
+    Reads the URDF and the mesh files' size and time only (no yourdfpy: a dashboard
+    whose parts are kept imports no URDF library).
+    """
     digest = hashlib.sha256(f"{_CACHE_FORMAT} {path.resolve()}".encode())
     digest.update(path.read_bytes())
     for name in sorted(set(_mesh_names(path))):
-        mesh = Path(yourdfpy.filename_handler_magic(name, dir=path.parent))
+        mesh = mesh_file(name, path.parent)
         stat = mesh.stat() if mesh.is_file() else None
         found = "missing" if stat is None else f"{stat.st_size} {stat.st_mtime_ns}"
         digest.update(f"{name} {mesh} {found}".encode())
@@ -331,6 +333,29 @@ def cache_file(key: str) -> Path:
     from kinematics.aot import cache_dir
 
     return cache_dir() / f"{_CACHE_PREFIX}{key}.npz"
+
+
+def mesh_file(name: str, folder: Path) -> Path:
+    """Return the file a URDF in ``folder`` names ``name`` (``package://`` or relative).
+
+    The file yourdfpy's ``filename_handler_magic`` finds for the URDFs here: ``name``
+    (less ``package://``, or ``file://``) below ``folder`` or one of its parents, taking
+    the path whole, then without its first part, and so on; ``name`` as it is where
+    none exists.
+    """
+    relative = name
+    for prefix in ("package://", "file://"):
+        if relative.startswith(prefix):
+            relative = relative[len(prefix) :]
+    parts = Path(relative).parts
+    if Path(relative).is_absolute():
+        return Path(relative)
+    for base in (folder, *folder.parents):
+        for start in range(len(parts)):
+            candidate = base.joinpath(*parts[start:])
+            if candidate.is_file():
+                return candidate
+    return Path(name)
 
 
 def _mesh_names(path: Path) -> list[str]:

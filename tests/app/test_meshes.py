@@ -236,3 +236,20 @@ def test_the_key_follows_the_mesh_files_and_the_table(
     changed = meshes.cache_key(urdf)
     monkeypatch.setitem(meshes.PART_FACES, "shoulder.dae", 2000)
     assert meshes.cache_key(urdf) != changed
+
+
+def test_the_key_finds_the_mesh_files_yourdfpy_loads() -> None:
+    # ``cache_key`` resolves the URDF's mesh names itself (no yourdfpy at a warm start):
+    # to the very files yourdfpy's loader reads, for every mesh, visual and collision.
+    import yourdfpy
+
+    path = ur5_urdf_path()
+    names = set(meshes._mesh_names(path))
+    assert len(names) >= 14
+    for name in names:
+        theirs = Path(yourdfpy.filename_handler_magic(name, dir=path.parent))
+        assert theirs.is_file(), name
+        assert meshes.mesh_file(name, path.parent).resolve() == theirs.resolve(), name
+    assert meshes.mesh_file("package://nowhere/missing.dae", path.parent) == Path(
+        "package://nowhere/missing.dae"
+    )
