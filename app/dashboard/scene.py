@@ -15,7 +15,6 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from app.dashboard import meshes
 from app.dashboard.geometry import (
     ScenePose,
     StageGeometry,
@@ -23,6 +22,7 @@ from app.dashboard.geometry import (
     stack_layout,
     ur5_urdf_path,
 )
+from app.dashboard.robot_view import RobotView, load_view
 
 BASE_AXES_LENGTH_M = 0.35
 """The DH base frame's axes: long enough to leave the base mesh (radius 75 mm) and the
@@ -69,11 +69,9 @@ class RobotScene:
             section_size=0.5,
             position=(0.0, 0.0, -0.001),
         )
-        from viser.extras import ViserUrdf
-
-        # Simplified meshes (app.dashboard.meshes): within 0.5 mm, 40 % of the triangles.
-        urdf = meshes.load_urdf(ur5_urdf_path())
-        self.urdf = ViserUrdf(server, urdf, root_node_name="/ur5")
+        # Simplified meshes (app.dashboard.meshes): within 0.5 mm, 40 % of the triangles,
+        # drawn from their kept GLB parts as viser's URDF view draws them (robot_view).
+        self.arm = RobotView(server, load_view(ur5_urdf_path()), root_node_name="/ur5")
         self.skeleton = scene.add_line_segments(
             "/dh_skeleton",
             np.zeros((6, 2, 3), np.float32),
@@ -108,10 +106,10 @@ class RobotScene:
                 skeleton (the UR5 meshes would not match its geometry).
         """
         with self._server.atomic():
-            self.urdf.show_visual = meshes
+            self.arm.show_visual = meshes
             self.skeleton.visible = not meshes
             if meshes:
-                self.urdf.update_cfg(np.asarray(joints_rad, dtype=np.float64))
+                self.arm.update_cfg(np.asarray(joints_rad, dtype=np.float64))
             else:
                 pts = pose.skeleton_m.astype(np.float32)
                 self.skeleton.points = np.stack([pts[:-1], pts[1:]], axis=1)

@@ -132,11 +132,11 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
     assert page.evaluate(LIGHT_BOX_CHECKED) is True
     # The robot is drawn: hiding its meshes changes a good share of the canvas (about 9 %
     # of this view here; the grid and background stay).
-    dash.scene.urdf.show_visual = False
+    dash.scene.arm.show_visual = False
     try:
         bare = wait_for_stable_canvas(page, timeout_s=30.0)
     finally:
-        dash.scene.urdf.show_visual = True
+        dash.scene.arm.show_visual = True
     changed = float((np.abs(_gray(shot) - _gray(bare)) > 30).mean())
     assert changed > 0.03, f"hiding the robot changed only {changed:.2%} of the view"
 

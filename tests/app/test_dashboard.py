@@ -10,10 +10,12 @@ import json
 import numpy as np
 import pytest
 
+from app.dashboard import meshes
 from app.dashboard.app import Dashboard
 from app.dashboard.compute import robot_model
 from app.dashboard.controls import PRESETS
 from app.dashboard.display import BrowserDisplay
+from app.dashboard.geometry import ur5_urdf_path
 from app.formats.request import PAPER_TABLE2
 from kinematics.analysis import analyze
 from kinematics.chain import flange_pose, forward_pose
@@ -56,8 +58,11 @@ def test_the_rendered_end_point_is_the_computed_one(
     _, p_dh = forward_pose(robot, x)
     marker = np.asarray(dashboard.scene.end_marker.position)
     np.testing.assert_allclose(marker, dh_base_to_urdf_base(p_dh), rtol=0, atol=FK_TOL_M)
-    # Independently: the URDF's tool0 (posed by the same sliders) plus the stage offset.
-    base2tool0 = dashboard.scene.urdf._urdf.get_transform("tool0", "base_link")
+    # Independently: the URDF's tool0 (yourdfpy's forward kinematics of the same joint
+    # values) plus the stage offset.
+    urdf = meshes.load_urdf(ur5_urdf_path())
+    urdf.update_cfg(np.radians(settings.joints_deg))
+    base2tool0 = urdf.get_transform("tool0", "base_link")
     through_urdf = base2tool0[:3, :3] @ x[6:] + base2tool0[:3, 3]
     np.testing.assert_allclose(marker, through_urdf, rtol=0, atol=FK_TOL_M)
     # The ellipsoid is centred on it (magnified offset of a linear result's mean is 0).
@@ -194,7 +199,7 @@ def test_an_arm_without_meshes_is_drawn_as_its_dh_skeleton(dashboard: Dashboard)
     settings = LINEAR.replace(robot="ur5e")
     settle(dashboard, settings)
     scene = dashboard.scene
-    assert scene.skeleton.visible and not scene.urdf.show_visual
+    assert scene.skeleton.visible and not scene.arm.show_visual
     robot = robot_model("ur5e")
     x = settings.to_inputs(robot).nominal
     _, p_dh = forward_pose(robot, x)
@@ -206,7 +211,7 @@ def test_an_arm_without_meshes_is_drawn_as_its_dh_skeleton(dashboard: Dashboard)
     np.testing.assert_allclose(segments[-1, 1], dh_base_to_urdf_base(flange_dh), atol=1e-6)
     assert "DH skeleton" in dashboard.summary.content
     settle(dashboard, LINEAR)
-    assert scene.urdf.show_visual and not scene.skeleton.visible
+    assert scene.arm.show_visual and not scene.skeleton.visible
 
 
 def test_after_a_burst_of_changes_the_figures_show_the_newest_result(

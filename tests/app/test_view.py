@@ -14,6 +14,7 @@ from app.dashboard.geometry import (
     MIN_DRAWN_SEMI_AXIS_M,
     drawn_factor,
     ellipsoid_pose,
+    ur5_urdf_path,
 )
 from app.formats.request import PAPER_TABLE2
 from kinematics.analysis import analyze
@@ -129,11 +130,12 @@ def test_captioned_view_adds_a_caption_strip_and_a_dark_bar() -> None:
     np.testing.assert_array_equal(captioned_view(rgb), rgb)
 
 
-def test_base_frame_axes_leave_the_base_and_shoulder_meshes(dashboard: Dashboard) -> None:
+def test_base_frame_axes_leave_the_base_and_shoulder_meshes() -> None:
     import trimesh
 
-    urdf = dashboard.scene.urdf._urdf
-    scene = urdf.scene
+    from app.dashboard import meshes
+
+    scene = meshes.load_urdf(ur5_urdf_path()).scene  # the meshes the dashboard draws
     reach = 0.0
     for node in scene.graph.nodes_geometry:
         if not any(part in node for part in ("base", "shoulder")):
