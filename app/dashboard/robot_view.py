@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+from viser import transforms
 
 from app.dashboard import meshes
 
@@ -138,8 +139,6 @@ class RobotView:
         Raises:
             ValueError: for a configuration of another length.
         """
-        from viser import transforms
-
         q = np.asarray(configuration, dtype=np.float64)
         if q.shape != (self._data.dof,):
             raise ValueError(f"the arm takes {self._data.dof} joint values, got shape {q.shape}")

@@ -157,9 +157,10 @@ def test_the_key_follows_the_simplified_parts(monkeypatch: pytest.MonkeyPatch) -
     assert robot_view.view_file(key).parent == meshes.cache_file(meshes.cache_key(path)).parent
 
 
-def test_a_scene_whose_view_is_kept_imports_no_urdf_library() -> None:
-    # Against the disk cache this run's dashboards fill (the view of the session's parts).
-    robot_view.load_view(ur5_urdf_path())
+def test_a_scene_whose_view_is_kept_imports_no_urdf_library(empty_cache: Path) -> None:
+    robot_view.load_view(ur5_urdf_path())  # kept in the empty folder, which the child reads
+    kept = sorted(empty_cache.iterdir())
+    assert robot_view.view_file(robot_view.view_key(ur5_urdf_path())) in kept
     code = (
         "import numpy as np, viser\n"
         "from app.dashboard.scene import RobotScene\n"
@@ -172,3 +173,4 @@ def test_a_scene_whose_view_is_kept_imports_no_urdf_library() -> None:
     loaded = set(out.stdout.split("MODULES")[-1].split())
     assert "app.dashboard.robot_view" in loaded  # the scene was drawn
     assert not {"trimesh", "yourdfpy", "collada"} & loaded
+    assert sorted(empty_cache.iterdir()) == kept  # it built nothing: the view was kept
