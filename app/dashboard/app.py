@@ -26,7 +26,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
-from app.dashboard import client_fixes, icons
+from app.dashboard import client_fixes, icons, prop_hints
 from app.dashboard.camera import BrowserView, ViewState
 from app.dashboard.compute import (
     DASHBOARD_MIN_SAMPLES,
@@ -159,6 +159,7 @@ class Dashboard:
         self.last_error: str | None = None
 
         icons.read_once()  # viser opened its icons' zip again for each icon: 0.2 s a start
+        prop_hints.evaluate_once()  # viser evaluated each handle's type hints anew
         server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         server.gui.main_panel.dock_right()
         # A fixed width: the docked panel's width otherwise followed its content and
