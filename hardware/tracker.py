@@ -25,11 +25,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from hardware.base import Backend, BackendError, TruePoseSource
 from kinematics.batch_full import sampled_positions
 from kinematics.chain import build_chain, end_pose
+from kinematics.frames import zyx_euler_matrix
 from kinematics.inputs import InputModel, sample_deviations
 from kinematics.model import AugmentedRobot
 from kinematics.parameters import MODEL_NAMES, SI_UNITS, end_position, parameter_vector
@@ -45,7 +45,7 @@ AT960_RATE_HZ = 10.0
 # A tracker on a tripod about 2.8 m from the robot base (paper, section 2.3), turned to
 # face the robot and slightly out of level, so that no axis of the two frames coincides.
 DEFAULT_TRACKER2BASE = RigidTransform(
-    Rotation.from_euler("ZYX", [200.0, 0.8, -0.5], degrees=True).as_matrix(),
+    zyx_euler_matrix(200.0, 0.8, -0.5),
     np.array([2.4, 1.4, 0.3]),
 )
 
