@@ -27,7 +27,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from hardware.base import Backend, BackendError, TruePoseSource
-from kinematics.batch_full import sampled_positions
 from kinematics.chain import build_chain, end_pose
 from kinematics.frames import zyx_euler_matrix
 from kinematics.inputs import InputModel, sample_deviations
@@ -254,6 +253,11 @@ def simulate_measurements(
     """
     if not 1 <= count <= 1_000_000:
         raise ValueError(f"count must be in [1, 1000000], got {count}")
+    # Imported here, not with the module: batch_full is numba's (about 0.4 s of CPU to
+    # import), and the dashboard imports this module at its start for the calibration
+    # and the next steps, which simulate readings only when the user asks.
+    from kinematics.batch_full import sampled_positions
+
     truth = sampled_positions(robot, inputs, sample_deviations(inputs, count, rng))
     return _noisy_tracker_points(truth, tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale)
 
@@ -300,6 +304,8 @@ def simulate_pairs(
         [np.minimum(inputs.nominal[:6] + joint_spread_rad, limits[:6, 1]), limits[6:, 1]]
     )
     poses = rng.uniform(low, high, (count, 9))
+    from kinematics.batch_full import sampled_positions  # numba's: see simulate_measurements
+
     truth = sampled_positions(robot, inputs, sample_deviations(inputs, count, rng), poses)
     readings = _noisy_tracker_points(
         truth, tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale
