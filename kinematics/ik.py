@@ -22,10 +22,8 @@ on the leading axis and written in numpy (stacks of 4 x 4 matrices).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -156,40 +154,6 @@ def dh_frames(dh: DHTable, q: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
-@numba.njit(cache=True)
-def _flange_kernel(q, c, out):  # type: ignore[no-untyped-def]
-    """Fill flange poses ``out`` (N, 4, 4) for joints q (N, 6); ``c`` is (theta, d, a, ca, sa)."""
-    for n in range(q.shape[0]):
-        r00, r01, r02 = 1.0, 0.0, 0.0
-        r10, r11, r12 = 0.0, 1.0, 0.0
-        r20, r21, r22 = 0.0, 0.0, 1.0
-        px, py, pz = 0.0, 0.0, 0.0
-        for i in range(6):
-            th = c[i] + q[n, i]
-            ct = math.cos(th)
-            st = math.sin(th)
-            d, a, ca, sa = c[6 + i], c[12 + i], c[18 + i], c[24 + i]
-            px += r00 * a * ct + r01 * a * st + r02 * d
-            py += r10 * a * ct + r11 * a * st + r12 * d
-            pz += r20 * a * ct + r21 * a * st + r22 * d
-            n00 = r00 * ct + r01 * st
-            n01 = -r00 * st * ca + r01 * ct * ca + r02 * sa
-            n02 = r00 * st * sa - r01 * ct * sa + r02 * ca
-            n10 = r10 * ct + r11 * st
-            n11 = -r10 * st * ca + r11 * ct * ca + r12 * sa
-            n12 = r10 * st * sa - r11 * ct * sa + r12 * ca
-            n20 = r20 * ct + r21 * st
-            n21 = -r20 * st * ca + r21 * ct * ca + r22 * sa
-            n22 = r20 * st * sa - r21 * ct * sa + r22 * ca
-            r00, r01, r02 = n00, n01, n02
-            r10, r11, r12 = n10, n11, n12
-            r20, r21, r22 = n20, n21, n22
-        out[n, 0, 0], out[n, 0, 1], out[n, 0, 2], out[n, 0, 3] = r00, r01, r02, px
-        out[n, 1, 0], out[n, 1, 1], out[n, 1, 2], out[n, 1, 3] = r10, r11, r12, py
-        out[n, 2, 0], out[n, 2, 1], out[n, 2, 2], out[n, 2, 3] = r20, r21, r22, pz
-        out[n, 3, 0], out[n, 3, 1], out[n, 3, 2], out[n, 3, 3] = 0.0, 0.0, 0.0, 1.0
-
-
 def flange_transform(dh: DHTable, q: ArrayLike) -> NDArray[np.float64]:
     """Return shape (..., 4, 4): the flange pose in the DH base frame for joints q (..., 6).
 
@@ -199,7 +163,11 @@ def flange_transform(dh: DHTable, q: ArrayLike) -> NDArray[np.float64]:
     flat = np.ascontiguousarray(qv.reshape(-1, N_JOINTS))
     consts = np.concatenate([dh.theta, dh.d, dh.a, np.cos(dh.alpha), np.sin(dh.alpha)])
     out = np.empty((flat.shape[0], 4, 4))
-    _flange_kernel(flat, consts, out)
+    # Imported here, not with the module: the kernel is numba's (about 0.4 s of CPU to
+    # import), and the dashboard imports this module at its start for ``BRANCHES``.
+    from kinematics.plan_kernels import flange_kernel
+
+    flange_kernel(flat, consts, out)
     return out.reshape(*qv.shape[:-1], 4, 4)
 
 
