@@ -39,7 +39,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from kinematics.batch import batch_positions
 from kinematics.fine_positioning import (
     FineStep,
     decide,
@@ -239,6 +238,10 @@ def simulate(
     history: list[list[FineStep]] = [[] for _ in range(runs)]
     reasons = ["max-iterations"] * runs
     u_mean = noise.tracker_u_m / math.sqrt(noise.readings)
+    # Imported here, not with the module: the batched forward kinematics is numba's (about
+    # 0.4 s of CPU to import), and the dashboard imports this module at its start.
+    from kinematics.batch import batch_positions
+
     for iteration in range(max_iterations + 1):
         idx = np.flatnonzero(live)
         if idx.size == 0:
