@@ -69,3 +69,15 @@ def test_what_the_dashboard_imports_loads_no_scipy_stats() -> None:
         "import kinematics.encoders, kinematics.planning, kinematics.lotus"
     )
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
+
+
+def test_the_dashboards_import_loads_no_numba_and_no_scipy_spatial() -> None:
+    # Every `augur serve` imports the dashboard before it prints its address, and its first
+    # analysis needs neither: numba (about 0.4 s) loads with the JIT kernels on the warm-up
+    # thread afterwards, scipy.spatial (about 0.5 s) was only for quaternions and one Euler
+    # rotation (kinematics.frames).
+    loaded = _modules_after("import app.dashboard.app")
+    assert "viser" in loaded  # the dashboard was imported
+    assert "numba" not in loaded
+    assert not {m for m in loaded if m.startswith("scipy.spatial")}
+    assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
