@@ -18,9 +18,8 @@ from numpy.typing import NDArray
 # scipy.stats' 0.6 s import: the dashboard imports this module for MAX_INPUTS alone.
 from scipy.special import ndtr
 
-from kinematics.batch import chain_constants, poses_chunk
-from kinematics.batch_full import full_deviated, needs_full_model
 from kinematics.inputs import HALF_WIDTH, InputModel
+from kinematics.kernel_layout import chain_constants
 from kinematics.model import N_INPUTS, AugmentedRobot
 from kinematics.parameters import indices
 
@@ -122,6 +121,12 @@ def push_forward(
     for col, i in zip(dev_cols, idx, strict=True):
         dev[i] = col
     ref = np.ascontiguousarray(rot_ref)
+    # Imported here, not with the module: the batched kinematics are numba's (about 0.4 s
+    # of CPU to import), and every dashboard imports this module as it is built, for
+    # MAX_INPUTS (app.formats.request.lotus_unavailable_reason).
+    from kinematics.batch import poses_chunk
+    from kinematics.batch_full import full_deviated, needs_full_model
+
     if needs_full_model(robot, inputs.extended):
         rows = indices(inputs.names)
         positions, rot = full_deviated(

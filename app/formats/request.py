@@ -174,7 +174,9 @@ class AnalysisSettings:
 
 def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
     """Return why lotus cannot run for ``settings`` (how many inputs are uncertain), or None."""
-    from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS  # numba: only here
+    # Not with the module: lotus's import costs scipy.special (its numba kernels load
+    # only where it runs).
+    from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS
 
     # (vectors of the wrong length are _check_vector's to report, not this count's)
     typed = settings.joint_sigma_deg + settings.stage_sigma_um

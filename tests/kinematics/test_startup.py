@@ -81,3 +81,15 @@ def test_the_dashboards_import_loads_no_numba_and_no_scipy_spatial() -> None:
     assert "numba" not in loaded
     assert not {m for m in loaded if m.startswith("scipy.spatial")}
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
+
+
+def test_building_a_dashboard_loads_no_numba_for_lotus_inputs() -> None:
+    # Every dashboard, as it is built, asks lotus how many inputs it takes (the method's
+    # note): that imports kinematics.lotus, whose kernels load only where lotus runs.
+    loaded = _modules_after(
+        "from app.formats.request import AnalysisSettings, lotus_unavailable_reason\n"
+        "assert lotus_unavailable_reason(AnalysisSettings())\n"
+        "import kinematics.lotus, kinematics.planning, kinematics.ik, kinematics.closed_loop"
+    )
+    assert "kinematics.lotus" in loaded
+    assert "numba" not in loaded
