@@ -71,25 +71,19 @@ def test_what_the_dashboard_imports_loads_no_scipy_stats() -> None:
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
 
 
-def test_the_dashboards_import_loads_no_numba_and_no_scipy_spatial() -> None:
+def test_the_dashboards_import_and_build_load_no_numba_and_no_scipy_spatial() -> None:
     # Every `augur serve` imports the dashboard before it prints its address, and its first
     # analysis needs neither: numba (about 0.4 s) loads with the JIT kernels on the warm-up
     # thread afterwards, scipy.spatial (about 0.5 s) was only for quaternions and one Euler
-    # rotation (kinematics.frames).
-    loaded = _modules_after("import app.dashboard.app")
-    assert "viser" in loaded  # the dashboard was imported
+    # rotation (kinematics.frames). Each dashboard, as it is built, also asks lotus how many
+    # inputs it takes (the method's note): kinematics.lotus, whose kernels load where it runs.
+    # One process for both checks: each such process costs about a CPU-second.
+    loaded = _modules_after(
+        "import app.dashboard.app\n"
+        "from app.formats.request import AnalysisSettings, lotus_unavailable_reason\n"
+        "assert lotus_unavailable_reason(AnalysisSettings())"
+    )
+    assert "viser" in loaded and "kinematics.lotus" in loaded  # what was meant was imported
     assert "numba" not in loaded
     assert not {m for m in loaded if m.startswith("scipy.spatial")}
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
-
-
-def test_building_a_dashboard_loads_no_numba_for_lotus_inputs() -> None:
-    # Every dashboard, as it is built, asks lotus how many inputs it takes (the method's
-    # note): that imports kinematics.lotus, whose kernels load only where lotus runs.
-    loaded = _modules_after(
-        "from app.formats.request import AnalysisSettings, lotus_unavailable_reason\n"
-        "assert lotus_unavailable_reason(AnalysisSettings())\n"
-        "import kinematics.lotus, kinematics.planning, kinematics.ik, kinematics.closed_loop"
-    )
-    assert "kinematics.lotus" in loaded
-    assert "numba" not in loaded
