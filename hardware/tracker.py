@@ -25,11 +25,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from hardware.base import Backend, BackendError, TruePoseSource
-from kinematics.batch_full import sampled_positions
 from kinematics.chain import build_chain, end_pose
+from kinematics.frames import zyx_euler_matrix
 from kinematics.inputs import InputModel, sample_deviations
 from kinematics.model import AugmentedRobot
 from kinematics.parameters import MODEL_NAMES, SI_UNITS, end_position, parameter_vector
@@ -45,7 +44,7 @@ AT960_RATE_HZ = 10.0
 # A tracker on a tripod about 2.8 m from the robot base (paper, section 2.3), turned to
 # face the robot and slightly out of level, so that no axis of the two frames coincides.
 DEFAULT_TRACKER2BASE = RigidTransform(
-    Rotation.from_euler("ZYX", [200.0, 0.8, -0.5], degrees=True).as_matrix(),
+    zyx_euler_matrix(200.0, 0.8, -0.5),
     np.array([2.4, 1.4, 0.3]),
 )
 
@@ -254,6 +253,11 @@ def simulate_measurements(
     """
     if not 1 <= count <= 1_000_000:
         raise ValueError(f"count must be in [1, 1000000], got {count}")
+    # Imported here, not with the module: batch_full is numba's (about 0.4 s of CPU to
+    # import), and the dashboard imports this module at its start for the calibration
+    # and the next steps, which simulate readings only when the user asks.
+    from kinematics.batch_full import sampled_positions
+
     truth = sampled_positions(robot, inputs, sample_deviations(inputs, count, rng))
     return _noisy_tracker_points(truth, tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale)
 
@@ -300,6 +304,8 @@ def simulate_pairs(
         [np.minimum(inputs.nominal[:6] + joint_spread_rad, limits[:6, 1]), limits[6:, 1]]
     )
     poses = rng.uniform(low, high, (count, 9))
+    from kinematics.batch_full import sampled_positions  # numba's: see simulate_measurements
+
     truth = sampled_positions(robot, inputs, sample_deviations(inputs, count, rng), poses)
     readings = _noisy_tracker_points(
         truth, tracker2base, rng, mpe_constant_m, mpe_per_m, noise_scale
