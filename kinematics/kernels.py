@@ -163,13 +163,27 @@ def load_monte_carlo() -> None:
     )
 
 
-def cached() -> bool:
-    """Return whether every kernel has machine code in numba's cache for this source.
+# The JIT twins of the module compiled ahead of time: where that module runs, nothing
+# calls them (the Monte Carlo calls the module's), so no warm-up compiles them. (The full
+# model's ``full_poses_chunk`` is also called as numba's by ``batch_full.full_deviated``,
+# for lotus and the tracker's simulation, and is warmed and asked about as any other.)
+REPLACED_BY_MODULE = ("positions_chunk", "chunk_with_sums", "add_sums", "_summary_kernel")
 
-    Reads numba's cache index (a private but long-stable part of numba); if that cannot
-    be read, the kernels are taken as cached, so at worst a compile goes unannounced.
+
+def cached() -> bool:
+    """Return whether every kernel that runs as numba's has machine code in its cache.
+
+    Where the module compiled ahead of time runs, its JIT twins (``REPLACED_BY_MODULE``)
+    are not asked about: they never run, so they were never compiled, and asking kept this
+    False for good on a machine whose module is built (every ``augur serve`` then ran its
+    whole warm-up before printing its address, about a CPU-second). Reads numba's cache
+    index (a private but long-stable part of numba); if that cannot be read, the kernels
+    are taken as cached, so at worst a compile goes unannounced.
     """
+    replaced = aot.unavailable() is None and aot.module_path().exists()
     for kernel in dispatchers():
+        if replaced and getattr(kernel, "__name__", "") in REPLACED_BY_MODULE:
+            continue
         try:
             if not kernel._cache._cache_file._load_index():  # type: ignore[attr-defined]
                 return False
@@ -205,7 +219,7 @@ def warm(stop: threading.Event | None = None) -> float:
 
 def _warming_steps() -> Iterator[None]:
     """Load (or compile) the kernels, a few at a time: ``warm`` may stop between two steps."""
-    from kinematics import batch, sample_kernels
+    from kinematics import batch, batch_full, sample_kernels
     from kinematics.analysis import analyze
     from kinematics.inputs import make_inputs
     from kinematics.model import INPUT_NAMES, make_robot
@@ -230,6 +244,8 @@ def _warming_steps() -> Iterator[None]:
     yield
     positions = batch.batch_positions(robot, nominal[None, :] + np.zeros((64, 9)))
     batch.batch_deviated(robot, nominal, np.zeros((64, 9)), np.eye(3))
+    # The full model as numba's (lotus beyond the pose, the tracker's simulated readings).
+    batch_full.sampled_positions(robot, extended, np.zeros((8, extended.size)))
     yield
     sample_kernels.tails(positions, 3)
     sample_kernels.mean_and_central_moments(positions)

@@ -225,6 +225,31 @@ def test_no_compiler_and_forced_jit_are_reported(
     assert aot.unavailable() == "AUGUR_KERNELS=jit" and aot.load() is None
 
 
+def test_cached_asks_only_about_the_kernels_that_run_as_numba_s(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Where the compiled module runs, the Monte Carlo never calls the JIT twins of its
+    # kernels, so no warm-up compiles them and their cache says nothing about what a run
+    # will compile. Asking about them kept ``cached()`` False for good on a machine whose
+    # module was built (a fresh checkout, warmed: checked by hand), and every ``augur
+    # serve`` then warmed up before printing its address.
+    by_name = {k.__name__: k for k in kernels.dispatchers()}  # type: ignore[attr-defined]
+    replaced = set(kernels.REPLACED_BY_MODULE)
+    assert replaced <= set(by_name)
+    # The module's exports, but the full model's kernel, which runs as numba's elsewhere.
+    assert {n.lstrip("_") for n in replaced} == set(aot.ARGUMENTS) - {"full_poses_chunk"}
+    assert kernels.cached()  # the session warmed every kernel
+    for name in replaced:  # as on a machine that never ran the JIT Monte Carlo
+        monkeypatch.setattr(by_name[name]._cache._cache_file, "_load_index", lambda: {})
+    module_runs = aot.unavailable() is None and aot.module_path().exists()
+    assert kernels.cached() is module_runs
+    monkeypatch.setenv(aot.ENV_KERNELS, "jit")  # the JIT Monte Carlo: the twins would run
+    assert not kernels.cached()
+    monkeypatch.delenv(aot.ENV_KERNELS)
+    monkeypatch.setattr(by_name["full_poses_chunk"]._cache._cache_file, "_load_index", dict)
+    assert not kernels.cached()  # any other kernel is still asked about
+
+
 def test_the_module_name_follows_the_kernel_source() -> None:
     # A kernel edited is a new module, never the old machine code under a new source.
     name = aot.module_name()
