@@ -469,6 +469,15 @@ def write_parts(file: Path, parts: tuple[Part, ...]) -> None:
             }
         )
     arrays["index"] = np.array(json.dumps({"format": _CACHE_FORMAT, "parts": index}))
+    save_arrays(file, arrays)
+
+
+def save_arrays(file: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``file`` (``.npz``) beside it, then rename: a reader sees all or none.
+
+    A folder that cannot be written leaves nothing (the cache is only lost); nothing is
+    raised.
+    """
     try:
         file.parent.mkdir(parents=True, exist_ok=True)
         handle, temporary = tempfile.mkstemp(dir=file.parent, prefix=file.name, suffix=".tmp")

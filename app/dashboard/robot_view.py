@@ -25,8 +25,6 @@ import hashlib
 import io
 import json
 import math
-import os
-import tempfile
 import threading
 from dataclasses import dataclass
 from functools import cache
@@ -249,18 +247,7 @@ def write_view(file: Path, data: ViewData) -> None:
         "meshes": [node for node, _ in data.meshes],
     }
     arrays["index"] = np.array(json.dumps(index))
-    try:
-        file.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(dir=file.parent, prefix=file.name, suffix=".tmp")
-        try:
-            with os.fdopen(handle, "wb") as out:
-                np.savez(out, **arrays)  # type: ignore[arg-type]
-            os.replace(temporary, file)
-        finally:
-            if os.path.exists(temporary):
-                os.unlink(temporary)
-    except OSError:
-        pass
+    meshes.save_arrays(file, arrays)
 
 
 def read_view(file: Path) -> ViewData | None:
