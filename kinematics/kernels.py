@@ -19,10 +19,14 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
+import importlib.util
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -170,17 +174,35 @@ def load_monte_carlo() -> None:
 REPLACED_BY_MODULE = ("positions_chunk", "chunk_with_sums", "add_sums", "_summary_kernel")
 
 
+# The files of the kernels ``dispatchers`` lists: numba's cache of each is valid for that
+# file's size and time, and so is the record of a warm-up that found them all cached.
+_KERNEL_FILES = ("batch.py", "batch_full.py", "sample_kernels.py")
+
+
 def cached() -> bool:
     """Return whether every kernel that runs as numba's has machine code in its cache.
 
-    Where the module compiled ahead of time runs, its JIT twins (``REPLACED_BY_MODULE``)
-    are not asked about: they never run, so they were never compiled, and asking kept this
-    False for good on a machine whose module is built (every ``augur serve`` then ran its
-    whole warm-up before printing its address, about a CPU-second). Reads numba's cache
-    index (a private but long-stable part of numba); if that cannot be read, the kernels
-    are taken as cached, so at worst a compile goes unannounced.
+    A warm-up that found them all cached leaves a record (``warmed_record``) for these
+    kernel files, numba and Python, which answers without importing numba (about 0.35 s
+    of CPU, before ``augur serve`` prints its address); else numba's cache index is read
+    (a private but long-stable part of numba; if that cannot be read, the kernels are
+    taken as cached, so at worst a compile goes unannounced, as where numba's cache was
+    deleted behind a record).
+
+    Where the compiled module runs, its JIT twins (``REPLACED_BY_MODULE``) are not asked
+    about: they never run, so they were never compiled, and asking kept this False for
+    good on a machine whose module is built (every ``augur serve`` then ran its whole
+    warm-up before printing its address, about a CPU-second).
     """
-    replaced = aot.unavailable() is None and aot.module_path().exists()
+    return warmed_record().exists() or _in_numba_cache()
+
+
+def _module_runs() -> bool:
+    return aot.unavailable() is None and aot.module_path().exists()
+
+
+def _in_numba_cache() -> bool:
+    replaced = _module_runs()
     for kernel in dispatchers():
         if replaced and getattr(kernel, "__name__", "") in REPLACED_BY_MODULE:
             continue
@@ -190,6 +212,41 @@ def cached() -> bool:
         except AttributeError:
             continue
     return True
+
+
+def warmed_record() -> Path:
+    """Return the file whose presence says every kernel was found in numba's cache.
+
+    Its name hashes what numba's cache depends on: each kernel file's path, size and time,
+    numba's version (read without importing it) and the Python build, and whether the
+    compiled module runs (which kernels are asked about). Kept beside the compiled module.
+    """
+    digest = hashlib.sha256()
+    here = Path(__file__).parent
+    for name in _KERNEL_FILES:
+        stat = (here / name).stat()
+        digest.update(f"{here / name} {stat.st_size} {stat.st_mtime_ns}".encode())
+    spec = importlib.util.find_spec("numba")
+    if spec is not None and spec.origin is not None:
+        version = Path(spec.origin).with_name("_version.py")
+        digest.update(version.read_bytes() if version.exists() else spec.origin.encode())
+    digest.update(f"{sys.version} {_module_runs()}".encode())
+    return aot.cache_dir() / f"jit_cached_{digest.hexdigest()[:16]}"
+
+
+def record_warmed() -> bool:
+    """Leave the record of ``warmed_record`` where every kernel is in numba's cache.
+
+    Returns:
+        Whether the record is there now (an unwritable folder only costs the record).
+    """
+    if not _in_numba_cache():
+        return False
+    record = warmed_record()
+    with contextlib.suppress(OSError):
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text("every JIT kernel of augur was in numba's cache\n")
+    return record.exists()
 
 
 def build_ahead_of_time() -> None:
@@ -214,6 +271,8 @@ def warm(stop: threading.Event | None = None) -> float:
     for _ in _warming_steps():
         if stop is not None and stop.is_set():
             break
+    else:
+        record_warmed()
     return time.perf_counter() - start
 
 

@@ -228,7 +228,8 @@ def test_no_compiler_and_forced_jit_are_reported(
 def test_cached_asks_only_about_the_kernels_that_run_as_numba_s(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    # Where the compiled module runs, the Monte Carlo never calls the JIT twins of its
+    # numba's index, as ``cached()`` reads it without a warm-up's record. Where the
+    # compiled module runs, the Monte Carlo never calls the JIT twins of its
     # kernels, so no warm-up compiles them and their cache says nothing about what a run
     # will compile. Asking about them kept ``cached()`` False for good on a machine whose
     # module was built (a fresh checkout, warmed: checked by hand), and every ``augur
@@ -238,16 +239,47 @@ def test_cached_asks_only_about_the_kernels_that_run_as_numba_s(
     assert replaced <= set(by_name)
     # The module's exports, but the full model's kernel, which runs as numba's elsewhere.
     assert {n.lstrip("_") for n in replaced} == set(aot.ARGUMENTS) - {"full_poses_chunk"}
-    assert kernels.cached()  # the session warmed every kernel
+    assert kernels._in_numba_cache()  # the session warmed every kernel
     for name in replaced:  # as on a machine that never ran the JIT Monte Carlo
         monkeypatch.setattr(by_name[name]._cache._cache_file, "_load_index", lambda: {})
     module_runs = aot.unavailable() is None and aot.module_path().exists()
-    assert kernels.cached() is module_runs
+    assert kernels._in_numba_cache() is module_runs
     monkeypatch.setenv(aot.ENV_KERNELS, "jit")  # the JIT Monte Carlo: the twins would run
-    assert not kernels.cached()
+    assert not kernels._in_numba_cache()
     monkeypatch.delenv(aot.ENV_KERNELS)
     monkeypatch.setattr(by_name["full_poses_chunk"]._cache._cache_file, "_load_index", dict)
-    assert not kernels.cached()  # any other kernel is still asked about
+    assert not kernels._in_numba_cache()  # any other kernel is still asked about
+
+
+def test_a_warm_up_s_record_answers_cached_without_numba(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # numba costs about 0.35 s of CPU to import, which ``augur serve`` paid before its
+    # address only to read numba's index. The record is left where every kernel was found
+    # in numba's cache (the session warmed them all), for the JIT configuration here (a
+    # cache folder of its own, where no compiled module is).
+    monkeypatch.setenv(aot.ENV_CACHE_DIR, str(tmp_path))
+    record = kernels.warmed_record()
+    assert record.parent == tmp_path and not record.exists()
+    assert kernels.record_warmed() and record.exists()
+    code = (
+        "import sys\nfrom kinematics import kernels\n"
+        "print('CACHED', kernels.cached(), 'numba' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert "CACHED True False" in out, out
+    # Where a kernel is missing from numba's cache, no record is left (nor taken: it is
+    # named by the kernel files' size and time, which a change of a kernel changes).
+    record.unlink()
+    monkeypatch.setattr(kernels, "_in_numba_cache", lambda: False)
+    assert not kernels.record_warmed() and not record.exists()
+    assert not kernels.cached()
+    monkeypatch.setattr(aot, "unavailable", lambda: None)
+    monkeypatch.setattr(aot, "module_path", lambda: tmp_path / "a-module.so")
+    (tmp_path / "a-module.so").write_bytes(b"")
+    assert kernels.warmed_record() != record  # the module runs: other kernels are asked
 
 
 def test_the_module_name_follows_the_kernel_source() -> None:
