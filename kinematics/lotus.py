@@ -14,10 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-# The normal CDF as scipy.stats.norm.cdf computes it (the same ndtr, bit for bit), without
-# scipy.stats' 0.6 s import: the dashboard imports this module for MAX_INPUTS alone.
-from scipy.special import ndtr
-
 from kinematics.inputs import HALF_WIDTH, InputModel
 from kinematics.kernel_layout import chain_constants
 from kinematics.model import N_INPUTS, AugmentedRobot
@@ -47,6 +43,19 @@ class DiscreteOutput:
     points_per_input: int
 
 
+def normal_cdf(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return the standard normal CDF at ``x``, as scipy.stats.norm.cdf computes it.
+
+    scipy.special's ``ndtr``, the function norm.cdf calls (the same values bit for bit),
+    without scipy.stats' 0.6 s import; and imported here, not with the module: the
+    dashboard imports this module for ``MAX_INPUTS`` at every start, and scipy.special
+    alone costs about 0.3 s of CPU to import.
+    """
+    from scipy.special import ndtr
+
+    return np.asarray(ndtr(x), dtype=np.float64)
+
+
 def input_grid(
     inputs: InputModel, index: int, n: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -70,7 +79,7 @@ def input_grid(
     centres = 0.5 * (edges[1:] + edges[:-1])
     t = edges / half  # in [-1, 1]
     if kind == "normal":
-        cdf = ndtr(edges / u)
+        cdf = normal_cdf(edges / u)
     elif kind == "uniform":
         cdf = 0.5 * (t + 1.0)
     elif kind == "triangular":

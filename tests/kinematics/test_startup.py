@@ -55,10 +55,10 @@ def test_help_imports_no_subcommand() -> None:
 
 
 def test_lotus_normal_cdf_is_scipy_stats_bit_for_bit() -> None:
-    from kinematics.lotus import ndtr
+    from kinematics.lotus import normal_cdf
 
     x = np.concatenate([np.linspace(-40.0, 40.0, 20001), [np.inf, -np.inf, 0.0, -0.0, 1e-300]])
-    np.testing.assert_array_equal(ndtr(x), stats.norm.cdf(x))
+    np.testing.assert_array_equal(normal_cdf(x), stats.norm.cdf(x))
 
 
 def test_what_the_dashboard_imports_loads_no_scipy_stats() -> None:
@@ -85,5 +85,5 @@ def test_the_dashboards_import_and_build_load_no_numba_and_no_scipy_spatial() ->
     )
     assert "viser" in loaded and "kinematics.lotus" in loaded  # what was meant was imported
     assert "numba" not in loaded
-    assert not {m for m in loaded if m.startswith("scipy.spatial")}
+    assert not {m for m in loaded if m.startswith(("scipy.spatial", "scipy.special"))}
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
