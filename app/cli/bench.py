@@ -87,6 +87,11 @@ def print_startup(settings: AnalysisSettings, repeats: int = 5) -> None:
         f"{lin / baseline:5.2f} x baseline   (target <= 1.5 x)"
     )
     print(f"  augur --help                           {helps:6.3f} s   (target <= 0.5 s)")
+    serve, again = startup.serve_medians(3)
+    print(
+        f"  augur serve --port 0, to its address   {serve:6.3f} s   "
+        f"{serve / again:5.2f} x baseline   (median of 3, in turns with it again)"
+    )
 
 
 KERNEL_SOURCES = {

@@ -12,6 +12,7 @@ import shlex
 import statistics as pystats
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 
@@ -52,6 +53,39 @@ def _wall(argv: Sequence[str]) -> float:
     start = time.perf_counter()
     subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - start
+
+
+def serve_to_address(reports_dir: str) -> float:
+    """Return seconds from starting ``augur serve --port 0`` to its "augur dashboard:" line.
+
+    On the simulated backend, bound to 127.0.0.1 (its defaults), its reports in
+    ``reports_dir``; stopped by SIGTERM once the line is read.
+
+    Raises:
+        RuntimeError: where the process ends without printing its address.
+    """
+    argv = augur("serve", "--port", "0", "--reports-dir", reports_dir)
+    start = time.perf_counter()
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert process.stdout is not None
+        for line in process.stdout:
+            if line.startswith("augur dashboard:"):
+                return time.perf_counter() - start
+        raise RuntimeError(f"augur serve exited with {process.wait()} before its address")
+    finally:
+        process.terminate()
+        process.wait(60)
+
+
+def serve_medians(repeats: int) -> tuple[float, float]:
+    """Return the median seconds of ``serve_to_address`` and of the import baseline, in turns."""
+    serve, baseline = [], []
+    with tempfile.TemporaryDirectory() as reports:
+        for _ in range(repeats):
+            baseline.append(_wall([sys.executable, "-c", IMPORT_BASELINE]))
+            serve.append(serve_to_address(reports))
+    return pystats.median(serve), pystats.median(baseline)
 
 
 def interleaved_medians(commands: Sequence[Sequence[str]], repeats: int) -> list[float]:
