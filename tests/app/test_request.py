@@ -205,7 +205,13 @@ def test_on_the_controller_table_the_report_and_next_steps_use_it(
     # calibrated prediction, not with the nominal one 0.01 rad about base z away (~mm).
     dash.next_steps.simulate()
     comparison = dash.next_steps.comparison
-    assert comparison is not None and comparison.consistent
+    assert comparison is not None
+    # Most readings lie inside the predicted 95 % ellipsoid. Not ``consistent``: that is
+    # 0.95 inside the Clopper-Pearson interval of the share inside, which a right model
+    # misses in up to 5 % of simulations (this test failed so, twice, with std ratios
+    # 0.97-1.09). With 200 independent readings and p = 0.95, a share under 0.85 is 6.5
+    # standard deviations away (chance below 1e-9). Which table it is, the mean says below.
+    assert comparison.fraction_inside_95 > 0.85, comparison.fraction_inside_95
     # The mean of n readings is off by a few standard errors sigma/sqrt(n) at most; the
     # nominal table would be off by ten times that.
     bound = 5.0 * comparison.combined_std_m / np.sqrt(comparison.measurements)
