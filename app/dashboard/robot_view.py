@@ -120,7 +120,8 @@ class RobotView:
         self._frames = [
             scene.add_frame(f"{visual}/{joint.node}", show_axes=False) for joint in data.joints
         ]
-        self._meshes = [scene.add_glb(f"{visual}/{node}", glb) for node, glb in data.meshes]
+        for node, glb in data.meshes:
+            scene.add_glb(f"{visual}/{node}", glb)
 
     @property
     def show_visual(self) -> bool:
