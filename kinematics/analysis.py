@@ -286,7 +286,7 @@ def mc_spread(ctx: Context) -> Spread:
 
 def lotus_spread(ctx: Context) -> Spread:
     """The paper's eq. 7-9: the input PDF discretised and pushed through the model."""
-    from kinematics import lotus  # scipy.stats and the grid code only where lotus runs
+    from kinematics import lotus  # it loads its kernels (numba, scipy.special) as it runs
 
     disc = lotus.push_forward(ctx.robot, ctx.inputs, ctx.rot0, ctx.options.lotus_points)
     pos, w = disc.positions_m, disc.weights

@@ -26,6 +26,7 @@ from app.formats.units import DEG_TO_RAD, M_TO_MM, MM_TO_M, UM_TO_M
 from kinematics.analysis import MIN_SAMPLES
 from kinematics.chain import Chain
 from kinematics.inputs import InputModel, make_inputs, scale_groups
+from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS
 from kinematics.model import INPUT_NAMES, N_JOINTS, AugmentedRobot, make_robot
 from kinematics.parameters import GROUP_OF, GROUPS
 from kinematics.results import METHODS
@@ -174,10 +175,6 @@ class AnalysisSettings:
 
 def lotus_unavailable_reason(settings: AnalysisSettings) -> str | None:
     """Return why lotus cannot run for ``settings`` (how many inputs are uncertain), or None."""
-    # Not with the module: lotus's import costs scipy.special (its numba kernels load
-    # only where it runs).
-    from kinematics.lotus import MAX_INPUTS as LOTUS_MAX_INPUTS
-
     # (vectors of the wrong length are _check_vector's to report, not this count's)
     typed = settings.joint_sigma_deg + settings.stage_sigma_um
     sigmas = dict(zip(INPUT_NAMES, typed, strict=False))
