@@ -75,12 +75,19 @@ def module_name() -> str:
     here = Path(__file__).parent
     for name in _SOURCES:
         digest.update((here / name).read_bytes())
-    spec = importlib.util.find_spec("numba")  # its version, without importing it
-    if spec is not None and spec.origin is not None:
-        version = Path(spec.origin).with_name("_version.py")
-        digest.update(version.read_bytes() if version.exists() else spec.origin.encode())
+    digest.update(numba_version())
     digest.update(f"{np.__version__} {sys.version} {sys.platform}".encode())
     return "augur_kernels_" + digest.hexdigest()[:16]
+
+
+def numba_version() -> bytes:
+    """Return what tells the installed numba apart, read without importing it (0.4 s):
+    its ``_version.py``, else where it is; nothing where it is missing."""
+    spec = importlib.util.find_spec("numba")
+    if spec is None or spec.origin is None:
+        return b""
+    version = Path(spec.origin).with_name("_version.py")
+    return version.read_bytes() if version.exists() else spec.origin.encode()
 
 
 def module_path() -> Path:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
-import importlib.util
 import sys
 import threading
 import time
@@ -226,10 +225,7 @@ def warmed_record() -> Path:
     for name in _KERNEL_FILES:
         stat = (here / name).stat()
         digest.update(f"{here / name} {stat.st_size} {stat.st_mtime_ns}".encode())
-    spec = importlib.util.find_spec("numba")
-    if spec is not None and spec.origin is not None:
-        version = Path(spec.origin).with_name("_version.py")
-        digest.update(version.read_bytes() if version.exists() else spec.origin.encode())
+    digest.update(aot.numba_version())
     digest.update(f"{sys.version} {_module_runs()}".encode())
     return aot.cache_dir() / f"jit_cached_{digest.hexdigest()[:16]}"
 
