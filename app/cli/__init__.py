@@ -11,6 +11,7 @@ line on stderr with exit status 2, never as a traceback.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import gc
 import importlib
 import sys
@@ -23,6 +24,10 @@ from app.cli.commands import COMMANDS
 from app.cli.errors import UsageError
 
 __all__ = ["UsageError", "build_parser", "main"]
+
+# Seconds the interpreter's teardown may take after a command is done (``entry``); it
+# takes well under one.
+EXIT_LIMIT_S = 30.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -126,9 +131,17 @@ def entry() -> NoReturn:
     frozen (``gc.freeze``): teardown still runs every ``atexit`` hook and frees what
     reference counting frees, and leaves any remaining cycles to the end of the process.
     Only here: ``main`` itself also runs inside other processes (the tests).
+
+    The teardown also joins every thread that is not a daemon and runs the ``atexit``
+    hooks (those of thread pools join their threads). One that never ends would keep a
+    finished command, or a stopped ``augur serve``, alive for good, holding its port,
+    its terminal or a CI job. After ``EXIT_LIMIT_S`` a watchdog of the interpreter's own
+    (``faulthandler``, a C thread that needs no lock of Python's) prints every thread's
+    stack, under "Timeout", and ends the process with status 1.
     """
     status = main()
     gc.freeze()
+    faulthandler.dump_traceback_later(EXIT_LIMIT_S, exit=True)
     sys.exit(status)
 
 

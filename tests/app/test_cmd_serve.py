@@ -89,9 +89,49 @@ def test_the_command_exits_with_mains_status_after_freezing_the_heap(
     calls: list[str] = []
     monkeypatch.setattr(cli, "main", lambda: calls.append("main") or 2)
     monkeypatch.setattr(cli.gc, "freeze", lambda: calls.append("freeze"))
+    # Here the watchdog would end this test process: only that it is armed, after the work.
+    monkeypatch.setattr(
+        cli.faulthandler,
+        "dump_traceback_later",
+        lambda seconds, exit: calls.append(f"watchdog {seconds} {exit}"),
+    )
     with pytest.raises(SystemExit) as exited:
         cli.entry()
-    assert exited.value.code == 2 and calls == ["main", "freeze"]  # the work first
+    assert exited.value.code == 2
+    assert calls == ["main", "freeze", f"watchdog {cli.EXIT_LIMIT_S} True"]  # the work first
+
+
+_STUCK_AT_EXIT = """
+import threading
+import app.cli as cli
+
+def never_ends() -> None:
+    threading.Event().wait()
+
+def main() -> int:
+    threading.Thread(target=never_ends, name="stuck", daemon=False).start()
+    print("done", flush=True)
+    return 0
+
+cli.EXIT_LIMIT_S = 1.0
+cli.main = main
+cli.entry()
+"""
+
+
+def test_a_teardown_that_never_ends_is_ended_with_every_thread_s_stack() -> None:
+    # A thread that is no daemon keeps the interpreter's teardown waiting for good; the
+    # child is given ten seconds (its watchdog fires after one), where without the watchdog
+    # ``subprocess.run`` raises ``TimeoutExpired`` and the test fails.
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _STUCK_AT_EXIT], capture_output=True, text=True, timeout=10
+    )
+    assert out.stdout == "done\n"
+    assert out.returncode == 1
+    assert "Timeout (0:00:01)!" in out.stderr and "never_ends" in out.stderr
 
 
 def test_viser_icons_from_one_opened_zip_are_viser_s_own() -> None:
