@@ -201,8 +201,14 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
         finally:
             client.close()
         return
+    # No dashboard; the scheduler's HTTP routes (health, metrics) still listen, on a free
+    # port rather than dask's 8787, which a lab's own dask dashboard may hold.
     cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+        n_workers=workers,
+        threads_per_worker=1,
+        host="127.0.0.1",
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
     )
     client = Client(cluster)
     try:

@@ -106,12 +106,15 @@ def loopback_client() -> Iterator[object]:
             protocol="tcp://",
             host="127.0.0.1",
             dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},  # not dask's 8787
         ) as cluster,
         distributed.Client(cluster) as client,
     ):
         assert all(
             addr.startswith("tcp://127.0.0.1:") for addr in client.scheduler_info()["workers"]
         )
+        http = cluster.scheduler.http_server  # its health routes listen without a dashboard
+        assert http.address == "127.0.0.1" and http.port != 8787
         yield client
 
 
