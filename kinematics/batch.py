@@ -27,22 +27,60 @@ from kinematics.kernel_layout import (  # noqa: F401  (re-exported: their home w
 )
 from kinematics.model import N_INPUTS, AugmentedRobot
 
+# Joint deviations up to this (rad, 2.9 deg) take their sine and cosine from the series
+# below; larger ones from the library's.
+NEAR_RAD = 0.05
+# Taylor coefficients of sin(d) / d - 1 and cos(d) - 1 in powers of d^2, to d^9 and d^10:
+# the first terms left out, d^11 / 11! and d^12 / 12!, are below 1.3e-22 for |d| <= NEAR_RAD,
+# a millionth of the rounding of the sums.
+_S1, _S2, _S3, _S4 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
+_C1, _C2, _C3, _C4, _C5 = -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0
+
 
 @numba.njit(cache=True, inline="always")
-def _pose_one(nominal, dev, s, c):  # type: ignore[no-untyped-def]
+def _cos_sin_near(t0, c0, s0, d):  # type: ignore[no-untyped-def]
+    """Return cos and sin of ``t0 + d``, given ``c0 = cos t0`` and ``s0 = sin t0``.
+
+    A Monte Carlo trial's joint angle is its nominal one and a small deviation: the
+    angle-sum identity with the series of the deviation's sine and cosine needs no call
+    of the library's (12 a trial were over half of the chain's time), and it does not
+    round ``t0 + d`` first. Within a few units in the last place of the library's.
+    """
+    if abs(d) <= NEAR_RAD:
+        d2 = d * d
+        sd = d + d * d2 * (_S1 + d2 * (_S2 + d2 * (_S3 + d2 * _S4)))
+        cd = 1.0 + d2 * (_C1 + d2 * (_C2 + d2 * (_C3 + d2 * (_C4 + d2 * _C5))))
+        return c0 * cd - s0 * sd, s0 * cd + c0 * sd
+    th = t0 + d
+    return math.cos(th), math.sin(th)
+
+
+@numba.njit(cache=True)
+def _nominal_trig(nominal, c):  # type: ignore[no-untyped-def]
+    """Return shape (3, 6): each joint's nominal DH angle, its cosine and its sine."""
+    trig = np.empty((3, 6))
+    for i in range(6):
+        t0 = c[i] + nominal[i]
+        trig[0, i] = t0
+        trig[1, i] = math.cos(t0)
+        trig[2, i] = math.sin(t0)
+    return trig
+
+
+@numba.njit(cache=True, inline="always")
+def _pose_one(nominal, dev, s, c, trig):  # type: ignore[no-untyped-def]
     """Return the end-point position (3 floats, m) and rotation (9 floats, row-major).
 
     Inputs are ``nominal + dev[:, s]`` (deviations stored input-major, shape (9, N), so
-    that each input's draws are contiguous); no array is allocated so the loop stays in registers.
+    that each input's draws are contiguous); ``trig`` is ``_nominal_trig(nominal, c)``.
+    No array is allocated so the loop stays in registers.
     """
     r00, r01, r02 = 1.0, 0.0, 0.0
     r10, r11, r12 = 0.0, 1.0, 0.0
     r20, r21, r22 = 0.0, 0.0, 1.0
     px, py, pz = 0.0, 0.0, 0.0
     for i in range(6):
-        th = c[i] + (nominal[i] + dev[i, s])
-        ct = math.cos(th)
-        st = math.sin(th)
+        ct, st = _cos_sin_near(trig[0, i], trig[1, i], trig[2, i], dev[i, s])
         d = c[6 + i]
         a = c[12 + i]
         ca = c[18 + i]
@@ -95,8 +133,9 @@ def _pose_one(nominal, dev, s, c):  # type: ignore[no-untyped-def]
 @numba.njit(cache=True, nogil=True)
 def positions_chunk(nominal, deviations, c, out):  # type: ignore[no-untyped-def]
     """Fill ``out`` (N, 3) for deviations (9, N); serial and GIL-free, for worker threads."""
+    trig = _nominal_trig(nominal, c)
     for s in range(deviations.shape[1]):
-        pose = _pose_one(nominal, deviations, s, c)
+        pose = _pose_one(nominal, deviations, s, c, trig)
         out[s, 0] = pose[0]
         out[s, 1] = pose[1]
         out[s, 2] = pose[2]
@@ -104,8 +143,9 @@ def positions_chunk(nominal, deviations, c, out):  # type: ignore[no-untyped-def
 
 @numba.njit(cache=True, parallel=True)
 def _positions_kernel(nominal, deviations, c, out):  # type: ignore[no-untyped-def]
+    trig = _nominal_trig(nominal, c)
     for s in numba.prange(deviations.shape[1]):
-        pose = _pose_one(nominal, deviations, s, c)
+        pose = _pose_one(nominal, deviations, s, c, trig)
         out[s, 0] = pose[0]
         out[s, 1] = pose[1]
         out[s, 2] = pose[2]
@@ -140,9 +180,10 @@ def poses_chunk(nominal, deviations, c, ref, out, rotvec):  # type: ignore[no-un
     Deviations have shape (9, N). The orientation error is the rotation vector of
     ``R(x) ref^T`` in base axes. Serial and GIL-free, for worker threads.
     """
+    trig = _nominal_trig(nominal, c)
     for s in range(deviations.shape[1]):
         p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22 = _pose_one(
-            nominal, deviations, s, c
+            nominal, deviations, s, c, trig
         )
         out[s, 0] = p0
         out[s, 1] = p1
@@ -215,9 +256,10 @@ def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # 
     """
     orient = ref.shape[0] == 3
     keep = rotvec.shape[0] == deviations.shape[1]
+    trig = _nominal_trig(nominal, c)
     for s in range(deviations.shape[1]):
         p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22 = _pose_one(
-            nominal, deviations, s, c
+            nominal, deviations, s, c, trig
         )
         out[s, 0] = p0
         out[s, 1] = p1

@@ -104,6 +104,34 @@ def test_batched_fk_matches_pinocchio_model(name: str) -> None:
         np.testing.assert_allclose(rotvec, ref_rv, atol=1e-10)
 
 
+def test_cosine_and_sine_near_the_nominal_angle_are_as_exact_as_the_library_s() -> None:
+    # Reference: cos and sin of t0 + d in x87 extended precision (64-bit significand: the
+    # sum and the functions carry 11 bits more than float64). The series branch is
+    # within two float64 roundings of it (a float64 cos t0 and sin t0 are half a unit each,
+    # the products and the sum a unit); the library's own cos(t0 + d) first rounds t0 + d
+    # and is up to about twice as far off. Past NEAR_RAD the library's is used, as is.
+    import math
+
+    from kinematics.batch import NEAR_RAD, _cos_sin_near
+
+    if np.finfo(np.longdouble).nmant < 63:
+        pytest.skip("no extended precision long double on this platform")
+    rng = np.random.default_rng(3)
+    t0 = rng.uniform(-2 * np.pi, 2 * np.pi, 4000)
+    d = np.concatenate(
+        [rng.normal(0.0, 1e-3, 1000), rng.uniform(-NEAR_RAD, NEAR_RAD, 2000), [NEAR_RAD, -NEAR_RAD]]
+    )
+    d = np.concatenate([d, rng.uniform(NEAR_RAD, 0.5, 998) * rng.choice([-1.0, 1.0], 998)])
+    pairs = list(zip(t0, d, strict=True))
+    ours = np.array([_cos_sin_near(a, math.cos(a), math.sin(a), b) for a, b in pairs])
+    exact = np.longdouble(t0) + np.longdouble(d)
+    err = np.abs(ours - np.stack([np.cos(exact), np.sin(exact)], axis=1)).astype(np.float64)
+    library = np.array([(math.cos(a + b), math.sin(a + b)) for a, b in pairs])
+    near = np.abs(d) <= NEAR_RAD
+    assert err[near].max() <= 2.5e-16
+    np.testing.assert_array_equal(ours[~near], library[~near])
+
+
 def fd_position(chain, data, x, h):
     out = np.zeros((3, 9))
     for i in range(9):
