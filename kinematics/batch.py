@@ -3,6 +3,12 @@
 The same standard-DH chain as ``kinematics.chain``, written as a compiled loop over
 samples (numba, float64 throughout, no fast-math so results match pinocchio to rounding)
 and run in parallel over the samples. Tested against the pinocchio model to 1e-12 m.
+
+The Monte Carlo's kernels take the chain a DH step at a time over blocks of samples
+(``_block_poses``), with each joint's cosine and sine from its nominal angle's and the
+series of its deviation: loops the compiler runs on vector registers. A sample whose
+deviation is too large for the series takes the one-sample path (``_pose_one``), whose
+results the blocks give bit for bit where both apply.
 """
 
 from __future__ import annotations
@@ -38,6 +44,16 @@ _C1, _C2, _C3, _C4, _C5 = -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 
 
 
 @numba.njit(cache=True, inline="always")
+def _cos_sin_series(c0, s0, d):  # type: ignore[no-untyped-def]
+    """Return cos and sin of ``t0 + d`` from ``c0 = cos t0``, ``s0 = sin t0`` and the
+    series of ``d``'s, for ``|d| <= NEAR_RAD``: no call and no branch."""
+    d2 = d * d
+    sd = d + d * d2 * (_S1 + d2 * (_S2 + d2 * (_S3 + d2 * _S4)))
+    cd = 1.0 + d2 * (_C1 + d2 * (_C2 + d2 * (_C3 + d2 * (_C4 + d2 * _C5))))
+    return c0 * cd - s0 * sd, s0 * cd + c0 * sd
+
+
+@numba.njit(cache=True, inline="always")
 def _cos_sin_near(t0, c0, s0, d):  # type: ignore[no-untyped-def]
     """Return cos and sin of ``t0 + d``, given ``c0 = cos t0`` and ``s0 = sin t0``.
 
@@ -47,10 +63,7 @@ def _cos_sin_near(t0, c0, s0, d):  # type: ignore[no-untyped-def]
     round ``t0 + d`` first. Within a few units in the last place of the library's.
     """
     if abs(d) <= NEAR_RAD:
-        d2 = d * d
-        sd = d + d * d2 * (_S1 + d2 * (_S2 + d2 * (_S3 + d2 * _S4)))
-        cd = 1.0 + d2 * (_C1 + d2 * (_C2 + d2 * (_C3 + d2 * (_C4 + d2 * _C5))))
-        return c0 * cd - s0 * sd, s0 * cd + c0 * sd
+        return _cos_sin_series(c0, s0, d)
     th = t0 + d
     return math.cos(th), math.sin(th)
 
@@ -68,56 +81,51 @@ def _nominal_trig(nominal, c):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
-def _pose_one(nominal, dev, s, c, trig):  # type: ignore[no-untyped-def]
-    """Return the end-point position (3 floats, m) and rotation (9 floats, row-major).
+def _dh_step(r, p, ct, st, i, c):  # type: ignore[no-untyped-def]
+    """Return rotation (9-tuple, row-major) and position (3-tuple) of ``T A_i``.
 
-    Inputs are ``nominal + dev[:, s]`` (deviations stored input-major, shape (9, N), so
-    that each input's draws are contiguous); ``trig`` is ``_nominal_trig(nominal, c)``.
-    No array is allocated so the loop stays in registers.
+    ``T`` is ``(r, p)``; ``A_i`` is joint i's standard-DH transform (the paper's eq. 1),
+    ``[[ct, -st ca, st sa, a ct], [st, ct ca, -ct sa, a st], [0, sa, ca, d]]``.
     """
-    r00, r01, r02 = 1.0, 0.0, 0.0
-    r10, r11, r12 = 0.0, 1.0, 0.0
-    r20, r21, r22 = 0.0, 0.0, 1.0
-    px, py, pz = 0.0, 0.0, 0.0
-    for i in range(6):
-        ct, st = _cos_sin_near(trig[0, i], trig[1, i], trig[2, i], dev[i, s])
-        d = c[6 + i]
-        a = c[12 + i]
-        ca = c[18 + i]
-        sa = c[24 + i]
-        # T <- T A with A = [[ct, -st ca, st sa, a ct], [st, ct ca, -ct sa, a st],
-        #                    [0, sa, ca, d]] (standard DH, the paper's eq. 1).
-        ax = a * ct
-        ay = a * st
-        px = px + r00 * ax + r01 * ay + r02 * d
-        py = py + r10 * ax + r11 * ay + r12 * d
-        pz = pz + r20 * ax + r21 * ay + r22 * d
-        n00 = r00 * ct + r01 * st
-        n01 = -r00 * st * ca + r01 * ct * ca + r02 * sa
-        n02 = r00 * st * sa - r01 * ct * sa + r02 * ca
-        n10 = r10 * ct + r11 * st
-        n11 = -r10 * st * ca + r11 * ct * ca + r12 * sa
-        n12 = r10 * st * sa - r11 * ct * sa + r12 * ca
-        n20 = r20 * ct + r21 * st
-        n21 = -r20 * st * ca + r21 * ct * ca + r22 * sa
-        n22 = r20 * st * sa - r21 * ct * sa + r22 * ca
-        r00, r01, r02 = n00, n01, n02
-        r10, r11, r12 = n10, n11, n12
-        r20, r21, r22 = n20, n21, n22
-    # Stage point in the flange frame: t + M (U s).
-    s0 = nominal[6] + dev[6, s]
-    s1 = nominal[7] + dev[7, s]
-    s2 = nominal[8] + dev[8, s]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    d = c[6 + i]
+    a = c[12 + i]
+    ca = c[18 + i]
+    sa = c[24 + i]
+    ax = a * ct
+    ay = a * st
+    px = p[0] + r00 * ax + r01 * ay + r02 * d
+    py = p[1] + r10 * ax + r11 * ay + r12 * d
+    pz = p[2] + r20 * ax + r21 * ay + r22 * d
+    n00 = r00 * ct + r01 * st
+    n01 = -r00 * st * ca + r01 * ct * ca + r02 * sa
+    n02 = r00 * st * sa - r01 * ct * sa + r02 * ca
+    n10 = r10 * ct + r11 * st
+    n11 = -r10 * st * ca + r11 * ct * ca + r12 * sa
+    n12 = r10 * st * sa - r11 * ct * sa + r12 * ca
+    n20 = r20 * ct + r21 * st
+    n21 = -r20 * st * ca + r21 * ct * ca + r22 * sa
+    n22 = r20 * st * sa - r21 * ct * sa + r22 * ca
+    return (n00, n01, n02, n10, n11, n12, n20, n21, n22), (px, py, pz)
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_end(r, p, s0, s1, s2, c):  # type: ignore[no-untyped-def]
+    """Return the end point (3 floats) and its rotation ``R M`` (9, row-major).
+
+    ``(r, p)`` is the flange pose, ``s`` the stage's displacements; the point is the
+    flange's ``t + M (U s)``.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
     u0 = c[42] * s0 + c[43] * s1 + c[44] * s2
     u1 = c[45] * s0 + c[46] * s1 + c[47] * s2
     u2 = c[48] * s0 + c[49] * s1 + c[50] * s2
     fx = c[39] + c[30] * u0 + c[31] * u1 + c[32] * u2
     fy = c[40] + c[33] * u0 + c[34] * u1 + c[35] * u2
     fz = c[41] + c[36] * u0 + c[37] * u1 + c[38] * u2
-    p0 = px + r00 * fx + r01 * fy + r02 * fz
-    p1 = py + r10 * fx + r11 * fy + r12 * fz
-    p2 = pz + r20 * fx + r21 * fy + r22 * fz
-    # End-point rotation R M.
+    p0 = p[0] + r00 * fx + r01 * fy + r02 * fz
+    p1 = p[1] + r10 * fx + r11 * fy + r12 * fz
+    p2 = p[2] + r20 * fx + r21 * fy + r22 * fz
     e00 = r00 * c[30] + r01 * c[33] + r02 * c[36]
     e01 = r00 * c[31] + r01 * c[34] + r02 * c[37]
     e02 = r00 * c[32] + r01 * c[35] + r02 * c[38]
@@ -128,6 +136,89 @@ def _pose_one(nominal, dev, s, c, trig):  # type: ignore[no-untyped-def]
     e21 = r20 * c[31] + r21 * c[34] + r22 * c[37]
     e22 = r20 * c[32] + r21 * c[35] + r22 * c[38]
     return p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22
+
+
+_IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+_ORIGIN = (0.0, 0.0, 0.0)
+
+
+@numba.njit(cache=True)
+def _pose_one(nominal, dev, s, c, trig):  # type: ignore[no-untyped-def]
+    """Return the end-point position (3 floats, m) and rotation (9 floats, row-major).
+
+    Inputs are ``nominal + dev[:, s]`` (deviations stored input-major, shape (9, N), so
+    that each input's draws are contiguous); ``trig`` is ``_nominal_trig(nominal, c)``.
+    No array is allocated so the loop stays in registers. Left to LLVM to inline: numba's
+    own inlining would hand its tuples to the parallel kernel's array analysis, which
+    fails on them.
+    """
+    r = _IDENTITY
+    p = _ORIGIN
+    for i in range(6):
+        ct, st = _cos_sin_near(trig[0, i], trig[1, i], trig[2, i], dev[i, s])
+        r, p = _dh_step(r, p, ct, st, i, c)
+    return _stage_end(
+        r, p, nominal[6] + dev[6, s], nominal[7] + dev[7, s], nominal[8] + dev[8, s], c
+    )
+
+
+# Samples of a block (``_block_poses``): its 13 rows of scratch, 26 kB, stay in the cache.
+BLOCK = 256
+
+
+@numba.njit(cache=True, inline="always")
+def _block_poses(nominal, dev, b0, m, c, trig, w):  # type: ignore[no-untyped-def]
+    """Fill ``w[:, :m]`` (13, BLOCK) with the poses of samples ``b0 .. b0 + m - 1``.
+
+    Rows 0-2 the end point, 3-11 its rotation (row-major), 12 the largest joint deviation
+    of the sample. One DH step at a time over the whole block, by the series of
+    ``_cos_sin_series``: the loops over the samples have no call and no branch, and the
+    compiler runs them on vector registers (four samples at once with AVX2), 3-4 times
+    faster than ``_pose_one`` a sample at a time. A sample whose row 12 exceeds NEAR_RAD
+    is wrong here: the caller takes ``_pose_one`` for it. For the others the operations
+    are ``_pose_one``'s, in its order: the same results, bit for bit.
+    """
+    for j in range(13):  # the identity, the origin, no deviation yet
+        for k in range(m):
+            w[j, k] = 1.0 if j == 0 or j == 4 or j == 8 else 0.0
+    for i in range(6):
+        c0 = trig[1, i]
+        s0 = trig[2, i]
+        for k in range(m):
+            x = dev[i, b0 + k]
+            ct, st = _cos_sin_series(c0, s0, x)
+            r = (w[0, k], w[1, k], w[2, k], w[3, k], w[4, k], w[5, k], w[6, k], w[7, k], w[8, k])
+            r, p = _dh_step(r, (w[9, k], w[10, k], w[11, k]), ct, st, i, c)
+            for j in range(9):
+                w[j, k] = r[j]
+            w[9, k] = p[0]
+            w[10, k] = p[1]
+            w[11, k] = p[2]
+            w[12, k] = max(w[12, k], abs(x))
+    for k in range(m):
+        r = (w[0, k], w[1, k], w[2, k], w[3, k], w[4, k], w[5, k], w[6, k], w[7, k], w[8, k])
+        s = b0 + k
+        pose = _stage_end(
+            r,
+            (w[9, k], w[10, k], w[11, k]),
+            nominal[6] + dev[6, s],
+            nominal[7] + dev[7, s],
+            nominal[8] + dev[8, s],
+            c,
+        )
+        for j in range(12):
+            w[j, k] = pose[j]
+
+
+@numba.njit(cache=True, inline="always")
+def _pose_of_block(nominal, dev, b0, k, c, trig, w):  # type: ignore[no-untyped-def]
+    """Return sample ``b0 + k``'s pose (as ``_pose_one``) after ``_block_poses``."""
+    if w[12, k] > NEAR_RAD:
+        return _pose_one(nominal, dev, b0 + k, c, trig)
+    return (
+        w[0, k], w[1, k], w[2, k], w[3, k], w[4, k], w[5, k],
+        w[6, k], w[7, k], w[8, k], w[9, k], w[10, k], w[11, k],
+    )  # fmt: skip
 
 
 @numba.njit(cache=True, nogil=True)
@@ -178,20 +269,10 @@ def poses_chunk(nominal, deviations, c, ref, out, rotvec):  # type: ignore[no-un
     """Fill positions ``out`` (N, 3) and orientation errors ``rotvec`` (N, 3) (rad).
 
     Deviations have shape (9, N). The orientation error is the rotation vector of
-    ``R(x) ref^T`` in base axes. Serial and GIL-free, for worker threads.
+    ``R(x) ref^T`` in base axes. Serial and GIL-free, for worker threads. The chain's
+    pass with its sums, which nothing here reads (a few percent of the pass).
     """
-    trig = _nominal_trig(nominal, c)
-    for s in range(deviations.shape[1]):
-        p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22 = _pose_one(
-            nominal, deviations, s, c, trig
-        )
-        out[s, 0] = p0
-        out[s, 1] = p1
-        out[s, 2] = p2
-        w = _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref)
-        rotvec[s, 0] = w[0]
-        rotvec[s, 1] = w[1]
-        rotvec[s, 2] = w[2]
+    chunk_with_sums(nominal, deviations, c, ref, np.zeros(3), out, rotvec, np.zeros(N_SUMS))
 
 
 @numba.njit(cache=True, inline="always")
@@ -257,21 +338,27 @@ def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # 
     orient = ref.shape[0] == 3
     keep = rotvec.shape[0] == deviations.shape[1]
     trig = _nominal_trig(nominal, c)
-    for s in range(deviations.shape[1]):
-        p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22 = _pose_one(
-            nominal, deviations, s, c, trig
-        )
-        out[s, 0] = p0
-        out[s, 1] = p1
-        out[s, 2] = p2
-        _add_point(sums, origin, p0, p1, p2)
-        if orient:
-            w0, w1, w2 = _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref)
-            _add_rotation(sums, w0, w1, w2)
-            if keep:
-                rotvec[s, 0] = w0
-                rotvec[s, 1] = w1
-                rotvec[s, 2] = w2
+    n = deviations.shape[1]
+    w = np.empty((13, BLOCK))
+    for b0 in range(0, n, BLOCK):
+        m = min(BLOCK, n - b0)
+        _block_poses(nominal, deviations, b0, m, c, trig, w)
+        for k in range(m):
+            s = b0 + k
+            p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22 = _pose_of_block(
+                nominal, deviations, b0, k, c, trig, w
+            )
+            out[s, 0] = p0
+            out[s, 1] = p1
+            out[s, 2] = p2
+            _add_point(sums, origin, p0, p1, p2)
+            if orient:
+                w0, w1, w2 = _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref)
+                _add_rotation(sums, w0, w1, w2)
+                if keep:
+                    rotvec[s, 0] = w0
+                    rotvec[s, 1] = w1
+                    rotvec[s, 2] = w2
     _close_sums(sums)
 
 

@@ -88,6 +88,31 @@ def test_chain_kernels_equal_the_jit_bit_for_bit(
         assert a.shape == b.shape and np.array_equal(a, b)
 
 
+@pytest.mark.parametrize("kind", ["jit", "compiled"])
+def test_the_blocks_of_the_chain_give_the_pose_of_one_sample_bit_for_bit(
+    request: pytest.FixtureRequest, kind: str
+) -> None:
+    # ``chunk_with_sums`` runs the chain a DH step at a time over blocks of samples (vector
+    # instructions, the series of cos and sin); ``positions_chunk`` one sample at a time.
+    # Joint deviations of 0.05 rad: about a third beyond NEAR_RAD, which the blocks hand to
+    # the sample at a time; 5000 samples end in a partial block.
+    from kinematics.batch import BLOCK, NEAR_RAD
+
+    k = request.getfixturevalue(kind)
+    nominal, deviations, c = _chunk(1)
+    far = np.abs(deviations[:6]).max(axis=0) > NEAR_RAD
+    assert 0.1 < far.mean() < 0.9 and deviations.shape[1] % BLOCK
+    out, positions = _chain_outputs(k, orient=True, keep=True)[0], _chain_outputs(k, True, True)[3]
+    assert np.array_equal(out, positions)
+    # Against the kernels' reference, pinocchio's chain: the series costs no accuracy.
+    robot = make_robot("ur5")
+    chain = build_chain(robot)
+    data = chain.new_data()
+    for s in (*np.flatnonzero(far)[:5], *np.flatnonzero(~far)[:5]):
+        ref = end_pose(chain, data, nominal + deviations[:, s])[1]
+        np.testing.assert_allclose(out[s], ref, rtol=0, atol=1e-12)
+
+
 def _summary_outputs(k: kernels.MonteCarloKernels) -> list[np.ndarray]:
     values = np.random.default_rng(2).standard_normal((20_000, 3)) * [1.0, 2.0, 0.5]
     counts, pools, sizes = np.zeros((3, 41)), np.zeros((7, 3000)), np.zeros(7, np.int64)
