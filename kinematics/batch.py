@@ -162,21 +162,25 @@ def _pose_one(nominal, dev, s, c, trig):  # type: ignore[no-untyped-def]
     )
 
 
-# Samples of a block (``_block_poses``): its 13 rows of scratch, 26 kB, stay in the cache.
+# Samples of a block (``_block_poses``): its 17 rows of scratch, 35 kB, stay in the cache.
 BLOCK = 256
+BLOCK_ROWS = 17
 
 
 @numba.njit(cache=True, inline="always")
-def _block_poses(nominal, dev, b0, m, c, trig, w):  # type: ignore[no-untyped-def]
-    """Fill ``w[:, :m]`` (13, BLOCK) with the poses of samples ``b0 .. b0 + m - 1``.
+def _block_poses(nominal, dev, b0, m, c, trig, ref, w):  # type: ignore[no-untyped-def]
+    """Fill ``w[:, :m]`` (BLOCK_ROWS, BLOCK) with the poses of samples ``b0 .. b0 + m - 1``.
 
     Rows 0-2 the end point, 3-11 its rotation (row-major), 12 the largest joint deviation
-    of the sample. One DH step at a time over the whole block, by the series of
-    ``_cos_sin_series``: the loops over the samples have no call and no branch, and the
-    compiler runs them on vector registers (four samples at once with AVX2), 3-4 times
-    faster than ``_pose_one`` a sample at a time. A sample whose row 12 exceeds NEAR_RAD
-    is wrong here: the caller takes ``_pose_one`` for it. For the others the operations
-    are ``_pose_one``'s, in its order: the same results, bit for bit.
+    of the sample; with a reference rotation ``ref`` (3, 3) (else (0, 3)), 13-15 the
+    rotation vector of the series branch of ``_rotvec`` and 16 what decides that branch
+    (``|v|^2``, or 1 at 90 deg or more). One DH step at a time over the whole block, by
+    the series of ``_cos_sin_series``: the loops over the samples have no call and no
+    branch, and the compiler runs them on vector registers, 3-4 times faster than
+    ``_pose_one`` a sample at a time. A sample whose row 12 exceeds NEAR_RAD is wrong
+    here, and so is the rotation vector where row 16 exceeds ROT_NEAR2: both are redone
+    at the end with ``_pose_one`` and ``_rotvec`` (``_block_far_samples``). For the
+    others the operations are theirs, in their order: the same results, bit for bit.
     """
     for j in range(13):  # the identity, the origin, no deviation yet
         for k in range(m):
@@ -208,17 +212,50 @@ def _block_poses(nominal, dev, b0, m, c, trig, w):  # type: ignore[no-untyped-de
         )
         for j in range(12):
             w[j, k] = pose[j]
+    if ref.shape[0] == 3:
+        q = _reference(ref)
+        for k in range(m):
+            v0, v1, v2, y, trace = _log_terms(
+                w[3, k], w[4, k], w[5, k], w[6, k], w[7, k], w[8, k], w[9, k], w[10, k], w[11, k], q
+            )  # fmt: skip
+            scale = _asin_ratio(y)
+            w[13, k] = scale * v0
+            w[14, k] = scale * v1
+            w[15, k] = scale * v2
+            w[16, k] = y if trace > 1.0 else 1.0
+    _block_far_samples(nominal, dev, b0, m, c, trig, ref, w)
 
 
-@numba.njit(cache=True, inline="always")
-def _pose_of_block(nominal, dev, b0, k, c, trig, w):  # type: ignore[no-untyped-def]
-    """Return sample ``b0 + k``'s pose (as ``_pose_one``) after ``_block_poses``."""
-    if w[12, k] > NEAR_RAD:
-        return _pose_one(nominal, dev, b0 + k, c, trig)
-    return (
-        w[0, k], w[1, k], w[2, k], w[3, k], w[4, k], w[5, k],
-        w[6, k], w[7, k], w[8, k], w[9, k], w[10, k], w[11, k],
-    )  # fmt: skip
+@numba.njit(cache=True)
+def _block_far_samples(nominal, dev, b0, m, c, trig, ref, w):  # type: ignore[no-untyped-def]
+    """Redo, a sample at a time, the samples of the block beyond its series.
+
+    Its own loop (a function the compiler keeps apart): a call inside the loop that reads
+    the block made that loop a third slower, for the rare sample that needs it.
+    """
+    orient = ref.shape[0] == 3
+    for k in range(m):
+        far = w[12, k] > NEAR_RAD
+        if far:
+            pose = _pose_one(nominal, dev, b0 + k, c, trig)
+            for j in range(12):
+                w[j, k] = pose[j]
+        if orient and (far or w[16, k] > ROT_NEAR2):
+            v = _rotvec(
+                w[3, k],
+                w[4, k],
+                w[5, k],
+                w[6, k],
+                w[7, k],
+                w[8, k],
+                w[9, k],
+                w[10, k],
+                w[11, k],
+                ref,
+            )
+            w[13, k] = v[0]
+            w[14, k] = v[1]
+            w[15, k] = v[2]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -242,26 +279,73 @@ def _positions_kernel(nominal, deviations, c, out):  # type: ignore[no-untyped-d
         out[s, 2] = pose[2]
 
 
+# Rotations whose sine squared is up to this (2.9 deg) take the series of asin(x) / x below.
+ROT_NEAR2 = 0.0025
+# asin(x) / x in powers of x^2, to x^12: the first term left out, (143 / 10240) x^14, is
+# below 1e-20 for x^2 <= ROT_NEAR2.
+_A1, _A2, _A3 = 1.0 / 6.0, 3.0 / 40.0, 5.0 / 112.0
+_A4, _A5, _A6 = 35.0 / 1152.0, 63.0 / 2816.0, 231.0 / 13312.0
+
+
+@numba.njit(cache=True, inline="always")
+def _log_terms(e00, e01, e02, e10, e11, e12, e20, e21, e22, q):  # type: ignore[no-untyped-def]
+    """Return ``v`` (3 floats), ``|v|^2`` and the trace of ``G = E R_ref^T``.
+
+    ``q`` is ``R_ref`` row-major (``_reference``); ``v`` is the axial vector of G's skew
+    part, ``sin(angle)`` times the rotation's axis.
+    """
+    q00, q01, q02, q10, q11, q12, q20, q21, q22 = q
+    g00 = e00 * q00 + e01 * q01 + e02 * q02
+    g11 = e10 * q10 + e11 * q11 + e12 * q12
+    g22 = e20 * q20 + e21 * q21 + e22 * q22
+    g01 = e00 * q10 + e01 * q11 + e02 * q12
+    g10 = e10 * q00 + e11 * q01 + e12 * q02
+    g02 = e00 * q20 + e01 * q21 + e02 * q22
+    g20 = e20 * q00 + e21 * q01 + e22 * q02
+    g12 = e10 * q20 + e11 * q21 + e12 * q22
+    g21 = e20 * q10 + e21 * q11 + e22 * q12
+    v0 = 0.5 * (g21 - g12)
+    v1 = 0.5 * (g02 - g20)
+    v2 = 0.5 * (g10 - g01)
+    return v0, v1, v2, v0 * v0 + v1 * v1 + v2 * v2, g00 + g11 + g22
+
+
+@numba.njit(cache=True, inline="always")
+def _reference(ref):  # type: ignore[no-untyped-def]
+    """Return ``ref`` (3, 3) as a row-major 9-tuple (values a loop keeps in registers)."""
+    return (
+        ref[0, 0], ref[0, 1], ref[0, 2], ref[1, 0], ref[1, 1], ref[1, 2],
+        ref[2, 0], ref[2, 1], ref[2, 2],
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _asin_ratio(y):  # type: ignore[no-untyped-def]
+    """Return ``asin(x) / x`` for ``y = x^2 <= ROT_NEAR2``: no call and no branch."""
+    return 1.0 + y * (_A1 + y * (_A2 + y * (_A3 + y * (_A4 + y * (_A5 + y * _A6)))))
+
+
 @numba.njit(cache=True, inline="always")
 def _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref):  # type: ignore[no-untyped-def]
-    """Return the rotation vector (rad, base axes) of ``E R_ref^T`` (the log map)."""
-    g00 = e00 * ref[0, 0] + e01 * ref[0, 1] + e02 * ref[0, 2]
-    g11 = e10 * ref[1, 0] + e11 * ref[1, 1] + e12 * ref[1, 2]
-    g22 = e20 * ref[2, 0] + e21 * ref[2, 1] + e22 * ref[2, 2]
-    g01 = e00 * ref[1, 0] + e01 * ref[1, 1] + e02 * ref[1, 2]
-    g10 = e10 * ref[0, 0] + e11 * ref[0, 1] + e12 * ref[0, 2]
-    g02 = e00 * ref[2, 0] + e01 * ref[2, 1] + e02 * ref[2, 2]
-    g20 = e20 * ref[0, 0] + e21 * ref[0, 1] + e22 * ref[0, 2]
-    g12 = e10 * ref[2, 0] + e11 * ref[2, 1] + e12 * ref[2, 2]
-    g21 = e20 * ref[1, 0] + e21 * ref[1, 1] + e22 * ref[1, 2]
-    cos_angle = min(1.0, max(-1.0, 0.5 * (g00 + g11 + g22 - 1.0)))
+    """Return the rotation vector (rad, base axes) of ``E R_ref^T`` (the log map).
+
+    The angle's sine is ``|v|`` (``_log_terms``): below 90 deg and ``|v|^2 <= ROT_NEAR2``
+    the vector is ``v asin|v| / |v|`` by its series (no call; better conditioned than the
+    arccosine of the trace near 1), else ``v angle / sin(angle)`` with the arccosine's angle.
+    """
+    q = _reference(ref)
+    v0, v1, v2, y, trace = _log_terms(e00, e01, e02, e10, e11, e12, e20, e21, e22, q)
+    if y <= ROT_NEAR2 and trace > 1.0:
+        scale = _asin_ratio(y)
+        return scale * v0, scale * v1, scale * v2
+    cos_angle = min(1.0, max(-1.0, 0.5 * (trace - 1.0)))
     angle = math.acos(cos_angle)
-    # angle / (2 sin angle), with its series below 1e-4 rad where sin loses digits.
+    # angle / sin angle, with its series below 1e-4 rad where sin loses digits.
     if angle < 1e-4:
-        scale = 0.5 + angle * angle / 12.0
+        scale = 1.0 + angle * angle / 6.0
     else:
-        scale = 0.5 * angle / math.sin(angle)
-    return scale * (g21 - g12), scale * (g02 - g20), scale * (g10 - g01)
+        scale = angle / math.sin(angle)
+    return scale * v0, scale * v1, scale * v2
 
 
 @numba.njit(cache=True, nogil=True)
@@ -339,21 +423,19 @@ def chunk_with_sums(nominal, deviations, c, ref, origin, out, rotvec, sums):  # 
     keep = rotvec.shape[0] == deviations.shape[1]
     trig = _nominal_trig(nominal, c)
     n = deviations.shape[1]
-    w = np.empty((13, BLOCK))
+    w = np.empty((BLOCK_ROWS, BLOCK))
     for b0 in range(0, n, BLOCK):
         m = min(BLOCK, n - b0)
-        _block_poses(nominal, deviations, b0, m, c, trig, w)
+        _block_poses(nominal, deviations, b0, m, c, trig, ref, w)
         for k in range(m):
             s = b0 + k
-            p0, p1, p2, e00, e01, e02, e10, e11, e12, e20, e21, e22 = _pose_of_block(
-                nominal, deviations, b0, k, c, trig, w
-            )
+            p0, p1, p2 = w[0, k], w[1, k], w[2, k]
             out[s, 0] = p0
             out[s, 1] = p1
             out[s, 2] = p2
             _add_point(sums, origin, p0, p1, p2)
             if orient:
-                w0, w1, w2 = _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref)
+                w0, w1, w2 = w[13, k], w[14, k], w[15, k]
                 _add_rotation(sums, w0, w1, w2)
                 if keep:
                     rotvec[s, 0] = w0

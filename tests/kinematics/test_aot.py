@@ -102,8 +102,16 @@ def test_the_blocks_of_the_chain_give_the_pose_of_one_sample_bit_for_bit(
     nominal, deviations, c = _chunk(1)
     far = np.abs(deviations[:6]).max(axis=0) > NEAR_RAD
     assert 0.1 < far.mean() < 0.9 and deviations.shape[1] % BLOCK
-    out, positions = _chain_outputs(k, orient=True, keep=True)[0], _chain_outputs(k, True, True)[3]
+    outputs = _chain_outputs(k, orient=True, keep=True)
+    out, rotvec, positions = outputs[0], outputs[1], outputs[3]
     assert np.array_equal(out, positions)
+    # The rotation vectors too: the blocks' series against ``_rotvec`` a sample at a time.
+    from kinematics.batch import _nominal_trig, _pose_one, _rotvec
+
+    trig, ref = _nominal_trig(nominal, c), np.eye(3)[[1, 2, 0]]
+    for s in range(0, deviations.shape[1], 7):
+        pose = _pose_one(nominal, deviations, s, c, trig)
+        assert np.array_equal(rotvec[s], _rotvec(*pose[3:], ref))
     # Against the kernels' reference, pinocchio's chain: the series costs no accuracy.
     robot = make_robot("ur5")
     chain = build_chain(robot)

@@ -132,6 +132,33 @@ def test_cosine_and_sine_near_the_nominal_angle_are_as_exact_as_the_library_s() 
     np.testing.assert_array_equal(ours[~near], library[~near])
 
 
+def test_rotation_vectors_of_small_and_large_rotations_are_scipy_s() -> None:
+    # The log map of E R_ref^T: the series of asin|v| / |v| up to 2.9 deg, the arccosine of
+    # the trace beyond. Rotations from exact rotation vectors (scipy's exponential map);
+    # the matrices' rounding (1e-16) bounds what any method recovers: small rotations
+    # within 4e-16 absolute (a wrong series term is off by 1e-6 or more), larger ones
+    # within 1e-14 of the angle.
+    from scipy.spatial.transform import Rotation
+
+    from kinematics.batch import ROT_NEAR2, _rotvec
+
+    rng = np.random.default_rng(5)
+    axes = rng.standard_normal((600, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    angles = np.concatenate(
+        [10 ** rng.uniform(-7, np.log10(0.05), 300), rng.uniform(0.05, 2.5, 300)]
+    )
+    vectors = axes * angles[:, None]
+    ref = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    for w, angle in zip(vectors, angles, strict=True):
+        e = Rotation.from_rotvec(w).as_matrix() @ ref
+        got = np.array(_rotvec(*e.ravel(), ref))
+        if np.sin(angle) ** 2 <= ROT_NEAR2 * 0.99:
+            np.testing.assert_allclose(got, w, rtol=0, atol=4e-16)
+        else:  # (near 180 deg angle / sin(angle) grows: not this test's)
+            assert np.linalg.norm(got - w) <= 1e-14 * angle
+
+
 def fd_position(chain, data, x, h):
     out = np.zeros((3, 9))
     for i in range(9):
