@@ -5,8 +5,8 @@ The Monte Carlo's kernels come from ``monte_carlo()``: the module compiled ahead
 JIT dispatchers. Both run the same numba code and give the same results bit for bit.
 
 numba compiles each JIT kernel on its first call and caches the machine code on disk
-(``cache=True``: in ``__pycache__`` next to the source, or numba's user cache where that
-is read-only); a later process only loads it, a few milliseconds a kernel once numba's
+(``cache=True``: in a folder named by every kinematics file, ``kinematics.jit_cache``);
+a later process only loads it, a few milliseconds a kernel once numba's
 own machinery is up (about 0.3-0.5 s). ``warm`` builds the ahead-of-time module where it
 can and makes the JIT kernels' first calls on a small problem, so that no user's first
 analysis pays for either: ``augur serve`` runs it before it prints its address where its
@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import os
 import sys
 import threading
 import time
@@ -30,7 +31,7 @@ from types import ModuleType
 
 import numpy as np
 
-from kinematics import aot
+from kinematics import aot, jit_cache
 
 
 @dataclass(frozen=True)
@@ -217,8 +218,9 @@ def warmed_record() -> Path:
     """Return the file whose presence says every kernel was found in numba's cache.
 
     Its name hashes what numba's cache depends on: each kernel file's path, size and time,
-    numba's version (read without importing it) and the Python build, and whether the
-    compiled module runs (which kernels are asked about). Kept beside the compiled module.
+    numba's cache folder (``jit_cache``: named by every kinematics file), numba's version
+    (read without importing it) and the Python build, and whether the compiled module runs
+    (which kernels are asked about). Kept beside the compiled module.
     """
     digest = hashlib.sha256()
     here = Path(__file__).parent
@@ -226,6 +228,8 @@ def warmed_record() -> Path:
         stat = (here / name).stat()
         digest.update(f"{here / name} {stat.st_size} {stat.st_mtime_ns}".encode())
     digest.update(aot.numba_version())
+    # numba's cache folder, named by every kinematics file (``jit_cache``), unless the user's.
+    digest.update(os.environ.get(jit_cache.ENV, "").encode())
     digest.update(f"{sys.version} {_module_runs()}".encode())
     return aot.cache_dir() / f"jit_cached_{digest.hexdigest()[:16]}"
 

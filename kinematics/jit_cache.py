@@ -1,0 +1,55 @@
+"""numba's cache of augur's kernels, in a folder named by the state of every kinematics file.
+
+numba keeps a kernel's machine code for as long as the file that defines the kernel keeps
+its size and time. A kernel also holds what it inlines from other files: after a change
+to those alone (``batch._rotvec``, inlined into ``batch_full``'s kernel), numba loaded the
+old machine code, and numba.pycc built the module compiled ahead of time from it too. The
+folder's name hashes the name, size and time of every ``kinematics/*.py`` (and the Python
+build), so that any change there starts an empty cache: one compile, then loads again.
+
+It is ``$XDG_CACHE_HOME/augur/numba/<key>`` (else ``~/.cache/augur/numba/<key>``), set as
+``NUMBA_CACHE_DIR`` when the package is imported, before numba reads it. A
+``NUMBA_CACHE_DIR`` of the user's own is left alone (numba's own rules then apply).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import zlib
+from pathlib import Path
+
+ENV = "NUMBA_CACHE_DIR"
+_HERE = Path(__file__).parent
+
+
+def key() -> str:
+    """Return a hash of every kinematics source file's name, size and time, and Python's.
+
+    Two 32-bit checksums (zlib's; hashlib would load OpenSSL, 5 ms of every start): a
+    name for a folder, not a defence against forgery.
+    """
+    with os.scandir(_HERE) as entries:
+        files = sorted((e.name, e.stat()) for e in entries if e.name.endswith(".py"))
+    text = f"{_HERE} {sys.version}\n" + "".join(
+        f"{name} {stat.st_size} {stat.st_mtime_ns}\n" for name, stat in files
+    )
+    data = text.encode()
+    return f"{zlib.crc32(data):08x}{zlib.adler32(data):08x}"
+
+
+def cache_dir() -> Path:
+    """Return the folder of numba's cache for the kinematics files as they are now."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "augur" / "numba" / key()
+
+
+def configure() -> None:
+    """Point numba's cache at ``cache_dir()`` unless the user chose one (``NUMBA_CACHE_DIR``)."""
+    if os.environ.get(ENV):
+        return
+    path = str(cache_dir())
+    os.environ[ENV] = path  # read by numba at its import; inherited by child processes
+    config = sys.modules.get("numba.core.config")
+    if config is not None:  # numba imported before this package: its kernels not yet made
+        config.CACHE_DIR = path  # type: ignore[attr-defined]
