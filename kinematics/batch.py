@@ -81,17 +81,13 @@ def _nominal_trig(nominal, c):  # type: ignore[no-untyped-def]
 
 
 @numba.njit(cache=True, inline="always")
-def _dh_step(r, p, ct, st, i, c):  # type: ignore[no-untyped-def]
-    """Return rotation (9-tuple, row-major) and position (3-tuple) of ``T A_i``.
+def _dh_step(r, p, ct, st, d, a, ca, sa):  # type: ignore[no-untyped-def]
+    """Return rotation (9-tuple, row-major) and position (3-tuple) of ``T A``.
 
-    ``T`` is ``(r, p)``; ``A_i`` is joint i's standard-DH transform (the paper's eq. 1),
+    ``T`` is ``(r, p)``; ``A`` is a link's standard-DH transform (the paper's eq. 1),
     ``[[ct, -st ca, st sa, a ct], [st, ct ca, -ct sa, a st], [0, sa, ca, d]]``.
     """
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
-    d = c[6 + i]
-    a = c[12 + i]
-    ca = c[18 + i]
-    sa = c[24 + i]
     ax = a * ct
     ay = a * st
     px = p[0] + r00 * ax + r01 * ay + r02 * d
@@ -156,7 +152,7 @@ def _pose_one(nominal, dev, s, c, trig):  # type: ignore[no-untyped-def]
     p = _ORIGIN
     for i in range(6):
         ct, st = _cos_sin_near(trig[0, i], trig[1, i], trig[2, i], dev[i, s])
-        r, p = _dh_step(r, p, ct, st, i, c)
+        r, p = _dh_step(r, p, ct, st, c[6 + i], c[12 + i], c[18 + i], c[24 + i])
     return _stage_end(
         r, p, nominal[6] + dev[6, s], nominal[7] + dev[7, s], nominal[8] + dev[8, s], c
     )
@@ -188,11 +184,12 @@ def _block_poses(nominal, dev, b0, m, c, trig, ref, w):  # type: ignore[no-untyp
     for i in range(6):
         c0 = trig[1, i]
         s0 = trig[2, i]
+        d, a, ca, sa = c[6 + i], c[12 + i], c[18 + i], c[24 + i]
         for k in range(m):
             x = dev[i, b0 + k]
             ct, st = _cos_sin_series(c0, s0, x)
             r = (w[0, k], w[1, k], w[2, k], w[3, k], w[4, k], w[5, k], w[6, k], w[7, k], w[8, k])
-            r, p = _dh_step(r, (w[9, k], w[10, k], w[11, k]), ct, st, i, c)
+            r, p = _dh_step(r, (w[9, k], w[10, k], w[11, k]), ct, st, d, a, ca, sa)
             for j in range(9):
                 w[j, k] = r[j]
             w[9, k] = p[0]

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import parameters as P
-from kinematics.batch import _rotvec, batch_positions
+from kinematics.batch import _IDENTITY, _ORIGIN, _dh_step, _rotvec, batch_positions
 from kinematics.inputs import InputModel
 from kinematics.kernel_layout import full_constants, needs_full_model  # noqa: F401  (re-exported)
 from kinematics.model import N_INPUTS, AugmentedRobot
@@ -35,10 +35,8 @@ _QU, _DT = P.QUANT.start, P.DT
 @numba.njit(cache=True, inline="always")
 def _full_pose_one(x, c):  # type: ignore[no-untyped-def]
     """Return the end-point position (3 floats) and rotation (9, row-major) of vector x (54,)."""
-    r00, r01, r02 = 1.0, 0.0, 0.0
-    r10, r11, r12 = 0.0, 1.0, 0.0
-    r20, r21, r22 = 0.0, 0.0, 1.0
-    px, py, pz = 0.0, 0.0, 0.0
+    r = _IDENTITY
+    p = _ORIGIN
     thermal = 1.0 + c[48] * x[_DT]
     for i in range(6):
         th = c[i] + x[_TH + i] + x[_Q + i] + x[_QU + i]
@@ -50,30 +48,18 @@ def _full_pose_one(x, c):  # type: ignore[no-untyped-def]
             be += x[_BE + i - 1]
         ct, st = math.cos(th), math.sin(th)
         ca, sa = math.cos(al), math.sin(al)
-        ax = a * ct
-        ay = a * st
-        px = px + r00 * ax + r01 * ay + r02 * d
-        py = py + r10 * ax + r11 * ay + r12 * d
-        pz = pz + r20 * ax + r21 * ay + r22 * d
-        # R <- R Rz(th) Rx(al): the standard DH rotation of the paper's eq. 1.
-        n00 = r00 * ct + r01 * st
-        n01 = -r00 * st * ca + r01 * ct * ca + r02 * sa
-        n02 = r00 * st * sa - r01 * ct * sa + r02 * ca
-        n10 = r10 * ct + r11 * st
-        n11 = -r10 * st * ca + r11 * ct * ca + r12 * sa
-        n12 = r10 * st * sa - r11 * ct * sa + r12 * ca
-        n20 = r20 * ct + r21 * st
-        n21 = -r20 * st * ca + r21 * ct * ca + r22 * sa
-        n22 = r20 * st * sa - r21 * ct * sa + r22 * ca
+        # T <- T Rz(th) Tz(d) Tx(a) Rx(al): the standard DH step of the paper's eq. 1.
+        r, p = _dh_step(r, p, ct, st, d, a, ca, sa)
         if be != 0.0:
             # R <- R Ry(be): column 0 <- c0 cb - c2 sb, column 2 <- c0 sb + c2 cb.
+            n00, n01, n02, n10, n11, n12, n20, n21, n22 = r
             cb, sb = math.cos(be), math.sin(be)
             n00, n02 = n00 * cb - n02 * sb, n00 * sb + n02 * cb
             n10, n12 = n10 * cb - n12 * sb, n10 * sb + n12 * cb
             n20, n22 = n20 * cb - n22 * sb, n20 * sb + n22 * cb
-        r00, r01, r02 = n00, n01, n02
-        r10, r11, r12 = n10, n11, n12
-        r20, r21, r22 = n20, n21, n22
+            r = (n00, n01, n02, n10, n11, n12, n20, n21, n22)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    px, py, pz = p
     # Mounting M = Rz(rz) Ry(ry) Rx(rx) R0, t = t0 + (mount_x, mount_y, mount_z).
     m00, m01, m02 = c[30], c[31], c[32]
     m10, m11, m12 = c[33], c[34], c[35]
