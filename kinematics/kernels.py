@@ -174,11 +174,6 @@ def load_monte_carlo() -> None:
 REPLACED_BY_MODULE = ("positions_chunk", "chunk_with_sums", "add_sums", "_summary_kernel")
 
 
-# The files of the kernels ``dispatchers`` lists: numba's cache of each is valid for that
-# file's size and time, and so is the record of a warm-up that found them all cached.
-_KERNEL_FILES = ("batch.py", "batch_full.py", "sample_kernels.py")
-
-
 def cached() -> bool:
     """Return whether every kernel that runs as numba's has machine code in its cache.
 
@@ -217,19 +212,15 @@ def _in_numba_cache() -> bool:
 def warmed_record() -> Path:
     """Return the file whose presence says every kernel was found in numba's cache.
 
-    Its name hashes what numba's cache depends on: each kernel file's path, size and time,
-    numba's cache folder (``jit_cache``: named by every kinematics file), numba's version
-    (read without importing it) and the Python build, and whether the compiled module runs
-    (which kernels are asked about). Kept beside the compiled module.
+    Its name hashes what numba's cache depends on: the path, size and time of every
+    kinematics file (``jit_cache.key``, which also names numba's cache folder), that
+    folder (or the user's ``NUMBA_CACHE_DIR``), numba's version (read without importing
+    it) and the Python build, and whether the compiled module runs (which kernels are
+    asked about). Kept beside the compiled module.
     """
-    digest = hashlib.sha256()
-    here = Path(__file__).parent
-    for name in _KERNEL_FILES:
-        stat = (here / name).stat()
-        digest.update(f"{here / name} {stat.st_size} {stat.st_mtime_ns}".encode())
-    digest.update(aot.numba_version())
-    # numba's cache folder, named by every kinematics file (``jit_cache``), unless the user's.
+    digest = hashlib.sha256(jit_cache.key().encode())
     digest.update(os.environ.get(jit_cache.ENV, "").encode())
+    digest.update(aot.numba_version())
     digest.update(f"{sys.version} {_module_runs()}".encode())
     return aot.cache_dir() / f"jit_cached_{digest.hexdigest()[:16]}"
 
