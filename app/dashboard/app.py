@@ -26,7 +26,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
-from app.dashboard import client_fixes, icons, prop_hints
+from app.dashboard import client_fixes, icons, plotly_loader, prop_hints
 from app.dashboard.camera import BrowserView, ViewState
 from app.dashboard.compute import (
     DASHBOARD_MIN_SAMPLES,
@@ -160,6 +160,7 @@ class Dashboard:
 
         icons.read_once()  # viser opened its icons' zip again for each icon: 0.2 s a start
         prop_hints.evaluate_once()  # viser evaluated each handle's type hints anew
+        plotly_loader.install(server)  # before the first plot: plotly.js once a page, later
         server.gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False)
         server.gui.main_panel.dock_right()
         # A fixed width: the docked panel's width otherwise followed its content and
@@ -227,7 +228,7 @@ class Dashboard:
                 go.Figure(), config=plot_config("augur-budget"), aspect=1.4
             )
         self.results_panel.dock_below(gui.main_panel)
-        client_fixes.install(server)  # after the first plot: plotly.js is loaded by then
+        client_fixes.install(server)
 
         self.figure_debounce = Debounce(self._draw_held_figures)
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(

@@ -67,9 +67,11 @@ PLOTLY_PURGE_GUARD_JS = """
       return purge.call(this, gd);
     };
   };
-  if (window.Plotly) { install(window.Plotly); return; }
+  // plotly.js itself, not the stand-in the page has until it runs (plotly_loader).
+  const real = () => window.Plotly && !window.Plotly.__augurShim;
+  if (real()) { install(window.Plotly); return; }
   const wait = setInterval(() => {
-    if (window.Plotly) { clearInterval(wait); install(window.Plotly); }
+    if (real()) { clearInterval(wait); install(window.Plotly); }
   }, 10);
 })();
 """
@@ -114,7 +116,7 @@ NUMBER_BOX_GUARD_JS = r"""
 
 
 def install(server: viser.ViserServer) -> None:
-    """Send the guards to every browser (now and later); call after the first plot."""
+    """Send the guards to every browser (now and later)."""
     from viser import _messages
 
     gui = server.gui

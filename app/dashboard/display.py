@@ -17,6 +17,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
+from app.dashboard import plotly_loader
 from app.dashboard.compute import Computed
 from app.dashboard.figures import PANEL_FIGURE_WIDTH_PX, pdf_figure, plot_config
 from app.dashboard.geometry import drawn_factor, ellipsoid_pose, thickness_note
@@ -171,6 +172,8 @@ class BrowserDisplay:
                 order=places.stats_order,
             )
             self.stats = gui.add_markdown("*computing…*", order=places.stats_order + 0.01)
+        plotly_loader.prepare(client)
+        self._plotly_asked = False
         with places.pdf_tab:
             self.pdf_plot = gui.add_plotly(
                 go.Figure(),
@@ -253,6 +256,9 @@ class BrowserDisplay:
             self.factor_label.text = f"end point · 95 % ellipsoid ×{factor:g}"
             self.factor_label.visible = True
         self.stats.content = stats_markdown(result, str(self.stats_unit.value))
+        if not self._plotly_asked:  # the first numbers are on their way: plotly.js next
+            self._plotly_asked = True
+            plotly_loader.load(self.client)
         self.note.content = f"Ellipsoid drawn **×{factor:g}** in this browser." + "".join(
             f"\n\n*3-D view: {n}.*" for n in notes
         )

@@ -16,17 +16,40 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
 
+def decode_window(payload: bytes) -> list[dict[str, Any]]:
+    """Return the messages of one server-to-client websocket message (viser 1.1's wire).
+
+    Layout: the msgpack part's size and its zstd-compressed size (8 bytes each, little
+    endian), the compressed msgpack (a map whose ``"messages"`` are the message maps),
+    then the raw binary arrays, which this leaves alone (placeholders stay in the maps).
+    """
+    import zstandard  # viser's own dependency, for the same format
+
+    size = int.from_bytes(payload[:8], "little")
+    compressed = int.from_bytes(payload[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(
+        payload[16 : 16 + compressed], max_output_size=size
+    )
+    return list(msgspec.msgpack.decode(inner)["messages"])
+
+
 class RawClient:
-    """One websocket connection to a viser server, reading (and dropping) what it sends.
+    """One websocket connection to a viser server, reading what it sends.
 
     Args:
         port: The server's port on 127.0.0.1.
         token: Put as ``?token=`` into the websocket URL.
         headers: Extra handshake headers (``Cookie``, ``Origin``...).
+        keep: Decode what the server sends and keep it, in order, in ``messages``
+            (else it is counted and dropped).
     """
 
     def __init__(
-        self, port: int, token: str | None = None, headers: dict[str, str] | None = None
+        self,
+        port: int,
+        token: str | None = None,
+        headers: dict[str, str] | None = None,
+        keep: bool = False,
     ) -> None:
         url = f"ws://127.0.0.1:{port}/" + ("" if token is None else f"?token={token}")
         self.ws: ClientConnection = connect(
@@ -37,6 +60,8 @@ class RawClient:
             open_timeout=5.0,
         )
         self.received = 0
+        self.keep = keep
+        self.messages: list[dict[str, Any]] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
         # viser counts a browser as connected (and runs its callbacks for it) from its
@@ -46,8 +71,10 @@ class RawClient:
     def _read(self) -> None:
         try:
             while True:
-                self.ws.recv()
+                payload = self.ws.recv()
                 self.received += 1
+                if self.keep and isinstance(payload, bytes):
+                    self.messages.extend(decode_window(payload))
         except (ConnectionClosed, OSError):
             return
 

@@ -59,6 +59,28 @@ pytestmark = [
 # Screenshots of the Plan tab for a person to look at (AUGUR_SHOTS=folder); nothing checks
 # them. The page then draws its 3-D view at the browser's density, as a user's does.
 SHOTS = os.environ.get("AUGUR_SHOTS")
+# When the page first has the statistics in its text, and when plotly.js itself (not the
+# stand-in of ``plotly_loader``) becomes ``window.Plotly``: each recorded by the change
+# itself (a mutation observer, a property setter), not by polling.
+ORDER_JS = """
+(() => {
+  const marks = window.__augurMarks = {};
+  const mark = (name) => { if (!(name in marks)) marks[name] = performance.now(); };
+  let plotly;
+  Object.defineProperty(window, "Plotly", {
+    configurable: true,
+    get: () => plotly,
+    set: (value) => { plotly = value; if (value && !value.__augurShim) mark("plotly"); },
+  });
+  const seen = new MutationObserver(() => {
+    if (document.body && document.body.textContent.includes("Mean (mm)")) {
+      mark("statistics");
+      seen.disconnect();
+    }
+  });
+  seen.observe(document, { childList: true, subtree: true, characterData: true });
+})();
+"""
 # The browser sends its camera while it moves (every eased frame) and nothing while it
 # rests: this long without a camera message and the view has settled.
 QUIET_S = 1.5
@@ -87,6 +109,7 @@ def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Ui]:
         page.on("console", lambda message: ui.console.append(message.text))
         page.on("pageerror", lambda exc: ui.errors.append(str(exc)))
         page.on("console", lambda m: ui.errors.append(m.text) if m.type == "error" else None)
+        page.add_init_script(ORDER_JS)
         page.goto(page_url(dash.server.get_port(), dpr=None if SHOTS else LOW_DPR))
         _wait_until(lambda: len(dash.displays) == 1, 120.0, "the browser's display")
         (display,) = dash.displays.values()
@@ -139,6 +162,13 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
         dash.scene.arm.show_visual = True
     changed = float((np.abs(_gray(shot) - _gray(bare)) > 30).mean())
     assert changed > 0.03, f"hiding the robot changed only {changed:.2%} of the view"
+
+
+def test_the_first_statistics_are_on_the_page_before_plotly_js_runs(ui: Ui) -> None:
+    """plotly.js takes the page's main thread for about 1.5 s: it comes after the numbers."""
+    ui.page.wait_for_function("'plotly' in window.__augurMarks", timeout=60_000)
+    marks = ui.page.evaluate("window.__augurMarks")
+    assert marks["statistics"] < marks["plotly"], marks
 
 
 def test_a_typed_joint_value_changes_the_statistics_and_the_report_is_saved(ui: Ui) -> None:
