@@ -5,7 +5,15 @@ from __future__ import annotations
 import threading
 import time
 
-from app.dashboard.debounce import Debounce
+import pytest
+
+from app.dashboard.debounce import (
+    FIGURE_DELAY_S,
+    MAX_DELAY_S,
+    STREAM_GAP_S,
+    Debounce,
+    hold_delay,
+)
 
 
 def test_a_burst_gives_one_redraw_after_its_last_request() -> None:
@@ -44,3 +52,33 @@ def test_close_cancels_a_held_back_redraw() -> None:
     assert not drawn.wait(0.3)
     debounce.hold()  # after close: nothing
     assert not drawn.wait(0.3)
+
+
+def test_the_wait_follows_the_pace_of_a_stream_and_stays_short_for_a_lone_result() -> None:
+    assert hold_delay(None) == FIGURE_DELAY_S  # the first result
+    assert hold_delay(STREAM_GAP_S + 0.01) == FIGURE_DELAY_S  # a typed value, after a rest
+    assert hold_delay(0.05) == FIGURE_DELAY_S  # a fast drag: the short wait is enough
+    assert hold_delay(0.5) == pytest.approx(1.0)  # a slow page's drag: twice the gap
+    assert hold_delay(1.2) == MAX_DELAY_S  # bounded
+    assert hold_delay(0.5, delay_s=2.0) == 2.0  # never shorter than the lone wait
+
+
+def test_a_slow_stream_is_not_redrawn_between_its_results() -> None:
+    """Results 0.6 s apart (a page that software WebGL slows): from the second on, one
+    redraw, at the end (the first is a lone result until the second comes).
+
+    The gaps are read off a clock the test sets; the waits are real (1.2 s each here,
+    against 0.45 s of real time between the holds: the fixed 0.3 s wait redrew each).
+    """
+    now = [0.0]
+    drawn: list[float] = []
+    held: list[float] = []
+    debounce = Debounce(lambda: drawn.append(time.monotonic()), clock=lambda: now[0])
+    for _ in range(5):
+        held.append(time.monotonic())
+        debounce.hold()
+        time.sleep(0.45)
+        now[0] += 0.6
+    assert debounce.wait_idle(10.0)
+    late = [t for t in drawn if t > held[1]]
+    assert len(late) == 1 and late[0] - held[-1] >= 1.2 - 0.05, (held, drawn)
