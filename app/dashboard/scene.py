@@ -169,10 +169,55 @@ def renderer_line(console: Iterable[str]) -> str | None:
     return next((line for line in console if line.startswith(RENDERER_LOG)), None)
 
 
+LIGHT_PIXEL_RATIO = 0.75
+"""Canvas pixels per device pixel in light rendering: viser's own lowest adaptive
+density. A software frame of the 3-D view at 1920 x 1080 took 200-340 ms here, at this
+density 140-200 ms, at half of it 130-170 ms (the rest does not scale with pixels)."""
+# Run in the browser: draw the 3-D view at LIGHT_PIXEL_RATIO of the device's density
+# (light) or at viser's own, adaptive, one (full), through viser's development settings
+# (the store behind its ``?fixedDpr`` parameter, which it puts on ``window``). A page
+# opened with ``?fixedDpr`` keeps it.
+_PIXEL_RATIO_JS = """
+(() => {
+  if (KEEP && new URLSearchParams(window.location.search).has("fixedDpr")) return;
+  const apply = (tries) => {
+    const settings = window.__viserTestpoints && window.__viserTestpoints.devSettings;
+    if (!settings) {
+      if (tries > 0) setTimeout(() => apply(tries - 1), 250);
+      else console.warn("augur: viser's settings not found, the 3-D view keeps its density");
+      return;
+    }
+    settings.set({ fixedDpr: LIGHT ? RATIO * window.devicePixelRatio : null });
+  };
+  apply(240);
+})();
+""".replace("RATIO", repr(LIGHT_PIXEL_RATIO))
+
+
 def _configure_look(scene: viser.SceneApi, light: bool) -> None:
     """Light (no environment map, no shadows) or the full look, for ``scene``'s browsers."""
     scene.configure_environment_map(None if light else "warehouse")
     scene.configure_default_lights(enabled=True, cast_shadow=not light)
+
+
+def pixel_ratio_js(light: bool, keep_url_dpr: bool = True) -> str:
+    """Return the page script that sets the 3-D view's density for ``light`` or not.
+
+    Args:
+        light: ``LIGHT_PIXEL_RATIO`` of the screen's density (True), viser's own (False).
+        keep_url_dpr: Leave a page opened with ``?fixedDpr`` as it is.
+    """
+    js = _PIXEL_RATIO_JS.replace("KEEP", "true" if keep_url_dpr else "false")
+    return js.replace("LIGHT", "true" if light else "false")
+
+
+def _set_pixel_ratio(client: viser.ClientHandle, light: bool) -> None:
+    """Draw ``client``'s 3-D view at the light density, or at viser's own (full look)."""
+    from viser import _messages
+
+    client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
+        _messages.RunJavascriptMessage(source=pixel_ratio_js(light))
+    )
 
 
 def start_light(server: viser.ViserServer) -> None:
@@ -189,10 +234,11 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
     """Give ``client`` a light-rendering box, unticked by itself under hardware WebGL.
 
     Light rendering drops the environment map and the shadow cascades for this browser
-    only (each browser renders its own view): what makes a software-rendered frame cost
-    seconds. Every browser starts light (``start_light``); the script sent here unticks
-    the box where the browser's WebGL renderer is not a software one, or cannot be read.
-    The box stays a normal control the user can tick or untick.
+    only (each browser renders its own view), what makes a software-rendered frame cost
+    seconds, and draws its 3-D view at ``LIGHT_PIXEL_RATIO`` of the screen's density.
+    Every browser starts light (``start_light``); the script sent here unticks the box
+    where the browser's WebGL renderer is not a software one, or cannot be read. The box
+    stays a normal control the user can tick or untick.
     """
     from viser import _messages  # the JavaScript message viser itself uses for plotly
 
@@ -207,7 +253,9 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
     @box.on_update
     def _(_: object) -> None:
         _configure_look(client.scene, light=bool(box.value))
+        _set_pixel_ratio(client, light=bool(box.value))
 
+    _set_pixel_ratio(client, light=True)
     client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
         _messages.RunJavascriptMessage(source=_DETECT_SOFTWARE_JS)
     )

@@ -32,7 +32,13 @@ import pytest
 import viser
 
 from app.dashboard.app import Dashboard
-from app.dashboard.scene import LIGHT_KEPT, LIGHT_RENDERING_LABEL, renderer_line
+from app.dashboard.scene import (
+    LIGHT_KEPT,
+    LIGHT_PIXEL_RATIO,
+    LIGHT_RENDERING_LABEL,
+    pixel_ratio_js,
+    renderer_line,
+)
 from tests.app.browser import (
     CANVAS,
     LOW_DPR,
@@ -162,6 +168,23 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
         dash.scene.arm.show_visual = True
     changed = float((np.abs(_gray(shot) - _gray(bare)) > 30).mean())
     assert changed > 0.03, f"hiding the robot changed only {changed:.2%} of the view"
+
+    # Light rendering also draws the 3-D view at LIGHT_PIXEL_RATIO of the screen's
+    # density, through viser's own settings; a page opened with ?fixedDpr (this one,
+    # LOW_DPR) keeps its density. The script is run here as it is sent, but for that.
+    settings = "window.__viserTestpoints.devSettings"
+    canvas = f"document.querySelector({CANVAS!r})"
+    assert page.evaluate(f"{settings}.get().fixedDpr") == LOW_DPR
+    try:
+        page.evaluate(pixel_ratio_js(light=True, keep_url_dpr=False))
+        page.wait_for_function(
+            f"Math.abs({canvas}.width - {LIGHT_PIXEL_RATIO} * {canvas}.clientWidth) <= 1",
+            timeout=30_000,
+        )
+        page.evaluate(pixel_ratio_js(light=False, keep_url_dpr=False))  # the full look
+        page.wait_for_function(f"{settings}.get().fixedDpr === null", timeout=30_000)
+    finally:
+        page.evaluate(f"{settings}.set({{ fixedDpr: {LOW_DPR} }})")
 
 
 def test_the_first_statistics_are_on_the_page_before_plotly_js_runs(ui: Ui) -> None:
