@@ -95,17 +95,18 @@ LOAD_JS = "(() => {" + _STATE_JS + "A.wanted = true; if (A.factory) A.afterPaint
 """Ask for plotly.js to run now (in a task of its own): this page's statistics are sent."""
 
 
-def factory_js(fallback_ms: int = FALLBACK_MS) -> str:
+def factory_js(fallback_ms: int = FALLBACK_MS, source: str | None = None) -> str:
     """Return the page script that defines (not runs) plotly's own plotly.min.js.
 
     Args:
         fallback_ms: Run it this long after it arrived if ``LOAD_JS`` has not come.
+        source: Another script to define instead (one that sets ``window.Plotly``).
     """
-    import plotly
+    if source is None:
+        import plotly
 
-    source = (Path(plotly.__file__).parent / "package_data" / "plotly.min.js").read_text(
-        encoding="utf-8"
-    )
+        package = Path(plotly.__file__).parent / "package_data"
+        source = (package / "plotly.min.js").read_text(encoding="utf-8")
     return (
         "(() => {"
         + _STATE_JS

@@ -3,8 +3,10 @@
 
 What the server sends is read off a raw websocket client; what the page scripts do, in
 every order the two senders can deliver them, is run on blank pages in headless Chromium
-(skipped with the reason where it is missing). The dashboard's own page is checked in
-``test_browser_e2e.py``: its first statistics are on the page before plotly.js runs.
+(skipped with the reason where it is missing), with a small stand-in for plotly.js that
+counts its runs and marks what it draws (plotly's own set-up takes 1.5 s of a page). The
+dashboard's own page, with plotly.js itself, is checked in ``test_browser_e2e.py``: its
+first statistics come before plotly.js runs, and its figures are drawn.
 """
 
 from __future__ import annotations
@@ -61,6 +63,15 @@ def test_a_page_gets_plotly_js_once_after_the_stand_in_and_asked_for_after_its_s
 
 
 REASON = chromium_missing_reason()
+# Sets ``window.Plotly`` at the end, as plotly.min.js does; counts its own runs.
+FAKE_PLOTLY = """
+window.__runs = (window.__runs || 0) + 1;
+window.Plotly = {
+  react(gd, data) { gd.classList.add("js-plotly-plot"); gd.dataset.points = data[0].y.length;
+    return Promise.resolve(gd); },
+  purge(gd) { gd.textContent = ""; return gd; },
+};
+"""
 REAL = "window.Plotly !== undefined && window.Plotly.__augurShim === undefined"
 TWO_PLOTS = """() => {
   for (const id of ["a", "b"]) {
@@ -94,17 +105,19 @@ def test_plots_made_before_plotly_js_are_drawn_once_it_runs_and_a_rerun_keeps_it
         page.evaluate(TWO_PLOTS)  # mounted before plotly.js: recorded, nothing raised
         page.evaluate(LOAD_JS)  # asked for before it arrived (the other sender was late)
         # Deferred to a later task (after a frame, when idle): not run inside this one.
-        assert page.evaluate(factory_js() + "\nwindow.Plotly.__augurShim") is True
-        page.wait_for_function(f"{REAL} && document.querySelector('#a .main-svg') !== null")
-        # Its plot is drawn by plotly itself; the one purged before is not.
-        assert page.evaluate("document.getElementById('a').classList.contains('js-plotly-plot')")
-        assert page.evaluate("document.getElementById('b').children.length") == 0
+        factory = factory_js(source=FAKE_PLOTLY)
+        assert page.evaluate(factory + "\nwindow.Plotly.__augurShim") is True
+        page.wait_for_function(f"{REAL} && document.getElementById('a').dataset.points === '3'")
+        # The plot purged before plotly.js ran is not drawn.
+        assert not page.evaluate(
+            "document.getElementById('b').classList.contains('js-plotly-plot')"
+        )
         # A page that reconnects gets all three again and keeps the plotly.js it runs.
         page.evaluate("window.__first = window.Plotly")
-        for script in (SHIM_JS, factory_js(), LOAD_JS):
+        for script in (SHIM_JS, factory, LOAD_JS):
             page.evaluate(script)
         page.wait_for_timeout(300)
-        assert page.evaluate("window.Plotly === window.__first")
+        assert page.evaluate("window.Plotly === window.__first && window.__runs === 1")
     finally:
         page.close()
 
@@ -117,7 +130,8 @@ def test_plotly_js_runs_by_itself_on_a_page_that_never_asks(browser: Any) -> Non
         page.goto("about:blank")
         page.evaluate(SHIM_JS)
         # Not at once (in the same task as it arrived).
-        assert page.evaluate(factory_js(fallback_ms=300) + "\nwindow.Plotly.__augurShim") is True
+        factory = factory_js(fallback_ms=300, source=FAKE_PLOTLY)
+        assert page.evaluate(factory + "\nwindow.Plotly.__augurShim") is True
         page.wait_for_function(REAL, timeout=20_000)
     finally:
         page.close()
