@@ -6,7 +6,7 @@ browser event does) until the worker has computed the new state and assigned the
 that follow every result: scene nodes, statistics, summary. Reported as the median over
 repeats, for the first-order method and for Monte Carlo at the dashboard's default sample
 count. The figures follow once the results rest (``app.dashboard.debounce``, 0.3 s after
-the last): their own cost, building and assigning them, is timed apart.
+a lone result): their own cost, building and assigning them, is timed apart.
 """
 
 from __future__ import annotations

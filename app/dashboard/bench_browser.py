@@ -76,8 +76,8 @@ def wait_for_quiet_page(page: Any, quiet_s: float = 0.5, timeout_s: float = 30.0
 def typed_change_seconds(page: Any, dashboard: Any, value: float, timeout_s: float = 60.0) -> float:
     """Type ``value`` into q1 and return seconds until the new mean is on the page.
 
-    Timed from a settled page: the previous change's figures drawn (they follow 0.3 s
-    after a result) and no long task on the page's main thread for half a second, as
+    Timed from a settled page: the previous change's figures drawn (they follow once
+    the results rest) and no long task on the page's main thread for half a second, as
     when a person types a value after looking at the last one.
     """
     dashboard.wait_idle(timeout_s)
