@@ -45,10 +45,10 @@ PAGE = f"""() => {{
   return [window.innerHeight, canvas ? canvas.height : null, drawn,
     boxes(titles).concat(boxes(axes))];
 }}"""
-# The layout is in CSS pixels: the canvas at one pixel per CSS pixel, as on most screens.
-# viser's adaptive density would lower it on a slow page, re-sizing the canvas's pixels
-# and not the canvas, which the browser does not report.
-DPR = 1.0
+# The page's own density, what a user gets: under software WebGL (here) light rendering
+# fixes it at LIGHT_PIXEL_RATIO of the screen's (no adaptive density, which would re-size
+# the canvas's pixels on a slow page). The layout is in CSS pixels either way.
+DPR = None
 STABLE_S = 0.5
 SIZES = [(1366, 768), (1920, 1080)]
 
