@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import viser
 
+from app.dashboard import plotly_loader
+
 KEY_GUARD_JS = """
 (() => {
   if (window.__augurKeyGuard) return;
@@ -67,14 +69,12 @@ PLOTLY_PURGE_GUARD_JS = """
       return purge.call(this, gd);
     };
   };
-  // plotly.js itself, not the stand-in the page has until it runs (plotly_loader).
-  const real = () => window.Plotly && !window.Plotly.__augurShim;
-  if (real()) { install(window.Plotly); return; }
-  const wait = setInterval(() => {
-    if (real()) { clearInterval(wait); install(window.Plotly); }
-  }, 10);
+  // plotly.js itself, not the stand-in the page has until it runs (plotly_loader),
+  // which says when it has, before it draws a plot.
+  if (window.Plotly && !window.Plotly.__augurShim) { install(window.Plotly); return; }
+  window.addEventListener("READY_EVENT", () => install(window.Plotly), { once: true });
 })();
-"""
+""".replace("READY_EVENT", plotly_loader.READY_EVENT)
 
 
 NUMBER_BOX_GUARD_JS = r"""

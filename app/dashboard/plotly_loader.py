@@ -19,9 +19,10 @@ the page gets it this way instead:
   wrapped in a function that is not called yet. Defining it costs the page about 0.2 s
   (parsing), not 1.5 s.
 - ``LOAD_JS``, to each browser after its first statistics were sent: run the function
-  in a task of its own (after the statistics' page update), then redraw each recorded
-  plot with the real plotly. The factory also runs by itself 5 s after it arrived, so a
-  page whose statistics never come (a failed first analysis) still gets its figures.
+  in a task of its own (after the statistics' page update), dispatch ``READY_EVENT``,
+  then redraw each recorded plot with the real plotly. The factory also runs by itself
+  5 s after it arrived, so a page whose statistics never come (a failed first analysis)
+  still gets its figures.
 
 The three arrive in any order (the shared and the per-browser messages are sent by two
 tasks of viser's), and each part waits for the others; a page that reconnects and gets
@@ -38,6 +39,8 @@ FALLBACK_MS = 5000
 """Run plotly.js this long after it arrived, if no statistics have asked for it."""
 IDLE_MS = 1000
 """Once asked, run plotly.js when the page is idle, and at the latest this much later."""
+READY_EVENT = "augur-plotly-ready"
+"""Dispatched on ``window`` as soon as plotly.js has run, before any plot is drawn."""
 
 _STATE_JS = """
 const A = window.__augurPlotly || (window.__augurPlotly = {
@@ -63,6 +66,8 @@ A.run = A.run || (() => {
     console.error("augur: plotly.js failed to start", error);
     return;
   }
+  // Its guards (client_fixes) wrap it now, before the recorded plots are drawn.
+  window.dispatchEvent(new Event("READY_EVENT"));
   // One plot a task: the page paints (and answers input) between them.
   const next = () => {
     const first = A.pending.entries().next();
@@ -86,7 +91,7 @@ A.afterPaint = A.afterPaint || (() => {
     else setTimeout(A.run, 50);
   });
 });
-""".replace("IDLE_MS", str(IDLE_MS))
+""".replace("IDLE_MS", str(IDLE_MS)).replace("READY_EVENT", READY_EVENT)
 
 SHIM_JS = "(() => {" + _STATE_JS + "})();"
 """Make a stand-in ``window.Plotly`` (unless the page has plotly.js already)."""

@@ -11,12 +11,13 @@ first statistics come before plotly.js runs, and its figures are drawn.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from app.dashboard.client_fixes import PLOTLY_PURGE_GUARD_JS
 from app.dashboard.plotly_loader import LOAD_JS, SHIM_JS, factory_js
 from app.dashboard.rawclient import RawClient
 from tests.app.browser import chromium, chromium_missing_reason
@@ -27,8 +28,12 @@ PLOTLY_MARK = "* plotly.js v"
 """In the licence header of plotly.min.js, once per copy."""
 
 
-def _index(messages: list[dict[str, Any]], found: Any) -> int:  # type: ignore[misc]
+def _index(messages: list[dict[str, Any]], found: Callable[[dict[str, Any]], bool]) -> int:
     return next(i for i, m in enumerate(messages) if found(m))
+
+
+def _scripts(messages: list[dict[str, Any]]) -> list[str]:
+    return [m["source"] for m in messages if m["type"] == "RunJavascriptMessage"]
 
 
 def test_a_page_gets_plotly_js_once_after_the_stand_in_and_asked_for_after_its_statistics(
@@ -39,14 +44,15 @@ def test_a_page_gets_plotly_js_once_after_the_stand_in_and_asked_for_after_its_s
             wait_for(lambda: len(dash.displays) == 1, 10.0, "the browser's display")
             (display,) = dash.displays.values()
             wait_for(lambda: drawn(display), 20.0, "the browser's first drawing")
-            scripts = lambda: [  # noqa: E731
-                m["source"] for m in list(raw.messages) if m["type"] == "RunJavascriptMessage"
-            ]
-            wait_for(lambda: LOAD_JS in scripts(), 10.0, "the page asked to run plotly.js")
+            wait_for(
+                lambda: LOAD_JS in _scripts(list(raw.messages)),
+                10.0,
+                "the page asked to run plotly.js",
+            )
             messages = list(raw.messages)
     # viser sent plotly.js once for the shared GUI and once more for the browser's own
     # PDF figure: two runs of a 4.8 MB script on each page.
-    copies = [s for s in scripts() if PLOTLY_MARK in s]
+    copies = [s for s in _scripts(messages) if PLOTLY_MARK in s]
     assert len(copies) == 1
     (copy,) = copies
     assert "A.factory = function () {" in copy  # defined there, run when asked
@@ -102,12 +108,16 @@ def test_plots_made_before_plotly_js_are_drawn_once_it_runs_and_a_rerun_keeps_it
     try:
         page.goto("about:blank")
         page.evaluate(SHIM_JS)
+        page.evaluate(PLOTLY_PURGE_GUARD_JS)  # the dashboard's guard, waiting for plotly
         page.evaluate(TWO_PLOTS)  # mounted before plotly.js: recorded, nothing raised
         page.evaluate(LOAD_JS)  # asked for before it arrived (the other sender was late)
         # Deferred to a later task (after a frame, when idle): not run inside this one.
         factory = factory_js(source=FAKE_PLOTLY)
         assert page.evaluate(factory + "\nwindow.Plotly.__augurShim") is True
         page.wait_for_function(f"{REAL} && document.getElementById('a').dataset.points === '3'")
+        # The guard wrapped plotly.js before the recorded plot was drawn through it.
+        assert page.evaluate("window.Plotly.__augurPurgeGuard === true")
+        assert page.evaluate("document.getElementById('a').__augurPending !== undefined")
         # The plot purged before plotly.js ran is not drawn.
         assert not page.evaluate(
             "document.getElementById('b').classList.contains('js-plotly-plot')"
