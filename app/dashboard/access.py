@@ -40,6 +40,7 @@ import viser
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
+from app.dashboard import page_head
 from app.dashboard.guard import EDITOR, VIEWER, MessageGuard, Role
 
 _PATCH_LOCK = threading.Lock()
@@ -139,7 +140,8 @@ def open_server(host: str, port: int, access: Access) -> tuple[viser.ViserServer
         server = viser.ViserServer(host=host, port=port, verbose=False)
     bound = dataclasses.replace(access, port=server.get_port())
     # The websockets server reads process_request for each new connection.
-    seen["server"].process_request = bound.wrap(seen["process_request"])
+    # The page carries augur's head script (page_head), behind the same check.
+    seen["server"].process_request = bound.wrap(page_head.wrap(seen["process_request"]))
     guard = MessageGuard(server, role_of=lambda cid: _role_of_client(server, bound, cid))
 
     def tell_viewers(client: viser.ClientHandle) -> None:

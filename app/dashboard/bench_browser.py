@@ -155,31 +155,35 @@ def bench_browser(repeats: int = 7) -> tuple[list[tuple[str, float]], list[str]]
     reason = chromium_missing_reason()
     if reason is not None:
         raise RuntimeError(reason)
-    import viser
     from playwright.sync_api import sync_playwright
 
-    from app.dashboard.app import Dashboard
+    from app.dashboard.access import Access
+    from app.dashboard.lab import open_dashboard
     from hardware.sim import SimulatedBackend
 
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     backend = SimulatedBackend(seed=0)
-    with tempfile.TemporaryDirectory() as reports:
-        dashboard = Dashboard(server, backend, Path(reports), png_figures=False)
-        try:
-            if not dashboard.wait_idle(60.0):
-                raise TimeoutError("the dashboard did not show its first result within 60 s")
-            with sync_playwright() as p:
-                browser = p.chromium.launch(
-                    executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
-                )
-                try:
-                    return _measure(browser, server, dashboard, repeats)
-                finally:
-                    browser.close()
-        finally:
-            dashboard.close()
-            server.stop()
-            backend.close()
+    try:
+        with tempfile.TemporaryDirectory() as reports:
+            # As ``augur serve`` serves it (the page with its head script), on loopback.
+            server, dashboard = open_dashboard(
+                "127.0.0.1", 0, Access(token=None), backend, Path(reports), png_figures=False
+            )
+            try:
+                if not dashboard.wait_idle(60.0):
+                    raise TimeoutError("the dashboard did not show its first result within 60 s")
+                with sync_playwright() as p:
+                    browser = p.chromium.launch(
+                        executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS
+                    )
+                    try:
+                        return _measure(browser, server, dashboard, repeats)
+                    finally:
+                        browser.close()
+            finally:
+                dashboard.close()
+                server.stop()
+    finally:
+        backend.close()
 
 
 def _wait_for_light_rendering(console: list[str], timeout_s: float = 60.0) -> bool:

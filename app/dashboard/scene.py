@@ -246,7 +246,8 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
         LIGHT_RENDERING_LABEL,
         initial_value=True,
         hint="No environment map or shadows: for browsers without a GPU (software WebGL); "
-        "unticked by itself when this browser reports a GPU.",
+        "unticked by itself when this browser reports a GPU. Under software WebGL the "
+        "view is drawn without multisampling either way (?antialias in the address keeps it).",
         order=1e6,
     )
 

@@ -9,9 +9,11 @@ from pathlib import Path
 import pytest
 import viser
 
+from app.dashboard.access import Access
 from app.dashboard.app import Dashboard
 from app.dashboard.controls import DEFAULT_SETTINGS
 from app.dashboard.display import BrowserDisplay
+from app.dashboard.lab import open_dashboard
 from app.formats.request import AnalysisSettings
 from hardware.sim import SimulatedBackend
 
@@ -20,11 +22,21 @@ LINEAR = DEFAULT_SETTINGS.replace(method="linear")
 
 
 @contextmanager
-def simulated_dashboard(reports: Path, seed: int) -> Iterator[Dashboard]:
-    """A dashboard on 127.0.0.1 (port 0) with the simulated backend, first result shown."""
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+def simulated_dashboard(reports: Path, seed: int, served: bool = False) -> Iterator[Dashboard]:
+    """A dashboard on 127.0.0.1 (port 0) with the simulated backend, first result shown.
+
+    Args:
+        served: As ``augur serve`` serves it (``open_dashboard``: the access rule, the
+            message gate and the page's head script), for a browser; else a plain server.
+    """
     backend = SimulatedBackend(seed=seed)
-    dash = Dashboard(server, backend, reports, initial=LINEAR, png_figures=False)
+    if served:
+        server, dash = open_dashboard(
+            "127.0.0.1", 0, Access(token=None), backend, reports, initial=LINEAR, png_figures=False
+        )
+    else:
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        dash = Dashboard(server, backend, reports, initial=LINEAR, png_figures=False)
     try:
         assert dash.wait_idle(60.0)
         yield dash

@@ -32,6 +32,7 @@ import pytest
 import viser
 
 from app.dashboard.app import Dashboard
+from app.dashboard.page_head import MULTISAMPLING_LOG
 from app.dashboard.scene import (
     LIGHT_KEPT,
     LIGHT_PIXEL_RATIO,
@@ -107,7 +108,7 @@ class Ui:
 def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Ui]:
     """One dashboard (simulated backend) and one page on it, its statistics shown."""
     reports = Path(tmp_path_factory.mktemp("reports"))
-    with simulated_dashboard(reports, seed=2) as dash, chromium() as browser:
+    with simulated_dashboard(reports, seed=2, served=True) as dash, chromium() as browser:
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         # Software WebGL on a loaded machine: a screenshot can take most of a minute.
         page.set_default_timeout(180_000)
@@ -159,6 +160,11 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
     said = renderer_line(ui.console)
     assert said is not None and "SwiftShader" in said and LIGHT_KEPT in said, said
     assert page.evaluate(LIGHT_BOX_CHECKED) is True
+    # The page's head script made viser's 3-D view without multisampling (software WebGL).
+    multisampling = [line for line in ui.console if line.startswith(MULTISAMPLING_LOG)]
+    assert multisampling and "off (software WebGL" in multisampling[0], multisampling
+    gl = f"document.querySelector({CANVAS!r}).getContext('webgl2')"
+    assert page.evaluate(f"{gl}.getContextAttributes().antialias") is False
     # The robot is drawn: hiding its meshes changes a good share of the canvas (about 9 %
     # of this view here; the grid and background stay).
     dash.scene.arm.show_visual = False

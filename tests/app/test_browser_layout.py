@@ -55,7 +55,8 @@ SIZES = [(1366, 768), (1920, 1080)]
 
 @pytest.fixture(scope="module")
 def dash(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Dashboard]:
-    with simulated_dashboard(Path(tmp_path_factory.mktemp("reports")), seed=3) as dashboard:
+    reports = Path(tmp_path_factory.mktemp("reports"))
+    with simulated_dashboard(reports, seed=3, served=True) as dashboard:
         yield dashboard
 
 
