@@ -60,15 +60,7 @@ class RobotScene:
         self._geometry = geometry if geometry is not None else load_stage_geometry()
         self._travel_m = np.asarray(travel_m, dtype=np.float64)
         scene = server.scene
-        scene.set_up_direction("+z")
-        scene.add_grid(
-            "/grid",
-            width=2.0,
-            height=2.0,
-            cell_size=0.1,
-            section_size=0.5,
-            position=(0.0, 0.0, -0.001),
-        )
+        scene.set_up_direction("+z")  # the ground grid is each browser's (add_grid)
         # Simplified meshes (app.dashboard.meshes): within 0.5 mm, 40 % of the triangles,
         # drawn from their kept GLB parts as viser's URDF view draws them (robot_view).
         self.arm = RobotView(server, load_view(ur5_urdf_path()), root_node_name="/ur5")
@@ -194,6 +186,59 @@ _PIXEL_RATIO_JS = """
 """.replace("RATIO", repr(LIGHT_PIXEL_RATIO))
 
 
+GRID_HALF_M = 1.0
+"""The ground grid reaches this far from the base in x and y (the UR5 reaches 0.85 m)."""
+GRID_CELL_M = 0.1
+GRID_SECTION_M = 0.5
+"""Every fifth line is a darker section line, as in viser's grid."""
+GRID_CELL_COLOR = (200, 200, 200)
+GRID_SECTION_COLOR = (140, 140, 140)
+GRID_Z_M = -0.001
+"""Just below the base plate, so the two never fight over a pixel."""
+
+
+def grid_segments(
+    half_m: float = GRID_HALF_M, cell_m: float = GRID_CELL_M, section_m: float = GRID_SECTION_M
+) -> tuple[NDArray[np.float32], NDArray[np.uint8]]:
+    """Return the ground grid as line segments: points (N, 2, 3) in m, colours (N, 2, 3).
+
+    One line each way at every multiple of ``cell_m`` from ``-half_m`` to ``half_m``;
+    those at multiples of ``section_m`` take the section colour.
+    """
+    count = round(half_m / cell_m)
+    ticks = np.arange(-count, count + 1) * cell_m
+    section = np.isclose(ticks / section_m, np.round(ticks / section_m))
+    points = np.empty((2 * ticks.size, 2, 3), np.float32)
+    points[0::2] = [[[t, -half_m, GRID_Z_M], [t, half_m, GRID_Z_M]] for t in ticks]
+    points[1::2] = [[[-half_m, t, GRID_Z_M], [half_m, t, GRID_Z_M]] for t in ticks]
+    colors = np.where(np.repeat(section, 2)[:, None, None], GRID_SECTION_COLOR, GRID_CELL_COLOR)
+    return points, np.broadcast_to(colors, points.shape).astype(np.uint8)
+
+
+def add_grid(scene: viser.SceneApi, light: bool) -> None:
+    """Draw the ground grid for ``scene``'s browsers, as lines (light) or viser's grid.
+
+    viser's grid is one plane whose every pixel runs a shader with fog, fading and shadow
+    lookups: under software WebGL it was half of a frame (a 1920 x 1080 frame without
+    multisampling took 85-110 ms with it, 40-70 ms with these lines). Lines one pixel
+    wide draw the same cells and sections, without the fading into the distance.
+    """
+    if light:
+        points, colors = grid_segments()
+        scene.add_line_segments("/grid", points, colors, thickness=1.0, thickness_units="screen")
+    else:
+        scene.add_grid(
+            "/grid",
+            width=2 * GRID_HALF_M,
+            height=2 * GRID_HALF_M,
+            cell_size=GRID_CELL_M,
+            section_size=GRID_SECTION_M,
+            cell_color=GRID_CELL_COLOR,
+            section_color=GRID_SECTION_COLOR,
+            position=(0.0, 0.0, GRID_Z_M),
+        )
+
+
 def _configure_look(scene: viser.SceneApi, light: bool) -> None:
     """Light (no environment map, no shadows) or the full look, for ``scene``'s browsers."""
     scene.configure_environment_map(None if light else "warehouse")
@@ -235,7 +280,8 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
 
     Light rendering drops the environment map and the shadow cascades for this browser
     only (each browser renders its own view), what makes a software-rendered frame cost
-    seconds, and draws its 3-D view at ``LIGHT_PIXEL_RATIO`` of the screen's density.
+    seconds, draws the ground grid as lines (``add_grid``) and the 3-D view at
+    ``LIGHT_PIXEL_RATIO`` of the screen's density.
     Every browser starts light (``start_light``); the script sent here unticks the box
     where the browser's WebGL renderer is not a software one, or cannot be read. The box
     stays a normal control the user can tick or untick.
@@ -245,7 +291,8 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
     box = client.gui.add_checkbox(
         LIGHT_RENDERING_LABEL,
         initial_value=True,
-        hint="No environment map or shadows: for browsers without a GPU (software WebGL); "
+        hint="No environment map or shadows, the grid as plain lines: for browsers without "
+        "a GPU (software WebGL); "
         "unticked by itself when this browser reports a GPU. Under software WebGL the "
         "view is drawn without multisampling either way (?antialias in the address keeps it).",
         order=1e6,
@@ -254,8 +301,10 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
     @box.on_update
     def _(_: object) -> None:
         _configure_look(client.scene, light=bool(box.value))
+        add_grid(client.scene, light=bool(box.value))
         _set_pixel_ratio(client, light=bool(box.value))
 
+    add_grid(client.scene, light=True)
     _set_pixel_ratio(client, light=True)
     client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
         _messages.RunJavascriptMessage(source=_DETECT_SOFTWARE_JS)

@@ -10,10 +10,12 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from app.dashboard.access import Access
 from app.dashboard.rawclient import RawClient
+from tests.app.conftest import simulated_dashboard
 from tests.app.test_lab_network import Lab
 from tests.hardware.emulator_process import wait_for
 
@@ -85,3 +87,43 @@ def test_every_browser_starts_light_until_its_page_says_it_has_a_gpu(guarded: La
         assert box.value is True  # a raw client runs no script: it stays light
         browser.update(box, value=False)  # what the page's script does on a GPU
         wait_for(lambda: box.value is False, 5.0, "the box unticked")
+
+
+def test_the_line_grid_has_viser_s_cells_and_sections() -> None:
+    from app.dashboard.scene import GRID_CELL_COLOR, GRID_SECTION_COLOR, grid_segments
+
+    points, colors = grid_segments(half_m=1.0, cell_m=0.1, section_m=0.5)
+    assert points.shape == colors.shape == (42, 2, 3)
+    along_y = points[np.isclose(points[:, 0, 0], points[:, 1, 0])]  # x fixed: lines along y
+    along_x = points[np.isclose(points[:, 0, 1], points[:, 1, 1])]
+    expected = [round(-1.0 + 0.1 * k, 1) for k in range(21)]
+    assert sorted(np.round(along_y[:, 0, 0], 6)) == expected
+    assert sorted(np.round(along_x[:, 0, 1], 6)) == expected
+    assert np.allclose(np.abs(along_y[:, :, 1]), 1.0) and np.allclose(points[..., 2], -0.001)
+    fixed = np.where(np.isclose(points[:, 0, 0], points[:, 1, 0]), points[:, 0, 0], points[:, 0, 1])
+    section = np.all(colors == GRID_SECTION_COLOR, axis=(1, 2))
+    assert sorted(np.round(fixed[section], 6)) == sorted(2 * [-1.0, -0.5, 0.0, 0.5, 1.0])
+    assert {tuple(c[0]) for c in colors} == {GRID_CELL_COLOR, GRID_SECTION_COLOR}
+
+
+def _last_grid(client: RawClient) -> str | None:
+    """The kind of node last made at ``/grid`` for ``client`` (its updates aside)."""
+    made = ("LineSegmentsMessage", "GridMessage")
+    found = [m["type"] for m in list(client.messages) if m.get("name") == "/grid"]
+    found = [kind for kind in found if kind in made]
+    return found[-1] if found else None
+
+
+def test_a_light_browser_gets_the_grid_as_lines_and_the_full_look_gets_viser_s(
+    tmp_path: Path,
+) -> None:
+    with simulated_dashboard(tmp_path, seed=3) as dash:
+        with RawClient(dash.server.get_port(), keep=True) as browser:
+            wait_for(lambda: dash.light_boxes, 10.0, "the browser's light box")
+            (box,) = dash.light_boxes.values()
+            wait_for(lambda: _last_grid(browser) is not None, 10.0, "the browser's grid")
+            assert _last_grid(browser) == "LineSegmentsMessage"
+            browser.update(box, value=False)
+            wait_for(lambda: _last_grid(browser) == "GridMessage", 10.0, "viser's grid")
+            browser.update(box, value=True)
+            wait_for(lambda: _last_grid(browser) == "LineSegmentsMessage", 10.0, "the lines")
