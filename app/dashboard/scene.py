@@ -179,7 +179,22 @@ _PIXEL_RATIO_JS = """
       else console.warn("augur: viser's settings not found, the 3-D view keeps its density");
       return;
     }
+    const canvas = window.__viserMutable && window.__viserMutable.canvas;
+    const before = canvas ? [canvas.width, canvas.height].join() : "";
     settings.set({ fixedDpr: LIGHT ? RATIO * window.devicePixelRatio : null });
+    report(before, 100);
+  };
+  // The canvas's pixels change, its CSS box does not: viser reports the camera, with
+  // the canvas's pixel size, on a change of that box only, so the server would keep
+  // the old size (from which it sizes the PDF figure and a render). Report it again.
+  const report = (before, tries) => {
+    const viewer = window.__viserMutable;
+    const canvas = viewer && viewer.canvas;
+    if (canvas && [canvas.width, canvas.height].join() !== before && viewer.sendCamera) {
+      viewer.sendCamera();
+    } else if (tries > 0) {
+      setTimeout(() => report(before, tries - 1), 100);
+    }
   };
   apply(240);
 })();

@@ -187,6 +187,14 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
             f"Math.abs({canvas}.width - {LIGHT_PIXEL_RATIO} * {canvas}.clientWidth) <= 1",
             timeout=30_000,
         )
+        # The server hears of the canvas's new pixel size, with no camera move or resize.
+        (client,) = dash.server.get_clients().values()
+        pixels = page.evaluate(f"[{canvas}.width, {canvas}.height]")
+        _wait_until(
+            lambda: [client.camera.image_width, client.camera.image_height] == pixels,
+            30.0,
+            f"the camera report of a {pixels} canvas",
+        )
         page.evaluate(pixel_ratio_js(light=False, keep_url_dpr=False))  # the full look
         page.wait_for_function(f"{settings}.get().fixedDpr === null", timeout=30_000)
     finally:
