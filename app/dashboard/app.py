@@ -43,7 +43,7 @@ from app.dashboard.controls import (
     build_controls,
     on_any,
 )
-from app.dashboard.debounce import Debounce
+from app.dashboard.debounce import STREAM_GAP_S, Debounce
 from app.dashboard.display import DEFAULT_MAGNIFICATION, BrowserDisplay, Places
 from app.dashboard.editors import SharedEdits
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
@@ -118,6 +118,9 @@ class Dashboard:
         assets_dir: Folder with the stage geometry; default the repository's assets/.
         open_backend: Opens a backend by kind (``"sim"``, ``"live"``) for the backend
             switch; None where no live hardware is configured (no switch is offered).
+        stream_gap_s: Results closer than this (s) are one stream, whose figures wait
+            until it rests (``app.dashboard.debounce``); 0 takes every result alone
+            (``FIGURE_DELAY_S``), for a caller that waits for each result before the next.
     """
 
     def __init__(
@@ -131,6 +134,7 @@ class Dashboard:
         allow_motion: bool = False,
         assets_dir: Path | None = None,
         open_backend: Callable[[str], Backend] | None = None,
+        stream_gap_s: float = STREAM_GAP_S,
     ) -> None:
         self.server = server
         self.backend = backend
@@ -230,7 +234,7 @@ class Dashboard:
         self.results_panel.dock_below(gui.main_panel)
         client_fixes.install(server)
 
-        self.figure_debounce = Debounce(self._draw_held_figures)
+        self.figure_debounce = Debounce(self._draw_held_figures, stream_gap_s=stream_gap_s)
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
             compute, self._show
         )

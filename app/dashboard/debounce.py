@@ -28,14 +28,17 @@ MAX_DELAY_S = 1.5
 """The longest wait in a stream, s."""
 
 
-def hold_delay(gap_s: float | None, delay_s: float = FIGURE_DELAY_S) -> float:
+def hold_delay(
+    gap_s: float | None, delay_s: float = FIGURE_DELAY_S, stream_gap_s: float = STREAM_GAP_S
+) -> float:
     """Return the wait (s) after a result that came ``gap_s`` after the one before.
 
     Args:
         gap_s: Seconds since the previous result; None for the first.
         delay_s: The wait after a lone result.
+        stream_gap_s: Results at most this far apart are a stream; 0: none is.
     """
-    if gap_s is None or gap_s > STREAM_GAP_S:
+    if gap_s is None or gap_s > stream_gap_s or stream_gap_s <= 0.0:
         return delay_s
     return min(max(2.0 * gap_s, delay_s), max(MAX_DELAY_S, delay_s))
 
@@ -47,6 +50,8 @@ class Debounce:
         draw: Redraws with the newest state; runs on a timer thread.
         delay_s: Quiet time before it runs, after a lone hold.
         clock: Seconds, for the gaps between holds (``time.monotonic``).
+        stream_gap_s: Holds at most this far apart (s) are a stream (``hold_delay``);
+            0 takes every hold alone.
     """
 
     def __init__(
@@ -54,9 +59,11 @@ class Debounce:
         draw: Callable[[], None],
         delay_s: float = FIGURE_DELAY_S,
         clock: Callable[[], float] = time.monotonic,
+        stream_gap_s: float = STREAM_GAP_S,
     ) -> None:
         self._draw = draw
         self.delay_s = delay_s
+        self.stream_gap_s = stream_gap_s
         self._clock = clock
         self._last_hold: float | None = None
         self._lock = threading.Lock()
@@ -76,7 +83,9 @@ class Debounce:
             if self._timer is not None:
                 self._timer.cancel()
             self._idle.clear()
-            self._timer = threading.Timer(hold_delay(gap, self.delay_s), self._fire)
+            self._timer = threading.Timer(
+                hold_delay(gap, self.delay_s, self.stream_gap_s), self._fire
+            )
             self._timer.daemon = True
             self._timer.start()
 

@@ -19,6 +19,13 @@ from hardware.sim import SimulatedBackend
 
 # Linear: deterministic and fast, so tests can compare numbers exactly.
 LINEAR = DEFAULT_SETTINGS.replace(method="linear")
+ONE_AT_A_TIME = 0.0
+"""``Dashboard(stream_gap_s=...)`` for tests that make a change and wait for its result
+before the next: each result's figures are drawn ``FIGURE_DELAY_S`` after it. At a test's
+pace (a result every few tenths of a second) the dashboard took them for a stream, whose
+figures wait twice the gap, up to 1.5 s, after every change: 30 s instead of 17 s for the
+dashboard's non-browser tests. The stream rule is tested in ``test_debounce.py``; pages
+in a browser (``served``) get it as users do."""
 
 
 @contextmanager
@@ -36,7 +43,9 @@ def simulated_dashboard(reports: Path, seed: int, served: bool = False) -> Itera
         )
     else:
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        dash = Dashboard(server, backend, reports, initial=LINEAR, png_figures=False)
+        dash = Dashboard(
+            server, backend, reports, initial=LINEAR, png_figures=False, stream_gap_s=ONE_AT_A_TIME
+        )
     try:
         assert dash.wait_idle(60.0)
         yield dash

@@ -20,7 +20,7 @@ from hardware.config import LabConfig, ZaberSpec
 from hardware.emulators.zaber import ZaberChainEmulator
 from hardware.live import LiveBackend
 from hardware.sim import SimulatedBackend
-from tests.app.conftest import LINEAR
+from tests.app.conftest import LINEAR, ONE_AT_A_TIME
 from tests.hardware.emulator_process import wait_for
 
 
@@ -91,6 +91,7 @@ def test_dashboard_home_button(
         tmp_path,
         initial=LINEAR,
         png_figures=False,
+        stream_gap_s=ONE_AT_A_TIME,
         live=True,
         allow_motion=allow_motion,
     )

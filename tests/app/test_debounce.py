@@ -61,6 +61,9 @@ def test_the_wait_follows_the_pace_of_a_stream_and_stays_short_for_a_lone_result
     assert hold_delay(0.5) == pytest.approx(1.0)  # a slow page's drag: twice the gap
     assert hold_delay(1.2) == MAX_DELAY_S  # bounded
     assert hold_delay(0.5, delay_s=2.0) == 2.0  # never shorter than the lone wait
+    # No streams (a caller that waits for each result before the next): every one alone.
+    assert hold_delay(0.5, stream_gap_s=0.0) == FIGURE_DELAY_S
+    assert hold_delay(0.5, stream_gap_s=0.4) == FIGURE_DELAY_S
 
 
 def test_a_slow_stream_is_not_redrawn_between_its_results() -> None:

@@ -14,7 +14,7 @@ from app.dashboard.app import Dashboard
 from app.dashboard.guard import MessageGuard
 from app.dashboard.rawclient import RawClient
 from hardware.sim import SimulatedBackend
-from tests.app.conftest import LINEAR
+from tests.app.conftest import LINEAR, ONE_AT_A_TIME
 from tests.hardware.emulator_process import wait_for
 
 
@@ -22,7 +22,9 @@ def test_own_controls_pass_and_refused_values_are_put_back(tmp_path: Path) -> No
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     MessageGuard(server)
     backend = SimulatedBackend(seed=4)
-    dash = Dashboard(server, backend, tmp_path, initial=LINEAR, png_figures=False)
+    dash = Dashboard(
+        server, backend, tmp_path, initial=LINEAR, png_figures=False, stream_gap_s=ONE_AT_A_TIME
+    )
     try:
         assert dash.wait_idle(60.0)
         with RawClient(server.get_port()) as raw:

@@ -31,7 +31,7 @@ from app.formats.tracker import Recording, write_recording
 from hardware.config import LabConfig, ZaberSpec
 from hardware.emulators.zaber import ZaberChainEmulator
 from hardware.live import LiveBackend
-from tests.app.conftest import LINEAR
+from tests.app.conftest import LINEAR, ONE_AT_A_TIME
 from tests.hardware.emulator_process import start_ur_emulator, wait_for
 
 # One worker for the module: its shared labs are built once (tests/conftest.py).
@@ -59,6 +59,7 @@ class Lab:
             self.reports,
             initial=LINEAR,
             png_figures=False,
+            stream_gap_s=ONE_AT_A_TIME,
             live=True,
             allow_motion=allow_motion,
         )
