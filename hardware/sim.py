@@ -145,6 +145,9 @@ class SimulatedBackend:
         self._stage_target = self._stage_true.copy()
         self._stage_repeat_m = self._draw_repeatability()
         self._state = self._sample(time.monotonic())
+        # When the simulation last advanced: a move covers the time since then, from its
+        # command on (a move commanded at rest never covers time from before it).
+        self._last_step = time.monotonic()
 
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="augur-sim", daemon=True)
@@ -173,6 +176,10 @@ class SimulatedBackend:
         q = check_joints(joints_rad, self.joint_limits_rad)
         s = check_stage(stage_m, self.stage_travel_m)
         with self._lock:
+            if not self._moving():
+                # At rest: the time since the last tick (long, after a stall of this
+                # process) passed before the command and moves nothing.
+                self._last_step = time.monotonic()
             self._joints_target = q.copy()
             self._stage_target = s.copy()
 
@@ -219,10 +226,14 @@ class SimulatedBackend:
     def is_moving(self) -> bool:
         """Return True while the simulated pose has not reached its target."""
         with self._lock:
-            return not (
-                np.array_equal(self._joints_true, self._joints_target)
-                and np.array_equal(self._stage_true, self._stage_target)
-            )
+            return self._moving()
+
+    def _moving(self) -> bool:
+        """Whether the pose has not reached its target (the caller holds the lock)."""
+        return not (
+            np.array_equal(self._joints_true, self._joints_target)
+            and np.array_equal(self._stage_true, self._stage_target)
+        )
 
     def stage_error_m(self, stage_m: ArrayLike) -> NDArray[np.float64]:
         """Return the fixed accuracy error (m) of the error map at stage positions (m).
@@ -284,14 +295,13 @@ class SimulatedBackend:
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz
-        last = time.monotonic()
-        next_tick = last + period
+        next_tick = time.monotonic() + period
         while not self._closing.wait(max(0.0, next_tick - time.monotonic())):
             now = time.monotonic()
             with self._lock:
-                self._step(now - last)
+                self._step(max(0.0, now - self._last_step))
                 self._state = self._sample(now)
-            last = now
+                self._last_step = now
             # Fixed schedule, so the rate does not drift with the work per tick; after a
             # long stall, restart the schedule instead of bursting to catch up.
             next_tick += period

@@ -162,6 +162,33 @@ def test_moves_at_bounded_speed_and_arrives() -> None:
         np.testing.assert_array_equal(s, target_s)
 
 
+def test_a_move_commanded_at_rest_covers_no_time_from_before_it() -> None:
+    """At one reading a second, a move commanded 0.6 s after a reading: the next reading
+    advances it by the time since the command, not since the reading before it (which,
+    after a stall of the process, let a move run ahead of its speed limit)."""
+    speed = 0.1
+    with SimulatedBackend(
+        joint_noise_sigma_rad=0.0,
+        joint_speed_rad_s=speed,
+        seed=7,
+        initial_joints_rad=Q_HOME,
+        rate_hz=1.0,
+    ) as sim:
+        first = sim.state().joints_time_s
+        while sim.state().joints_time_s == first:
+            time.sleep(0.01)
+        time.sleep(0.6)
+        commanded = time.monotonic()
+        sim.move_to(Q_HOME + 0.2, sim.true_pose()[1])
+        moved = 0.0
+        while moved == 0.0:
+            time.sleep(0.01)
+            moved = float(np.max(np.abs(sim.true_pose()[0] - Q_HOME)))
+        elapsed = time.monotonic() - commanded
+        # Covering the whole second since the last reading would move 0.1 rad.
+        assert moved <= speed * elapsed + 1e-12, (moved, elapsed)
+
+
 def test_stop_halts_where_the_machine_is() -> None:
     with SimulatedBackend(joint_speed_rad_s=0.5, seed=8, initial_joints_rad=Q_HOME) as sim:
         sim.move_to(Q_HOME + 1.0, np.array([0.04, 0.04, 0.04]))
