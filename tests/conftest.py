@@ -103,13 +103,14 @@ def pytest_configure_node(node: Any) -> None:
 
 @pytest.hookimpl(optionalhook=True)
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    """``-n auto``: one worker more than the cores, as many tests wait on sockets and
-    subprocesses (on 2 cores a whole run took 109 s with 3 workers, 124 s with 2, at the
-    same load). ``PYTEST_XDIST_AUTO_NUM_WORKERS`` and ``-n logical`` keep xdist's own."""
+    """``-n auto``: two workers more than the cores, as many tests wait on sockets,
+    subprocesses and browsers (on 2 cores, in turns: 94-98 s with 4 workers, 107-110 s
+    with 3; before, 109 s with 3, 124 s with 2). ``PYTEST_XDIST_AUTO_NUM_WORKERS`` and
+    ``-n logical`` keep xdist's own."""
     if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS") or config.option.numprocesses != "auto":
         return None
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return (cores or 1) + 1
+    return (cores or 1) + 2
 
 
 def _start_rank(item: pytest.Item) -> int:

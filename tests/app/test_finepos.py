@@ -195,7 +195,9 @@ def test_command_line_run_in_simulation(tmp_path: Path, capsys: pytest.CaptureFi
         str(html),
     ]
     status = main(argv)
-    doc = json.loads(capsys.readouterr().out)
+    said = capsys.readouterr()
+    assert said.out.lstrip().startswith("{"), (status, said.out, said.err)
+    doc = json.loads(said.out)
     assert status == (0 if doc["converged"] else 1)
     assert doc["reason"] in ("converged", "noise-floor")
     assert doc["steps"][0]["iteration"] == 0 and len(doc["steps"]) >= 2

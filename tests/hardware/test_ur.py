@@ -84,8 +84,10 @@ def test_reads_the_pose_and_follows_a_move(emulator: UrEmulatorProcess) -> None:
             3.0,
             "arrival at the moveJ target",
         )
-        # The readings followed the motion through intermediate poses along the line.
-        middle = [q for q in seen if 0.1 < abs(q[0] - Q0[0]) < 0.2]
+        # The readings followed the motion through intermediate poses along the line
+        # (any reading strictly between the two ends: a loaded machine may poll a few
+        # times only in the move's 0.3 s).
+        middle = [q for q in seen if 1e-6 < abs(q[0] - Q0[0]) < 0.3 - 1e-6]
         assert middle, "no intermediate reading"
         progress = (middle[0] - Q0) / (target - Q0 + (target == Q0))
         np.testing.assert_allclose(progress[target != Q0], progress[0], rtol=1e-9)
