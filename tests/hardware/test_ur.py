@@ -73,7 +73,13 @@ def test_reads_the_pose_and_follows_a_move(emulator: UrEmulatorProcess) -> None:
         assert arm.wait_connected(5.0), arm.health().message
         np.testing.assert_allclose(_joints(arm), Q0, atol=EXACT)
         wait_for(arm.motion_ready, 5.0, "control script running")
-        assert emulator.events("script: ur_rtde control script running")
+        # The emulator's output reaches this process through a reader thread: its log
+        # line may come a moment after the arm saw the script running.
+        wait_for(
+            lambda: emulator.events("script: ur_rtde control script running"),
+            5.0,
+            "the emulator's line on the control script",
+        )
         assert arm.health().message.endswith("motion enabled")
 
         target = Q0 + np.array([0.3, -0.2, 0.1, 0.0, 0.25, -0.3])
@@ -91,6 +97,7 @@ def test_reads_the_pose_and_follows_a_move(emulator: UrEmulatorProcess) -> None:
         assert middle, "no intermediate reading"
         progress = (middle[0] - Q0) / (target - Q0 + (target == Q0))
         np.testing.assert_allclose(progress[target != Q0], progress[0], rtol=1e-9)
+        wait_for(lambda: emulator.events("rtde: movej"), 5.0, "the emulator's movej line")
         movej = emulator.events("rtde: movej")
         assert len(movej) == 1
         assert "v=1 a=8 async=True" in movej[0]
@@ -122,7 +129,7 @@ def test_stop_halts_a_move(emulator: UrEmulatorProcess) -> None:
         np.testing.assert_array_equal(_joints(arm), halted)
         # Stopped well short of the target (0.05 rad in, 4 rad/s^2 deceleration).
         assert np.all(np.abs(halted - Q0) < 0.5)
-        assert emulator.events("rtde: stopj")
+        wait_for(lambda: emulator.events("rtde: stopj"), 5.0, "the emulator's stopj line")
     finally:
         arm.close()
 
