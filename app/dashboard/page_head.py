@@ -117,7 +117,7 @@ def wrap(inner: ProcessRequest | None) -> ProcessRequest:
         encoding = response.headers.get("Content-Encoding", "identity")
         if encoding not in ("gzip", "identity"):
             return response  # not one viser makes: served as it is
-        body = pages.body(encoding, response.body)
+        body = pages.body(encoding, bytes(response.body))
         headers = response.headers.copy()
         del headers["Content-Length"]  # websockets' Headers adds a value on assignment
         headers["Content-Length"] = str(len(body))

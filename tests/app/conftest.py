@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import pytest
 import viser
@@ -15,6 +16,7 @@ from app.dashboard.controls import DEFAULT_SETTINGS
 from app.dashboard.display import BrowserDisplay
 from app.dashboard.lab import open_dashboard
 from app.formats.request import AnalysisSettings
+from hardware.base import Backend
 from hardware.sim import SimulatedBackend
 
 # Linear: deterministic and fast, so tests can compare numbers exactly.
@@ -26,6 +28,19 @@ pace (a result every few tenths of a second) the dashboard took them for a strea
 figures wait twice the gap, up to 1.5 s, after every change: 30 s instead of 17 s for the
 dashboard's non-browser tests. The stream rule is tested in ``test_debounce.py``; pages
 in a browser (``served``) get it as users do."""
+
+
+def plain_dashboard(
+    server: viser.ViserServer, backend: Backend, reports: Path, **options: Any
+) -> Dashboard:
+    """A ``Dashboard`` as the tests without a browser build it: ``LINEAR``, no PNG figures,
+    every result alone (``ONE_AT_A_TIME``); ``options`` go to ``Dashboard`` as well."""
+    settings: dict[str, Any] = {
+        "initial": LINEAR,
+        "png_figures": False,
+        "stream_gap_s": ONE_AT_A_TIME,
+    }
+    return Dashboard(server, backend, reports, **{**settings, **options})
 
 
 @contextmanager
@@ -43,9 +58,7 @@ def simulated_dashboard(reports: Path, seed: int, served: bool = False) -> Itera
         )
     else:
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-        dash = Dashboard(
-            server, backend, reports, initial=LINEAR, png_figures=False, stream_gap_s=ONE_AT_A_TIME
-        )
+        dash = plain_dashboard(server, backend, reports)
     try:
         assert dash.wait_idle(60.0)
         yield dash
@@ -90,3 +103,17 @@ def display(dashboard: Dashboard) -> Iterator[BrowserDisplay]:
         one = dashboard.displays[client_id]
         wait_for(lambda: drawn(one), 10.0, "the browser's first drawing")
         yield one
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    """Headless Chromium for one module's blank pages; skipped, saying why, where missing.
+
+    One per module, as ``tests.app.browser.chromium`` explains."""
+    from tests.app.browser import chromium, chromium_missing_reason
+
+    reason = chromium_missing_reason()
+    if reason is not None:
+        pytest.skip(f"browser test skipped: {reason}")
+    with chromium() as opened:
+        yield opened

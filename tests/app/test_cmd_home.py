@@ -14,13 +14,12 @@ import pytest
 import viser
 
 from app.cli import main
-from app.dashboard.app import Dashboard
 from hardware.base import CalibrationSource, Homeable, MotionReporting, PoseSettable, TruePoseSource
 from hardware.config import LabConfig, ZaberSpec
 from hardware.emulators.zaber import ZaberChainEmulator
 from hardware.live import LiveBackend
 from hardware.sim import SimulatedBackend
-from tests.app.conftest import LINEAR, ONE_AT_A_TIME
+from tests.app.conftest import plain_dashboard
 from tests.hardware.emulator_process import wait_for
 
 
@@ -85,16 +84,7 @@ def test_dashboard_home_button(
     config = LabConfig(zaber=ZaberSpec("tcp", "127.0.0.1", chain.port))
     backend = LiveBackend(config, allow_motion=allow_motion)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    dash = Dashboard(
-        server,
-        backend,
-        tmp_path,
-        initial=LINEAR,
-        png_figures=False,
-        stream_gap_s=ONE_AT_A_TIME,
-        live=True,
-        allow_motion=allow_motion,
-    )
+    dash = plain_dashboard(server, backend, tmp_path, live=True, allow_motion=allow_motion)
     try:
         wait_for(lambda: backend.state().stage_m is not None, 5.0, "stages connected")
         # The button exists only with --allow-motion; the panel refuses a forged press too.

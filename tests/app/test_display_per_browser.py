@@ -28,7 +28,7 @@ from app.dashboard.guard import MessageGuard
 from app.dashboard.rawclient import RawClient
 from hardware.sim import SimulatedBackend
 from kinematics.results import UncertaintyResult
-from tests.app.conftest import LINEAR, ONE_AT_A_TIME, drawn
+from tests.app.conftest import LINEAR, drawn, plain_dashboard
 from tests.hardware.emulator_process import wait_for
 
 
@@ -37,9 +37,7 @@ def dash(tmp_path: Path) -> Iterator[Dashboard]:
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     MessageGuard(server)  # browsers' messages go through the gate, as in augur serve
     backend = SimulatedBackend(seed=4)
-    dashboard = Dashboard(
-        server, backend, tmp_path, initial=LINEAR, png_figures=False, stream_gap_s=ONE_AT_A_TIME
-    )
+    dashboard = plain_dashboard(server, backend, tmp_path)
     try:
         assert dashboard.wait_idle(60.0)
         yield dashboard

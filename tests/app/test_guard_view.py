@@ -10,11 +10,10 @@ from typing import Any
 import viser
 import viser._messages as vm
 
-from app.dashboard.app import Dashboard
 from app.dashboard.guard import MessageGuard
 from app.dashboard.rawclient import RawClient
 from hardware.sim import SimulatedBackend
-from tests.app.conftest import LINEAR, ONE_AT_A_TIME
+from tests.app.conftest import plain_dashboard
 from tests.hardware.emulator_process import wait_for
 
 
@@ -22,9 +21,7 @@ def test_own_controls_pass_and_refused_values_are_put_back(tmp_path: Path) -> No
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     MessageGuard(server)
     backend = SimulatedBackend(seed=4)
-    dash = Dashboard(
-        server, backend, tmp_path, initial=LINEAR, png_figures=False, stream_gap_s=ONE_AT_A_TIME
-    )
+    dash = plain_dashboard(server, backend, tmp_path)
     try:
         assert dash.wait_idle(60.0)
         with RawClient(server.get_port()) as raw:

@@ -14,7 +14,7 @@ import viser
 from app.dashboard.app import Dashboard
 from app.dashboard.machine import STALE_S, status_markdown
 from hardware.base import Backend, DeviceHealth, MachineState, MotionNotAllowedError
-from tests.app.conftest import LINEAR, ONE_AT_A_TIME
+from tests.app.conftest import LINEAR, plain_dashboard
 
 
 class FakeLiveBackend:
@@ -69,16 +69,7 @@ def live(
     backend = FakeLiveBackend(motion_allowed=request.param)
     assert isinstance(backend, Backend)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    dash = Dashboard(
-        server,
-        backend,
-        tmp_path,
-        initial=LINEAR,
-        png_figures=False,
-        stream_gap_s=ONE_AT_A_TIME,
-        live=True,
-        allow_motion=request.param,
-    )
+    dash = plain_dashboard(server, backend, tmp_path, live=True, allow_motion=request.param)
     dash.machine.close()  # the test drives the polls itself
     yield dash, backend
     dash.close()
@@ -185,16 +176,8 @@ def test_switching_between_simulation_and_live_and_the_controller_dh(tmp_path: P
 
     sim = opener("sim")
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    dash = Dashboard(
-        server,
-        sim,
-        tmp_path,
-        initial=LINEAR,
-        png_figures=False,
-        stream_gap_s=ONE_AT_A_TIME,
-        live=False,
-        allow_motion=True,
-        open_backend=opener,
+    dash = plain_dashboard(
+        server, sim, tmp_path, live=False, allow_motion=True, open_backend=opener
     )
     dash.machine.close()
     try:
@@ -243,15 +226,7 @@ def test_a_live_backend_that_cannot_open_is_shown_and_the_simulation_stays(
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     sim = opener("sim")
-    dash = Dashboard(
-        server,
-        sim,
-        tmp_path,
-        initial=LINEAR,
-        png_figures=False,
-        stream_gap_s=ONE_AT_A_TIME,
-        open_backend=opener,
-    )
+    dash = plain_dashboard(server, sim, tmp_path, open_backend=opener)
     dash.machine.close()
     try:
         dash.machine.switch.value = "live hardware"
@@ -269,15 +244,7 @@ def test_a_live_arm_without_stages_mirrors_the_joints_only(tmp_path: Path) -> No
     backend = FakeLiveBackend(motion_allowed=False)
     backend.set_reading(np.radians([7.0, -60.0, 90.0, -120.0, -90.0, 0.0]), None)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    dash = Dashboard(
-        server,
-        backend,
-        tmp_path,
-        initial=LINEAR,
-        png_figures=False,
-        stream_gap_s=ONE_AT_A_TIME,
-        live=True,
-    )
+    dash = plain_dashboard(server, backend, tmp_path, live=True)
     dash.machine.close()
     try:
         dash.machine.poll_once()

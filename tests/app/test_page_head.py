@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import gzip
 import urllib.request
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,6 @@ from websockets.http11 import Request, Response
 
 from app.dashboard import page_head
 from app.dashboard.page_head import HEAD_JS, MULTISAMPLING_LOG, with_head_script
-from tests.app.browser import chromium, chromium_missing_reason
 from tests.app.conftest import simulated_dashboard
 
 PAGE = b"<!doctype html><html><head><title>t</title></head><body><canvas></canvas></body></html>"
@@ -90,7 +88,6 @@ def test_the_served_dashboard_page_carries_the_script(tmp_path: Path) -> None:
     assert head[head.find(b">") + 1 :].startswith(b"<script>" + HEAD_JS.encode())
 
 
-REASON = chromium_missing_reason()
 # What viser's client does when it mounts its 3-D view (R3F's default: multisampled).
 CONTEXT_JS = """() => {
   const gl = document.querySelector("canvas").getContext("webgl2", { antialias: true });
@@ -105,14 +102,6 @@ for (const proto of [WebGLRenderingContext.prototype, WebGL2RenderingContext.pro
   };
 }
 """
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    if REASON is not None:
-        pytest.skip(f"browser test skipped: {REASON}")
-    with chromium() as opened:
-        yield opened
 
 
 @pytest.mark.browser

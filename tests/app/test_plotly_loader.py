@@ -11,7 +11,7 @@ first statistics come before plotly.js runs, and its figures are drawn.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,6 @@ import pytest
 from app.dashboard.client_fixes import PLOTLY_PURGE_GUARD_JS
 from app.dashboard.plotly_loader import LOAD_JS, SHIM_JS, factory_js
 from app.dashboard.rawclient import RawClient
-from tests.app.browser import chromium, chromium_missing_reason
 from tests.app.conftest import drawn, simulated_dashboard
 from tests.hardware.emulator_process import wait_for
 
@@ -68,7 +67,6 @@ def test_a_page_gets_plotly_js_once_after_the_stand_in_and_asked_for_after_its_s
     assert stats < _index(messages, lambda m: m.get("source") == LOAD_JS)
 
 
-REASON = chromium_missing_reason()
 # Sets ``window.Plotly`` at the end, as plotly.min.js does; counts its own runs.
 FAKE_PLOTLY = """
 window.__runs = (window.__runs || 0) + 1;
@@ -89,14 +87,6 @@ TWO_PLOTS = """() => {
   window.Plotly.react(document.getElementById("b"), [{ y: [2, 1, 3] }], {}, {});
   window.Plotly.purge(document.getElementById("b"));
 }"""
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    if REASON is not None:
-        pytest.skip(f"browser test skipped: {REASON}")
-    with chromium() as opened:
-        yield opened
 
 
 @pytest.mark.browser

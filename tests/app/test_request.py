@@ -22,7 +22,7 @@ from app.dashboard.controls import box_label
 from app.formats.request import AnalysisSettings, FieldError, build_request
 from hardware.config import LabConfig
 from hardware.factory import open_backend
-from tests.app.conftest import LINEAR, ONE_AT_A_TIME, settle
+from tests.app.conftest import LINEAR, plain_dashboard, settle
 from tests.hardware.emulator_process import start_ur_emulator, wait_for
 
 Q0 = np.array([0.3, -1.2, 1.4, -0.6, 1.1, 0.2])
@@ -165,15 +165,7 @@ def controller() -> Iterator[Any]:
 def live_dashboard(controller: Any, tmp_path: Path) -> Iterator[Dashboard]:
     backend = open_backend("live", LabConfig(ur_host=controller.host), allow_motion=False)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    dash = Dashboard(
-        server,
-        backend,
-        tmp_path,
-        initial=LINEAR,
-        png_figures=False,
-        stream_gap_s=ONE_AT_A_TIME,
-        live=True,
-    )
+    dash = plain_dashboard(server, backend, tmp_path, live=True)
     dash.machine.close()  # the test drives the polls itself
     try:
         yield dash
