@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import viser
 
-from app.dashboard import plotly_loader
+from app.dashboard import page_js, plotly_loader
 
 KEY_GUARD_JS = """
 (() => {
@@ -117,8 +117,5 @@ NUMBER_BOX_GUARD_JS = r"""
 
 def install(server: viser.ViserServer) -> None:
     """Send the guards to every browser (now and later)."""
-    from viser import _messages
-
-    gui = server.gui
     for source in (KEY_GUARD_JS, PLOTLY_PURGE_GUARD_JS, NUMBER_BOX_GUARD_JS):
-        gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=source))
+        page_js.run(server.gui, source)

@@ -17,7 +17,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
-from app.dashboard import plotly_loader
+from app.dashboard import page_js, plotly_loader
 from app.dashboard.compute import Computed
 from app.dashboard.figures import PANEL_FIGURE_WIDTH_PX, pdf_figure, plot_config
 from app.dashboard.geometry import drawn_factor, ellipsoid_pose, thickness_note
@@ -200,12 +200,8 @@ class BrowserDisplay:
         # reports its canvas size with the camera.
         self.window_height.on_update(lambda _e: self.fit_to_window())
         client.camera.on_update(lambda _camera: self.fit_to_window())
-        from viser import _messages  # the JavaScript message viser itself uses for plotly
-
-        client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
-            _messages.RunJavascriptMessage(
-                source=_REPORT_WINDOW_HEIGHT_JS.replace("BOX", self.window_height._impl.uuid)
-            )
+        page_js.run(
+            client.gui, _REPORT_WINDOW_HEIGHT_JS.replace("BOX", self.window_height._impl.uuid)
         )
 
     def fit_to_window(self) -> None:

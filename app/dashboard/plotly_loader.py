@@ -35,6 +35,8 @@ from pathlib import Path
 
 import viser
 
+from app.dashboard import page_js
+
 FALLBACK_MS = 5000
 """Run plotly.js this long after it arrived, if no statistics have asked for it."""
 IDLE_MS = 1000
@@ -123,28 +125,22 @@ def factory_js(fallback_ms: int = FALLBACK_MS, source: str | None = None) -> str
     )
 
 
-def _queue(gui: viser.GuiApi, source: str) -> None:
-    from viser import _messages  # the message viser itself sends plotly.js in
-
-    gui._websock_interface.queue_message(_messages.RunJavascriptMessage(source=source))
-
-
 def install(server: viser.ViserServer) -> None:
     """Send the stand-in and the deferred plotly.js to every browser; before any plot."""
     gui = server.gui
     if gui._setup_plotly_js:
         raise RuntimeError("plotly_loader.install must come before the first shared plot")
     gui._setup_plotly_js = True  # viser: do not send plotly.js yourself
-    _queue(gui, SHIM_JS)
-    _queue(gui, factory_js())
+    page_js.run(gui, SHIM_JS)
+    page_js.run(gui, factory_js())
 
 
 def prepare(client: viser.ClientHandle) -> None:
     """Give ``client`` the stand-in before its own plots, and keep viser's copy away."""
     client.gui._setup_plotly_js = True
-    _queue(client.gui, SHIM_JS)
+    page_js.run(client.gui, SHIM_JS)
 
 
 def load(client: viser.ClientHandle) -> None:
     """Have ``client``'s page run plotly.js now (its first statistics are sent)."""
-    _queue(client.gui, LOAD_JS)
+    page_js.run(client.gui, LOAD_JS)

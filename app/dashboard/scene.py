@@ -15,6 +15,7 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
+from app.dashboard import page_js
 from app.dashboard.geometry import (
     ScenePose,
     StageGeometry,
@@ -273,11 +274,7 @@ def pixel_ratio_js(light: bool, keep_url_dpr: bool = True) -> str:
 
 def _set_pixel_ratio(client: viser.ClientHandle, light: bool) -> None:
     """Draw ``client``'s 3-D view at the light density, or at viser's own (full look)."""
-    from viser import _messages
-
-    client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
-        _messages.RunJavascriptMessage(source=pixel_ratio_js(light))
-    )
+    page_js.run(client.gui, pixel_ratio_js(light))
 
 
 def start_light(server: viser.ViserServer) -> None:
@@ -301,8 +298,6 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
     where the browser's WebGL renderer is not a software one, or cannot be read. The box
     stays a normal control the user can tick or untick.
     """
-    from viser import _messages  # the JavaScript message viser itself uses for plotly
-
     box = client.gui.add_checkbox(
         LIGHT_RENDERING_LABEL,
         initial_value=True,
@@ -321,7 +316,5 @@ def offer_light_rendering(client: viser.ClientHandle) -> viser.GuiCheckboxHandle
 
     add_grid(client.scene, light=True)
     _set_pixel_ratio(client, light=True)
-    client.gui._websock_interface.queue_message(  # type: ignore[attr-defined]
-        _messages.RunJavascriptMessage(source=_DETECT_SOFTWARE_JS)
-    )
+    page_js.run(client.gui, _DETECT_SOFTWARE_JS)
     return box
