@@ -24,7 +24,7 @@ from typing import Any
 
 from websockets.http11 import Request, Response
 
-from app.dashboard.scene import SOFTWARE_RENDERERS
+from app.dashboard.scene import RENDERER_NAME_JS, SOFTWARE_RENDERERS
 
 ProcessRequest = Callable[[Any, Request], Any]
 
@@ -37,18 +37,7 @@ HEAD_JS = """
     console.info("LOG on (?antialias)");
     return;
   }
-  let name = "";
-  try {
-    const gl = document.createElement("canvas").getContext("webgl2")
-      || document.createElement("canvas").getContext("webgl");
-    const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
-    name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
-    const lose = gl && gl.getExtension("WEBGL_lose_context");
-    if (lose) lose.loseContext();
-  } catch (error) {
-    console.warn(`LOG on: the WebGL renderer could not be read (${error})`);
-    return;
-  }
+  const name = NAME;
   if (!new RegExp("RENDERERS", "i").test(name)) {
     console.info(`LOG on ("${name}")`);
     return;
@@ -63,6 +52,7 @@ HEAD_JS = """
   console.info(`LOG off (software WebGL "${name}")`);
 })();
 """.replace("RENDERERS", SOFTWARE_RENDERERS).replace("LOG", MULTISAMPLING_LOG)
+HEAD_JS = HEAD_JS.replace("NAME", RENDERER_NAME_JS)
 
 _TAG = f"<script>{HEAD_JS}</script>".encode()
 _PAGES = ("/", "/index.html")

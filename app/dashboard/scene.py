@@ -128,6 +128,23 @@ LIGHT_RENDERING_LABEL = "Light 3-D rendering"
 # WebGL renderer names of software rasterisers (Chrome's SwiftShader, Mesa's llvmpipe
 # and softpipe, Windows' basic render driver): no GPU, so every redraw costs CPU.
 SOFTWARE_RENDERERS = "SwiftShader|llvmpipe|softpipe|Software|Basic Render"
+RENDERER_NAME_JS = """(window.__augurWebglRenderer ??= (() => {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl2")
+      || document.createElement("canvas").getContext("webgl");
+    const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
+    const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+    const lose = gl && gl.getExtension("WEBGL_lose_context");
+    if (lose) lose.loseContext();
+    return name;
+  } catch (error) {
+    console.warn(`augur: the WebGL renderer could not be read (${error})`);
+    return "";
+  }
+})())"""
+"""A page-script expression: the browser's WebGL renderer name, "" where WebGL or the
+name is missing. Read once a page, on a throwaway context released at once, and kept on
+``window`` for the page's other scripts (``page_head``'s, then the light box's check)."""
 RENDERER_LOG = "augur: WebGL renderer"
 """How the detection script's console line starts; ``LIGHT_KEPT`` ends it in software."""
 LIGHT_KEPT = "software, light 3-D rendering kept"
@@ -136,10 +153,7 @@ LIGHT_KEPT = "software, light 3-D rendering kept"
 # control; either way say in the console what was found.
 _DETECT_SOFTWARE_JS = """
 (() => {
-  const gl = document.createElement("canvas").getContext("webgl2")
-    || document.createElement("canvas").getContext("webgl");
-  const info = gl && gl.getExtension("WEBGL_debug_renderer_info");
-  const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)) : "";
+  const name = NAME;
   const software = new RegExp("RENDERERS", "i").test(name);
   const verdict = software ? "KEPT" : "full 3-D rendering";
   console.info(`LOG "${name}": ${verdict}`);
@@ -155,6 +169,7 @@ _DETECT_SOFTWARE_JS = """
 })();
 """.replace("RENDERERS", SOFTWARE_RENDERERS).replace("LABEL", LIGHT_RENDERING_LABEL)
 _DETECT_SOFTWARE_JS = _DETECT_SOFTWARE_JS.replace("KEPT", LIGHT_KEPT).replace("LOG", RENDERER_LOG)
+_DETECT_SOFTWARE_JS = _DETECT_SOFTWARE_JS.replace("NAME", RENDERER_NAME_JS)
 
 
 def renderer_line(console: Iterable[str]) -> str | None:

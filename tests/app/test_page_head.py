@@ -104,6 +104,19 @@ for (const proto of [WebGLRenderingContext.prototype, WebGL2RenderingContext.pro
 """
 
 
+# Count the reads of the renderer's name (UNMASKED_RENDERER_WEBGL).
+COUNT_READS_JS = """
+window.__reads = 0;
+for (const proto of [WebGLRenderingContext.prototype, WebGL2RenderingContext.prototype]) {
+  const getParameter = proto.getParameter;
+  proto.getParameter = function (p) {
+    if (p === 0x9246) window.__reads += 1;
+    return getParameter.call(this, p);
+  };
+}
+"""
+
+
 @pytest.mark.browser
 @pytest.mark.parametrize(
     ("query", "gpu", "antialias", "says"),
@@ -132,5 +145,30 @@ def test_multisampling_is_off_under_software_webgl_only(
         assert page.evaluate(CONTEXT_JS) is antialias
         lines = [line for line in console if line.startswith(MULTISAMPLING_LOG)]
         assert lines and lines[0].startswith(f"{MULTISAMPLING_LOG} {says}"), console
+    finally:
+        page.close()
+
+
+@pytest.mark.browser
+def test_the_renderer_is_read_once_a_page_for_both_scripts(browser: Any) -> None:
+    """The head script reads the WebGL renderer; the light box's check reuses what it read."""
+    from app.dashboard.scene import _DETECT_SOFTWARE_JS, RENDERER_LOG
+
+    page = browser.new_page()
+    console: list[str] = []
+    page.on("console", lambda message: console.append(message.text))
+    try:
+        page.add_init_script(COUNT_READS_JS)
+        page.route(
+            "http://127.0.0.1:9/**",
+            lambda route: route.fulfill(
+                body=with_head_script(PAGE), content_type="text/html; charset=utf-8"
+            ),
+        )
+        page.goto("http://127.0.0.1:9/")
+        page.evaluate(_DETECT_SOFTWARE_JS)
+        assert page.evaluate("window.__reads") == 1
+        said = [line for line in console if line.startswith(RENDERER_LOG)]
+        assert said and "SwiftShader" in said[0], console
     finally:
         page.close()
