@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import gzip
 import urllib.request
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -117,6 +119,30 @@ for (const proto of [WebGLRenderingContext.prototype, WebGL2RenderingContext.pro
 """
 
 
+@contextmanager
+def _page(
+    browser: Any, query: str = "", init: str | None = None
+) -> Iterator[tuple[Any, list[str]]]:
+    """A page of ``PAGE`` with the head script, at 127.0.0.1:9/``query`` through
+    playwright's router (no socket), ``init`` run before it; and its console's lines."""
+    page = browser.new_page()
+    console: list[str] = []
+    page.on("console", lambda message: console.append(message.text))
+    try:
+        if init is not None:
+            page.add_init_script(init)
+        page.route(
+            "http://127.0.0.1:9/**",
+            lambda route: route.fulfill(
+                body=with_head_script(PAGE), content_type="text/html; charset=utf-8"
+            ),
+        )
+        page.goto(f"http://127.0.0.1:9/{query}")
+        yield page, console
+    finally:
+        page.close()
+
+
 @pytest.mark.browser
 @pytest.mark.parametrize(
     ("query", "gpu", "antialias", "says"),
@@ -129,24 +155,10 @@ for (const proto of [WebGLRenderingContext.prototype, WebGL2RenderingContext.pro
 def test_multisampling_is_off_under_software_webgl_only(
     browser: Any, query: str, gpu: bool, antialias: bool, says: str
 ) -> None:
-    page = browser.new_page()
-    console: list[str] = []
-    page.on("console", lambda message: console.append(message.text))
-    try:
-        if gpu:
-            page.add_init_script(GPU_NAME_JS)
-        page.route(
-            "http://127.0.0.1:9/**",
-            lambda route: route.fulfill(
-                body=with_head_script(PAGE), content_type="text/html; charset=utf-8"
-            ),
-        )
-        page.goto(f"http://127.0.0.1:9/{query}")
+    with _page(browser, query, GPU_NAME_JS if gpu else None) as (page, console):
         assert page.evaluate(CONTEXT_JS) is antialias
         lines = [line for line in console if line.startswith(MULTISAMPLING_LOG)]
         assert lines and lines[0].startswith(f"{MULTISAMPLING_LOG} {says}"), console
-    finally:
-        page.close()
 
 
 @pytest.mark.browser
@@ -154,21 +166,8 @@ def test_the_renderer_is_read_once_a_page_for_both_scripts(browser: Any) -> None
     """The head script reads the WebGL renderer; the light box's check reuses what it read."""
     from app.dashboard.scene import _DETECT_SOFTWARE_JS, RENDERER_LOG
 
-    page = browser.new_page()
-    console: list[str] = []
-    page.on("console", lambda message: console.append(message.text))
-    try:
-        page.add_init_script(COUNT_READS_JS)
-        page.route(
-            "http://127.0.0.1:9/**",
-            lambda route: route.fulfill(
-                body=with_head_script(PAGE), content_type="text/html; charset=utf-8"
-            ),
-        )
-        page.goto("http://127.0.0.1:9/")
+    with _page(browser, init=COUNT_READS_JS) as (page, console):
         page.evaluate(_DETECT_SOFTWARE_JS)
         assert page.evaluate("window.__reads") == 1
         said = [line for line in console if line.startswith(RENDERER_LOG)]
         assert said and "SwiftShader" in said[0], console
-    finally:
-        page.close()
