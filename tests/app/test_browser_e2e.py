@@ -163,8 +163,8 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
     # The page's head script made viser's 3-D view without multisampling (software WebGL).
     multisampling = [line for line in ui.console if line.startswith(MULTISAMPLING_LOG)]
     assert multisampling and "off (software WebGL" in multisampling[0], multisampling
-    gl = f"document.querySelector({CANVAS!r}).getContext('webgl2')"
-    assert page.evaluate(f"{gl}.getContextAttributes().antialias") is False
+    canvas = f"document.querySelector({CANVAS!r})"
+    assert page.evaluate(f"{canvas}.getContext('webgl2').getContextAttributes().antialias") is False
     # The robot is drawn: hiding its meshes changes a good share of the canvas (about 9 %
     # of this view here; the grid and background stay).
     dash.scene.arm.show_visual = False
@@ -179,7 +179,6 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
     # density, through viser's own settings; a page opened with ?fixedDpr (this one,
     # LOW_DPR) keeps its density. The script is run here as it is sent, but for that.
     settings = "window.__viserTestpoints.devSettings"
-    canvas = f"document.querySelector({CANVAS!r})"
     assert page.evaluate(f"{settings}.get().fixedDpr") == LOW_DPR
     try:
         page.evaluate(pixel_ratio_js(light=True, keep_url_dpr=False))
