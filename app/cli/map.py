@@ -220,6 +220,8 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 
 def write_outputs(result: MapResult, out: str | None, csv: str | None) -> list[str]:
     """Write the HTML (and PNG where static export works) and CSV; return lines to print."""
+    from app.formats.export import write_png
+
     lines = []
     if out is not None:
         path = Path(out)
@@ -228,7 +230,7 @@ def write_outputs(result: MapResult, out: str | None, csv: str | None) -> list[s
         lines.append(f"map written to {path}")
         png = path.with_suffix(".png")
         try:
-            fig.write_image(png, format="png", width=1400, height=650)
+            write_png(fig.update_layout(width=1400, height=650), png)
             lines.append(f"map written to {png}")
         except Exception as exc:  # kaleido raises its own types when Chrome is missing
             lines.append(f"{png} not written (static export unavailable: {exc})")

@@ -61,15 +61,52 @@ def write_pngs(figures: Mapping[str, go.Figure], folder: Path) -> Export:
     reason = missing_reason()
     if reason is not None:
         return Export((), tuple(f"{name} skipped: {reason}" for name in names))
-    import plotly.io as pio
-
     try:
-        pio.write_images(list(figures.values()), [folder / name for name in names], scale=PNG_SCALE)
+        _kaleido_pngs([(figure, folder / f"{name}.png") for name, figure in figures.items()])
     except Exception as exc:  # kaleido and choreographer raise their own types
         return Export(
             (), tuple(f"{name} skipped: the static export failed ({exc})" for name in names)
         )
     return Export(tuple(names), ())
+
+
+KALEIDO_OPTIONS: dict[str, object] = {"mathjax": False}
+"""What kaleido's page loads besides the plotly.js installed with plotly: nothing.
+
+Left unset (as ``plotly.io.write_image`` leaves it unless ``plotly.io.defaults.mathjax``
+names a file), kaleido's page loads MathJax from cdnjs.cloudflare.com at every export: a
+request off the lab network that no figure of augur needs (none has LaTeX text)."""
+
+
+def _kaleido_pngs(figures: list[tuple[go.Figure, Path]], scale: float = PNG_SCALE) -> None:
+    """Write each figure as PNG at its layout size (plotly's default size where it has
+    none) times ``scale``, in one kaleido session (one browser start); raise on failure."""
+    import kaleido
+    import plotly.io as pio
+
+    specs = [
+        {
+            "fig": figure.to_dict(),
+            "path": path,
+            "opts": {
+                "format": "png",
+                "width": figure.layout.width or pio.defaults.default_width,
+                "height": figure.layout.height or pio.defaults.default_height,
+                "scale": scale,
+            },
+        }
+        for figure, path in figures
+    ]
+    kaleido.write_fig_from_object_sync(specs, kopts=dict(KALEIDO_OPTIONS))
+
+
+def write_png(figure: go.Figure, path: Path, scale: float = 1.0) -> None:
+    """Write one figure as ``path`` (PNG) at its layout size times ``scale``; raise on
+    failure, with kaleido's or choreographer's error, or saying what is missing."""
+    reason = missing_reason()
+    if reason is not None:
+        raise RuntimeError(reason)
+    _kaleido_pngs([(figure, path)], scale)
 
 
 def html_to_pdf(html: Path, pdf: Path) -> Export:

@@ -69,14 +69,12 @@ def test_map_values_are_those_of_their_configurations() -> None:
 def test_outputs_are_written(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import plotly.graph_objects as go
-
     def no_static_export(*args: object, **kwargs: object) -> None:
         raise RuntimeError("no Chrome here")
 
-    # The PNG beside the HTML is kaleido's (a Chromium start, 1.5 s of CPU, which the
-    # report bundle's test runs for real); here its failure must cost one line, not the map.
-    monkeypatch.setattr(go.Figure, "write_image", no_static_export)
+    # The PNG beside the HTML is kaleido's (a Chromium start, 4 s of CPU, which the report
+    # bundle's test runs for real); here its failure must cost one line, not the map.
+    monkeypatch.setattr("app.formats.export._kaleido_pngs", no_static_export)
     html, csv = tmp_path / "map.html", tmp_path / "map.csv"
     assert main(["map", *SMALL, "--out", str(html), "--csv", str(csv)]) == 0
     text = capsys.readouterr().out

@@ -67,7 +67,19 @@ def test_without_chromium_every_skipped_file_is_named(
 
 @needs_chromium
 @pytest.mark.slow
-def test_bundle_has_report_layout_pngs_a_report_page_and_its_pdf(dashboard: Dashboard) -> None:
+def test_bundle_has_report_layout_pngs_a_report_page_and_its_pdf(
+    dashboard: Dashboard, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import kaleido
+
+    # The page kaleido renders the figures in, as it writes it for this export.
+    pages: list[str] = []
+    generate = kaleido.PageGenerator.generate_index
+    monkeypatch.setattr(
+        kaleido.PageGenerator,
+        "generate_index",
+        lambda self: pages.append(generate(self)) or pages[-1],
+    )
     settle(dashboard, LINEAR)
     dashboard.png_figures = True
     try:
@@ -89,6 +101,11 @@ def test_bundle_has_report_layout_pngs_a_report_page_and_its_pdf(dashboard: Dash
     assert '<img src="pdfs.png"' in page and "joints (0, -60, 90, -120, -90, 0) deg" in page
     notes = " ".join(bundle.notes)
     assert "png" not in notes.replace("view.png", "")  # only the browser-less view is skipped
+    # Its scripts are files on this machine (plotly.js from plotly's package): no MathJax
+    # from a CDN, kaleido's default, which would reach off the lab network at every export.
+    (page_html,) = pages
+    scripts = re.findall(r'<script src="([^"]+)"', page_html)
+    assert scripts and all(src.startswith("file://") for src in scripts), scripts
     print(f"bundle with PNGs and PDF in {elapsed:.1f} s")
 
 
