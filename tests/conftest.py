@@ -54,6 +54,12 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     jit_env = {aot.ENV_KERNELS: "jit"}
     if not kernels.cached() or aot.unavailable() is None and not aot.module_path().exists():
         print("\ncompiling the Monte Carlo kernels once for this run (their cache is empty)")
+    if _jit_warmed(jit_env):
+        # The record of an earlier warm-up in a JIT-only process, for these very sources:
+        # a process of that kind would only load what is cached (1.2 s before any worker
+        # starts, on a warm run); the module is built below only where it is missing.
+        kernels.build_ahead_of_time()
+        return
     # Both kinds a test can meet, side by side: numba's JIT kernels in a process of their
     # own (where the compiled module exists, an analysis here would not call them all,
     # and a JIT test in a fresh process would then compile and say so), and the module
@@ -68,6 +74,23 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     finally:
         if jit.wait() != 0:
             raise RuntimeError("warming numba's JIT kernels failed (see the output above)")
+
+
+def _jit_warmed(jit_env: dict[str, str]) -> bool:
+    """Whether a process with ``jit_env`` (every kernel numba's) would find all of them
+    cached: the record it leaves once it found them so (``kernels.warmed_record``)."""
+    from kinematics import kernels
+
+    saved = {name: os.environ.get(name) for name in jit_env}
+    os.environ.update(jit_env)
+    try:
+        return kernels.warmed_record().exists()
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                del os.environ[name]
+            else:
+                os.environ[name] = value
 
 
 def _with_repo(path: str | None) -> str:
