@@ -276,9 +276,11 @@ def test_closed_loop_on_the_emulated_ur_and_zaber_chain() -> None:
             joint_acceleration_rad_s2=8.0,
         )
         with LiveBackend(config, allow_motion=True) as backend:
-            wait_for(lambda: backend.state().healthy, 5.0, "both devices connected")
+            # Upper bounds only (each returns once it holds): a loaded run of the whole suite
+            # has taken seconds to connect and to home.
+            wait_for(lambda: backend.state().healthy, 30.0, "both devices connected")
             wait_for(
-                lambda: backend.arm is not None and backend.arm.motion_ready(), 5.0, "UR script"
+                lambda: backend.arm is not None and backend.arm.motion_ready(), 30.0, "UR script"
             )
             backend.home_stages()
             wait_for(
@@ -288,7 +290,7 @@ def test_closed_loop_on_the_emulated_ur_and_zaber_chain() -> None:
                     and all(r.homed)
                     and not any(r.busy)
                 ),
-                5.0,
+                30.0,
                 "homing",
             )
             rng = np.random.default_rng(66)
