@@ -43,7 +43,7 @@ from app.dashboard.controls import (
     build_controls,
     on_any,
 )
-from app.dashboard.debounce import STREAM_GAP_S, Debounce
+from app.dashboard.debounce import FIGURE_DELAY_S, STREAM_GAP_S, Debounce
 from app.dashboard.display import DEFAULT_MAGNIFICATION, BrowserDisplay, Places
 from app.dashboard.editors import SharedEdits
 from app.dashboard.figures import budget_figure, pdf_figure, plot_config, report_figure
@@ -121,6 +121,9 @@ class Dashboard:
         stream_gap_s: Results closer than this (s) are one stream, whose figures wait
             until it rests (``app.dashboard.debounce``); 0 takes every result alone
             (``FIGURE_DELAY_S``), for a caller that waits for each result before the next.
+        figure_delay_s: The quiet time before a lone result's figures are drawn
+            (``FIGURE_DELAY_S``: a user's next keystroke within it costs no redraw); 0
+            draws them at once, for a caller that changes nothing while it waits.
     """
 
     def __init__(
@@ -135,6 +138,7 @@ class Dashboard:
         assets_dir: Path | None = None,
         open_backend: Callable[[str], Backend] | None = None,
         stream_gap_s: float = STREAM_GAP_S,
+        figure_delay_s: float = FIGURE_DELAY_S,
     ) -> None:
         self.server = server
         self.backend = backend
@@ -234,7 +238,9 @@ class Dashboard:
         self.results_panel.dock_below(gui.main_panel)
         client_fixes.install(server)
 
-        self.figure_debounce = Debounce(self._draw_held_figures, stream_gap_s=stream_gap_s)
+        self.figure_debounce = Debounce(
+            self._draw_held_figures, delay_s=figure_delay_s, stream_gap_s=stream_gap_s
+        )
         self.worker: CoalescingWorker[AnalysisRequest, Computed] = CoalescingWorker(
             compute, self._show
         )

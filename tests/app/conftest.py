@@ -39,6 +39,7 @@ def plain_dashboard(
         "initial": LINEAR,
         "png_figures": False,
         "stream_gap_s": ONE_AT_A_TIME,
+        "figure_delay_s": 0.0,
     }
     return Dashboard(server, backend, reports, **{**settings, **options})
 
