@@ -210,6 +210,7 @@ def test_switching_between_simulation_and_live_and_the_controller_dh(tmp_path: P
         assert not any(h.disabled for h in dash.controls.joints)
     finally:
         dash.close()
+        dash.backend.close()  # the simulation switched back to streams until closed
         server.stop()
 
 
@@ -237,6 +238,7 @@ def test_a_live_backend_that_cannot_open_is_shown_and_the_simulation_stays(
         assert "connection refused" in dash.machine.status.content
     finally:
         dash.close()
+        sim.close()  # the caller's, as in ``augur serve``: its thread streams until closed
         server.stop()
 
 
