@@ -170,28 +170,44 @@ def _rot(axis: int, angle: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
+def _link_rotations(*cos_sin: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return shape (..., 3, 3): Rz(theta) Rx(alpha) Ry(beta), written out, from the
+    cosines and sines of theta, alpha and beta (each (...)), in that order."""
+    ct, st, ca, sa, cb, sb = cos_sin
+    out = np.empty(ct.shape + (3, 3))
+    # Rz Rx = [[ct, -st ca, st sa], [st, ct ca, -ct sa], [0, sa, ca]]; then Ry mixes
+    # columns 0 and 2 by beta and keeps column 1.
+    first = (ct, st, np.zeros_like(ct))
+    third = (st * sa, -ct * sa, ca)
+    for row in range(3):
+        out[..., row, 0] = first[row] * cb - third[row] * sb
+        out[..., row, 2] = first[row] * sb + third[row] * cb
+    out[..., 0, 1], out[..., 1, 1], out[..., 2, 1] = -st * ca, ct * ca, sa
+    return out
+
+
 def _stage_axes(square: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
     """Return the unit axes (..., 3, 3) and their derivatives d u_y/d xy, d u_z/d xz, d u_z/d yz.
 
     Same convention as ``StageConfig.axes_stage``: u_y = (sin xy, cos xy, 0),
     u_z = v / |v| with v = (sin xz, sin yz, 1).
     """
-    xy, xz, yz = square[..., 0], square[..., 1], square[..., 2]
-    zero, one = np.zeros_like(xy), np.ones_like(xy)
-    ux = np.stack([one, zero, zero], axis=-1)
-    uy = np.stack([np.sin(xy), np.cos(xy), zero], axis=-1)
-    v = np.stack([np.sin(xz), np.sin(yz), one], axis=-1)
-    norm = np.linalg.norm(v, axis=-1, keepdims=True)
-    uz = v / norm
-
-    def unit_derivative(dv: NDArray[np.float64]) -> NDArray[np.float64]:
-        # d(v/|v|) = (dv - u (u . dv)) / |v|
-        return (dv - uz * np.sum(uz * dv, axis=-1, keepdims=True)) / norm
-
-    duy_xy = np.stack([np.cos(xy), -np.sin(xy), zero], axis=-1)
-    duz_xz = unit_derivative(np.stack([np.cos(xz), zero, zero], axis=-1))
-    duz_yz = unit_derivative(np.stack([zero, np.cos(yz), zero], axis=-1))
-    return np.stack([ux, uy, uz], axis=-1), duy_xy, duz_xz, duz_yz
+    lead = square.shape[:-1]
+    s, c = np.sin(square), np.cos(square)  # (..., 3): xy, xz, yz
+    norm = np.sqrt(1.0 + s[..., 1] ** 2 + s[..., 2] ** 2)[..., None]
+    axes = np.zeros(lead + (3, 3))
+    axes[..., 0, 0] = 1.0
+    axes[..., 0, 1], axes[..., 1, 1] = s[..., 0], c[..., 0]
+    axes[..., 0, 2], axes[..., 1, 2], axes[..., 2, 2] = s[..., 1], s[..., 2], 1.0
+    uz = axes[..., :, 2] = axes[..., :, 2] / norm
+    duy_xy = np.zeros(lead + (3,))
+    duy_xy[..., 0], duy_xy[..., 1] = c[..., 0], -s[..., 0]
+    # d(v/|v|) = (dv - u (u . dv)) / |v|, for dv along x (xz) and along y (yz)
+    duz_xz = -uz * (uz[..., 0] * c[..., 1])[..., None]
+    duz_xz[..., 0] += c[..., 1]
+    duz_yz = -uz * (uz[..., 1] * c[..., 2])[..., None]
+    duz_yz[..., 1] += c[..., 2]
+    return axes, duy_xy, duz_xz / norm, duz_yz / norm
 
 
 @dataclass(frozen=True)
@@ -228,19 +244,26 @@ def _forward(robot: AugmentedRobot, x: NDArray[np.float64], cte_per_k: float) ->
     beta[..., BETA_LINKS] += x[..., BETA]
     d = d_base * thermal[..., None]
     a = a_base * thermal[..., None]
-    rot = np.broadcast_to(np.eye(3), lead + (3, 3)).copy()
-    pos = np.zeros(lead + (3,))
-    frames = {k: np.empty(lead + (6, 3)) for k in ("z_prev", "o_prev", "x", "y", "o")}
+    # Link i turns the frame by Rz(theta_i) Rx(alpha_i) Ry(beta_i), made at once for all
+    # six; the chain of frames is then one small product per link. The columns a link
+    # needs between its factors are sums of its incoming frame's columns (Rz keeps z, Rx
+    # keeps x), and the origins are the running sum of the d and a steps.
+    cos_t, sin_t, cos_a, sin_a = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    link = _link_rotations(cos_t, sin_t, cos_a, sin_a, np.cos(beta), np.sin(beta))
+    incoming = np.empty(lead + (6, 3, 3))
+    rot = np.zeros(lead + (3, 3))
+    rot[..., [0, 1, 2], [0, 1, 2]] = 1.0
     for i in range(6):
-        frames["z_prev"][..., i, :] = rot[..., :, 2]
-        frames["o_prev"][..., i, :] = pos
-        rot = rot @ _rot(2, theta[..., i])
-        pos = pos + rot[..., :, 2] * d[..., i, None] + rot[..., :, 0] * a[..., i, None]
-        rot = rot @ _rot(0, alpha[..., i])
-        frames["x"][..., i, :] = rot[..., :, 0]
-        frames["y"][..., i, :] = rot[..., :, 1]
-        frames["o"][..., i, :] = pos
-        rot = rot @ _rot(1, beta[..., i])
+        incoming[..., i, :, :] = rot
+        rot = rot @ link[..., i, :, :]
+    x_in, y_in, z_in = incoming[..., :, 0], incoming[..., :, 1], incoming[..., :, 2]
+    cos_t, sin_t, cos_a, sin_a = (v[..., None] for v in (cos_t, sin_t, cos_a, sin_a))
+    x_link = x_in * cos_t + y_in * sin_t  # x after Rz(theta)
+    y_link = (y_in * cos_t - x_in * sin_t) * cos_a + z_in * sin_a  # y after Rz Rx
+    o_link = np.cumsum(z_in * d[..., None] + x_link * a[..., None], axis=-2)
+    o_prev = np.concatenate([np.zeros(lead + (1, 3)), o_link[..., :5, :]], axis=-2)
+    pos = o_link[..., 5, :]
+    frames = {"z_prev": z_in, "o_prev": o_prev, "x": x_link, "y": y_link, "o": o_link}
     rz, ry = _rot(2, x[..., MOUNT_R][..., 2]), _rot(1, x[..., MOUNT_R][..., 1])
     rot_err = rz @ ry @ _rot(0, x[..., MOUNT_R][..., 0])
     t_mount = stage.flange2stage[:3, 3] + x[..., MOUNT_T]
