@@ -155,6 +155,18 @@ def optional_output(text: str | None, flag: str, *, force: bool) -> Path | None:
 
 
 def write_figure_html(figure: object, path: Path, flag: str) -> None:
-    """Write a plotly figure as HTML (plotly.js from its CDN) to a checked ``path``."""
-    html = figure.to_html(include_plotlyjs="cdn")  # type: ignore[attr-defined]
+    """Write a plotly figure as HTML to a checked ``path``, with ``plotly.min.js`` beside it.
+
+    The page loads plotly.js from that file, written once per folder (as a reports folder
+    shares one), not from plotly's CDN: a lab PC without internet shows the figure too.
+    """
+    from app.formats.report import PLOTLY_JS, shared_plotly_js
+
+    html = figure.to_html(include_plotlyjs=PLOTLY_JS)  # type: ignore[attr-defined]
     write_text_output(path, html, flag)
+    try:
+        shared_plotly_js(path.parent)
+    except OSError as exc:
+        raise UsageError(
+            f"{flag} {path.parent / PLOTLY_JS}: cannot write: {exc.strerror or exc}"
+        ) from None

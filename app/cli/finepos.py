@@ -14,6 +14,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -187,13 +188,14 @@ def predict_only(
         curves = pdf_curves(pred)
         assert pred.simulation is not None
         ok = pred.simulation.final_m[pred.simulation.converged]
-        pdf_comparison_figure(
+        figure = pdf_comparison_figure(
             curves.open_grid_m,
             curves.open_pdf,
             curves.closed_grid_m,
             curves.closed_pdf,
             histogram(ok, curves.closed_grid_m),
-        ).write_html(args.html, include_plotlyjs="cdn")
+        )
+        write_figure_html(figure, Path(args.html), "--html")
     doc = prediction_document(pred)
     if args.json:
         print(json.dumps(doc, indent=2))

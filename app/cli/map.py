@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from app.cli.analyze import add_uncertainty_arguments, parse_numbers, settings_from_args
+from app.cli.arguments import write_figure_html
 from app.cli.commands import help_of
 from app.cli.errors import UsageError
 from app.cli.plan import OBJECTIVE_HELP, parse_objective
@@ -226,7 +227,7 @@ def write_outputs(result: MapResult, out: str | None, csv: str | None) -> list[s
     if out is not None:
         path = Path(out)
         fig = figure_of(result)
-        fig.write_html(path, include_plotlyjs="cdn", full_html=True)
+        write_figure_html(fig, path, "--out")
         lines.append(f"map written to {path}")
         png = path.with_suffix(".png")
         try:

@@ -141,6 +141,39 @@ def test_html_outputs_are_checked_before_the_work(
     assert (tmp_path / "exists.html").read_text() == "old"
 
 
+def test_html_figures_load_plotly_js_from_beside_them(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each --html page (and ``augur map --out``) names one script, the plotly.min.js
+    written beside it once: plotly's own bundle, not its CDN, which a lab PC without
+    internet cannot reach (the page stayed blank there)."""
+    import re
+
+    from plotly.offline import get_plotlyjs
+
+    from hardware.sim import SimulatedBackend
+
+    kwdefaults = SimulatedBackend.__init__.__kwdefaults__  # as in the test below
+    monkeypatch.setitem(kwdefaults, "joint_speed_rad_s", 3.0)
+    monkeypatch.setitem(kwdefaults, "stage_speed_m_s", 10 * kwdefaults["stage_speed_m_s"])
+    commands = [[*argv, "--readings", "1"] if argv[0] == "finepos" else argv
+                for argv in _html_commands(tmp_path)]  # fmt: skip
+    pages = []
+    for i, argv in enumerate(commands):
+        pages.append(tmp_path / f"f{i}.html")
+        # finepos stops after its one iteration unconverged (exit 1), its plot written.
+        assert main([*argv, "--html", str(pages[-1])]) == (1 if argv[0] == "finepos" else 0)
+    pages.append(tmp_path / "map.html")
+    plane = ["--plane", "z=300", "--extent=-1200,600,-600,600", "--grid", "3"]
+    monkeypatch.setattr("app.formats.export._kaleido_pngs", lambda *a, **k: None)
+    assert main(["map", *plane, "--out", str(pages[-1])]) == 0
+    capsys.readouterr()
+    for page in pages:
+        scripts = re.findall(r'<script[^>]* src="([^"]+)"', page.read_text(encoding="utf-8"))
+        assert scripts == ["plotly.min.js"], (page.name, scripts)
+    assert (tmp_path / "plotly.min.js").read_text(encoding="utf-8") == get_plotlyjs()
+
+
 def test_html_write_failure_is_one_line(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
