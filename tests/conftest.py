@@ -1,8 +1,9 @@
 """Session set-up shared by every test: the compiled kernels once per run, and the order.
 
 The kernels are loaded, or compiled once when numba's cache has none, in the process
-that starts the run; with pytest-xdist that is the controller, before any worker exists,
-so the workers find them cached instead of each compiling the same code.
+that starts the run; with pytest-xdist that is the controller, while the workers start
+and collect, and before it hands any of them a test, so the workers find them cached
+instead of each compiling the same code.
 
 With pytest-xdist the longest tests start first (modules with browser, then slow, then
 emulator tests; collection order within each), and the controller hands out one test at
@@ -14,6 +15,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -64,16 +66,50 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     # own (where the compiled module exists, an analysis here would not call them all,
     # and a JIT test in a fresh process would then compile and say so), and the module
     # compiled ahead of time in this one (only that: the JIT kernels compile once, there).
-    jit = subprocess.Popen(
-        [sys.executable, "-c", "from kinematics import kernels; kernels.warm()"],
-        cwd=REPO,
-        env={**os.environ, "PYTHONPATH": _with_repo(os.environ.get("PYTHONPATH")), **jit_env},
-    )
-    try:
-        kernels.build_ahead_of_time()
-    finally:
-        if jit.wait() != 0:
-            raise RuntimeError("warming numba's JIT kernels failed (see the output above)")
+    # In a thread, so that the workers start and collect meanwhile (the compiling keeps
+    # only 1.4 of 2 cores busy); the first test waits for it (``pytest_runtestloop``).
+    warming = _Warming(jit_env)
+    warming.start()
+    session.config.stash[_WARMING] = warming
+
+
+class _Warming(threading.Thread):
+    """The JIT warm-up process and the ahead-of-time build, side by side; ``error`` is
+    what failed, once the thread has ended."""
+
+    def __init__(self, jit_env: dict[str, str]) -> None:
+        super().__init__(name="augur-test-warm-up")
+        self.jit_env = jit_env
+        self.error: str | None = None
+
+    def run(self) -> None:
+        from kinematics import kernels
+
+        env = {**os.environ, "PYTHONPATH": _with_repo(os.environ.get("PYTHONPATH"))}
+        jit = subprocess.Popen(
+            [sys.executable, "-c", "from kinematics import kernels; kernels.warm()"],
+            cwd=REPO,
+            env={**env, **self.jit_env},
+        )
+        try:
+            kernels.build_ahead_of_time()
+        finally:
+            if jit.wait() != 0:
+                self.error = "warming numba's JIT kernels failed (see the output above)"
+
+
+_WARMING = pytest.StashKey[_Warming]()
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtestloop(session: pytest.Session) -> None:
+    """Before the first test (handed to a worker, or run here): the kernels are ready."""
+    warming = session.config.stash.get(_WARMING, None)
+    if warming is None:
+        return
+    warming.join()
+    if warming.error is not None:
+        raise RuntimeError(warming.error)
 
 
 def _jit_warmed(jit_env: dict[str, str]) -> bool:
