@@ -209,7 +209,7 @@ def _in_numba_cache() -> bool:
     return True
 
 
-def warmed_record() -> Path:
+def warmed_record(module_runs: bool | None = None) -> Path:
     """Return the file whose presence says every kernel was found in numba's cache.
 
     Its name hashes what numba's cache depends on: the path, size and time of every
@@ -217,11 +217,17 @@ def warmed_record() -> Path:
     folder (or the user's ``NUMBA_CACHE_DIR``), numba's version (read without importing
     it) and the Python build, and whether the compiled module runs (which kernels are
     asked about). Kept beside the compiled module.
+
+    Args:
+        module_runs: Whether the compiled module runs in the process asked about; default
+            this one's. False names the record of a process whose kernels are all numba's
+            (``AUGUR_KERNELS=jit``).
     """
+    runs = _module_runs() if module_runs is None else module_runs
     digest = hashlib.sha256(jit_cache.key().encode())
     digest.update(os.environ.get(jit_cache.ENV, "").encode())
     digest.update(aot.numba_version())
-    digest.update(f"{sys.version} {_module_runs()}".encode())
+    digest.update(f"{sys.version} {runs}".encode())
     return aot.cache_dir() / f"jit_cached_{digest.hexdigest()[:16]}"
 
 

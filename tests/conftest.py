@@ -56,7 +56,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     jit_env = {aot.ENV_KERNELS: "jit"}
     if not kernels.cached() or aot.unavailable() is None and not aot.module_path().exists():
         print("\ncompiling the Monte Carlo kernels once for this run (their cache is empty)")
-    if _jit_warmed(jit_env):
+    if kernels.warmed_record(module_runs=False).exists():
         # The record of an earlier warm-up in a JIT-only process, for these very sources:
         # a process of that kind would only load what is cached (1.2 s before any worker
         # starts, on a warm run); the module is built below only where it is missing.
@@ -110,23 +110,6 @@ def pytest_runtestloop(session: pytest.Session) -> None:
     warming.join()
     if warming.error is not None:
         raise RuntimeError(warming.error)
-
-
-def _jit_warmed(jit_env: dict[str, str]) -> bool:
-    """Whether a process with ``jit_env`` (every kernel numba's) would find all of them
-    cached: the record it leaves once it found them so (``kernels.warmed_record``)."""
-    from kinematics import kernels
-
-    saved = {name: os.environ.get(name) for name in jit_env}
-    os.environ.update(jit_env)
-    try:
-        return kernels.warmed_record().exists()
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                del os.environ[name]
-            else:
-                os.environ[name] = value
 
 
 def _with_repo(path: str | None) -> str:

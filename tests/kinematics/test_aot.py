@@ -315,6 +315,17 @@ def test_a_warm_up_s_record_answers_cached_without_numba(
     assert kernels.warmed_record() != record  # the module runs: other kernels are asked
 
 
+def test_the_record_of_a_jit_only_process_is_named_from_any_process(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The test session's start asks, from a process where the compiled module may run,
+    # for the record that a JIT-only process (AUGUR_KERNELS=jit) leaves.
+    asked_from_here = kernels.warmed_record(module_runs=False)
+    monkeypatch.setenv(aot.ENV_KERNELS, "jit")
+    assert kernels.warmed_record() == asked_from_here
+    assert kernels.warmed_record(module_runs=True) != asked_from_here
+
+
 def test_the_module_name_follows_the_kernel_source() -> None:
     # A kernel edited is a new module, never the old machine code under a new source.
     name = aot.module_name()
