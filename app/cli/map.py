@@ -221,10 +221,10 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
 
 def write_outputs(result: MapResult, out: str | None, csv: str | None) -> list[str]:
     """Write the HTML (and PNG where static export works) and CSV; return lines to print."""
-    from app.formats.export import write_png
-
     lines = []
     if out is not None:
+        from app.formats.export import write_png
+
         path = Path(out)
         fig = figure_of(result)
         write_figure_html(fig, path, "--out")
