@@ -143,7 +143,7 @@ class SimulatedBackend:
         # returns at once while they are these very arrays; every command assigns new
         # ones), and the stage reading before rounding, for the true stage position and
         # repeatability draw it was made from (``_stage_reading``). An idle dashboard's
-        # simulation: 2.5 % of a core instead of 5 %.
+        # simulation: 3.3 % of a core instead of 5 %.
         self._reached: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._stage_source: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._stage_before_rounding = np.zeros(3)
@@ -282,14 +282,14 @@ class SimulatedBackend:
 
     def _stage_reading(self) -> NDArray[np.float64]:
         """The stage's reported position before rounding: true + error + repeatability."""
-        source = (self._stage_true, self._stage_repeat_m)
-        if self._stage_source is None or any(
-            kept is not now for kept, now in zip(self._stage_source, source, strict=True)
+        if self._stage_source is None or (
+            self._stage_source[0] is not self._stage_true
+            or self._stage_source[1] is not self._stage_repeat_m
         ):
             self._stage_before_rounding = (
                 self._stage_true + self.stage_error_m(self._stage_true) + self._stage_repeat_m
             )
-            self._stage_source = source
+            self._stage_source = (self._stage_true, self._stage_repeat_m)
         return self._stage_before_rounding
 
     def _step(self, dt: float) -> None:
