@@ -263,7 +263,6 @@ def _forward(robot: AugmentedRobot, x: NDArray[np.float64], cte_per_k: float) ->
     o_link = np.cumsum(z_in * d[..., None] + x_link * a[..., None], axis=-2)
     o_prev = np.concatenate([np.zeros(lead + (1, 3)), o_link[..., :5, :]], axis=-2)
     pos = o_link[..., 5, :]
-    frames = {"z_prev": z_in, "o_prev": o_prev, "x": x_link, "y": y_link, "o": o_link}
     rz, ry = _rot(2, x[..., MOUNT_R][..., 2]), _rot(1, x[..., MOUNT_R][..., 1])
     rot_err = rz @ ry @ _rot(0, x[..., MOUNT_R][..., 0])
     t_mount = stage.flange2stage[:3, 3] + x[..., MOUNT_T]
@@ -275,11 +274,11 @@ def _forward(robot: AugmentedRobot, x: NDArray[np.float64], cte_per_k: float) ->
     local = np.einsum("...ij,...j->...i", axes[0], travel)
     position = origin + np.einsum("...ij,...j->...i", rot_stage, local)
     return _Frames(
-        z_prev=frames["z_prev"],
-        o_prev=frames["o_prev"],
-        x_link=frames["x"],
-        y_link=frames["y"],
-        o_link=frames["o"],
+        z_prev=z_in,
+        o_prev=o_prev,
+        x_link=x_link,
+        y_link=y_link,
+        o_link=o_link,
         a_base=a_base,
         d_base=d_base,
         thermal=thermal,
