@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hardware.limits import (
+    RTDE_STALE_AFTER_MAX_S,
     STAGE_AXES,
     STAGE_TRAVEL_M,
     UR5_JOINT_LIMITS_RAD,
@@ -135,6 +136,8 @@ class LabConfig:
         zaber_axes: Chain address of stage x, y, z.
         microstep_m: Length of one native Zaber unit (microstep), m.
         ur_frequency_hz: RTDE receive rate, Hz (125 on CB3, up to 500 on e-Series).
+        ur_stale_after_s: Silence of the controller after which the arm shows as lost, s;
+            None for the default (0.25 s, or three samples at a slow rate).
         joint_limits_rad: Shape (6, 2) as nested tuples, allowed joint range, rad.
         stage_travel_m: Shape (3, 2) as nested tuples, allowed stage range, m.
         joint_speed_rad_s: moveJ joint speed, rad/s.
@@ -154,6 +157,7 @@ class LabConfig:
     )
     microstep_m: float = DEFAULT_MICROSTEP_M
     ur_frequency_hz: float = 125.0
+    ur_stale_after_s: float | None = None
     joint_limits_rad: tuple[tuple[float, float], ...] = field(
         default_factory=lambda: tuple((float(lo), float(hi)) for lo, hi in UR5_JOINT_LIMITS_RAD)
     )
@@ -179,7 +183,7 @@ class LabConfig:
 # --- file parsing -------------------------------------------------------------------------
 
 _TOP_KEYS = {"ur", "zaber", "motion", "uncertainty"}
-_UR_KEYS = {"host", "rtde_frequency_hz", "joint_limits_deg"}
+_UR_KEYS = {"host", "rtde_frequency_hz", "stale_after_ms", "joint_limits_deg"}
 _ZABER_KEYS = {"connection", "microstep_um", "travel_mm", "axes"}
 _MOTION_KEYS = {"joint_speed_deg_s", "joint_acceleration_deg_s2"}
 _UNCERTAINTY_KEYS = {"joint_encoder_sigma_urad", "stage_repeatability_um", "stage_accuracy_um"}
@@ -304,6 +308,14 @@ def _ur_settings(ur: _Reader) -> dict[str, Any]:
         except ValueError as exc:
             raise ur.fail("host", host, "a host name or IP address") from exc
     frequency = ur.number("rtde_frequency_hz", 1.0, 500.0, "Hz")
+    stale_ms = ur.number("stale_after_ms", 0.0, 1e3 * RTDE_STALE_AFTER_MAX_S, "ms")
+    if stale_ms is not None and stale_ms < 3e3 / (frequency or 125.0):
+        raise ur.fail(
+            "stale_after_ms",
+            ur.table["stale_after_ms"],
+            f"at least three RTDE samples ({3e3 / (frequency or 125.0):g} ms at "
+            f"{frequency or 125.0:g} Hz) and at most {1e3 * RTDE_STALE_AFTER_MAX_S:g} ms",
+        )
     joint_limits = None
     limits = ur.ranges("joint_limits_deg", 6, "deg")
     if limits is not None:
@@ -317,6 +329,7 @@ def _ur_settings(ur: _Reader) -> dict[str, Any]:
     return _present(
         ur_host=checked,
         ur_frequency_hz=frequency,
+        ur_stale_after_s=None if stale_ms is None else stale_ms / 1e3,
         joint_limits_rad=joint_limits,
     )
 

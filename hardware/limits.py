@@ -23,6 +23,11 @@ STAGE_TRAVEL_M: NDArray[np.float64] = np.array([[0.0, XLSM050A_TRAVEL_M]] * 3)
 
 STAGE_AXES = ("x", "y", "z")
 
+# The longest silence of the UR controller a lab may allow before the arm shows as lost
+# (LabConfig.ur_stale_after_s; 0.25 s by default): beyond it a lost controller, and the
+# stale pose a display would keep, would go unshown for too long.
+RTDE_STALE_AFTER_MAX_S = 5.0
+
 
 def as_limits(limits: ArrayLike, n: int, what: str) -> NDArray[np.float64]:
     """Return ``limits`` as a float array of shape (n, 2) with lower < upper on each row.

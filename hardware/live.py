@@ -51,6 +51,7 @@ class LiveBackend:
                 frequency_hz=config.ur_frequency_hz,
                 joint_speed_rad_s=config.joint_speed_rad_s,
                 joint_acceleration_rad_s2=config.joint_acceleration_rad_s2,
+                stale_after_s=config.ur_stale_after_s,
             )
             if config.ur_host is not None
             else None

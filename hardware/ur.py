@@ -42,7 +42,7 @@ from hardware.base import (
     poll_with_backoff,
     wait_for_reading,
 )
-from hardware.limits import as_limits, check_joints
+from hardware.limits import RTDE_STALE_AFTER_MAX_S, as_limits, check_joints
 from hardware.ur_calibration import (
     DASHBOARD_PORT,
     PRIMARY_PORT,
@@ -259,6 +259,8 @@ class URArm:
         frequency_hz: RTDE receive rate, Hz.
         joint_speed_rad_s: moveJ joint speed, rad/s.
         joint_acceleration_rad_s2: moveJ joint acceleration, rad/s^2.
+        stale_after_s: How long the controller may send nothing new before the arm shows
+            as lost, s; None for ``STALE_AFTER_S`` (or three samples at a slow rate).
     """
 
     def __init__(
@@ -270,6 +272,7 @@ class URArm:
         frequency_hz: float = 125.0,
         joint_speed_rad_s: float = 0.3,
         joint_acceleration_rad_s2: float = 1.0,
+        stale_after_s: float | None = None,
     ) -> None:
         if not 0.0 < joint_speed_rad_s <= _UR_JOINT_SPEED_MAX:
             raise ValueError(
@@ -286,8 +289,16 @@ class URArm:
         self.joint_limits_rad = as_limits(joint_limits_rad, 6, "joint limits")
         self.allow_motion = allow_motion
         self.frequency_hz = float(frequency_hz)
-        # Three missed samples at a slow rate, else STALE_AFTER_S.
+        # Three missed samples at a slow rate, else STALE_AFTER_S, unless the lab set it.
         self.stale_after_s = max(STALE_AFTER_S, 3.0 / self.frequency_hz)
+        if stale_after_s is not None:
+            lowest = 3.0 / self.frequency_hz
+            if not lowest <= stale_after_s <= RTDE_STALE_AFTER_MAX_S:
+                raise ValueError(
+                    f"stale_after_s must be in [{lowest:g}, {RTDE_STALE_AFTER_MAX_S:g}] s (three "
+                    f"samples at {self.frequency_hz:g} Hz at least), got {stale_after_s}"
+                )
+            self.stale_after_s = float(stale_after_s)
         self.joint_speed_rad_s = float(joint_speed_rad_s)
         self.joint_acceleration_rad_s2 = float(joint_acceleration_rad_s2)
         self.name = f"UR5 (RTDE {host})"

@@ -135,7 +135,11 @@ def test_the_pose_list_runs_on_the_emulated_ur_and_zaber_chain(checker) -> None:
     from hardware.config import LabConfig, ZaberSpec
     from hardware.emulators.zaber import ZaberChainEmulator
     from hardware.live import LiveBackend
-    from tests.hardware.emulator_process import start_ur_emulator, wait_for
+    from tests.hardware.emulator_process import (
+        EMULATOR_STALE_AFTER_S,
+        start_ur_emulator,
+        wait_for,
+    )
 
     q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
     poses = np.array(
@@ -152,6 +156,7 @@ def test_the_pose_list_runs_on_the_emulated_ur_and_zaber_chain(checker) -> None:
             zaber=ZaberSpec("tcp", "127.0.0.1", stages.port),
             joint_speed_rad_s=1.0,
             joint_acceleration_rad_s2=8.0,
+            ur_stale_after_s=EMULATOR_STALE_AFTER_S,
         )
         with LiveBackend(config, allow_motion=True) as backend:
             # Upper bounds only (each returns once it holds): a loaded run of the whole suite

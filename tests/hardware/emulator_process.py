@@ -40,6 +40,14 @@ def _host_numbers() -> Iterator[int]:
 # Host numbers handed out to UR tests (127.0.0.2 to 127.0.0.251).
 _HOSTS = _host_numbers()
 
+# The controller silence (LabConfig.ur_stale_after_s) for tests that run a whole workflow
+# on the emulator and are not about loss: a real controller streams without a gap, but the
+# emulator is a Python process on two cores the suite keeps 90 % busy. Measured in full
+# runs (2026-12-21): its stream thread waited 0.1-0.2 s on the run queue, or for its GIL,
+# mostly in its first half second, and one CI run lost the arm after 0.3 s of silence
+# under the default 0.25 s. Loss detection itself is tested at the default (test_ur).
+EMULATOR_STALE_AFTER_S = 2.0
+
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> float:
     """Poll ``condition`` until true; return the seconds it took, fail after the timeout."""

@@ -41,6 +41,12 @@ def test_example_file_loads_in_si_units() -> None:
     assert config.joint_noise_sigma_rad == pytest.approx(10e-6)
 
 
+def test_a_lab_set_controller_silence_is_read_in_seconds(tmp_path: Path) -> None:
+    assert load_config(EXAMPLE).ur_stale_after_s is None  # commented out: the default
+    config = load_config(_write(tmp_path, "[ur]\nstale_after_ms = 800\n"))
+    assert config.ur_stale_after_s == pytest.approx(0.8, rel=1e-15)
+
+
 def test_missing_sections_keep_defaults(tmp_path: Path) -> None:
     config = load_config(_write(tmp_path, '[zaber]\nconnection = "tcp://127.0.0.1:55550"\n'))
     assert config.ur_host is None
@@ -68,6 +74,12 @@ def test_missing_sections_keep_defaults(tmp_path: Path) -> None:
         ("[ur]\njoint_limits_deg = [" + "[-400, 400], " * 6 + "]\n", r"within \[-360, 360\] deg"),
         ("[motion]\njoint_speed_deg_s = 1000\n", r"motion\.joint_speed_deg_s = 1000"),
         ("[ur]\nrtde_frequency_hz = true\n", r"ur\.rtde_frequency_hz = True"),
+        ("[ur]\nstale_after_ms = 6000\n", r"ur\.stale_after_ms = 6000: expected .*\[0, 5000\] ms"),
+        ("[ur]\nstale_after_ms = 10\n", r"ur\.stale_after_ms = 10: .*three RTDE samples \(24 ms"),
+        (
+            "[ur]\nrtde_frequency_hz = 10\nstale_after_ms = 250\n",
+            r"ur\.stale_after_ms = 250: .*\(300 ms at 10 Hz\)",
+        ),
         ("[ur\n", r"not valid TOML"),
     ],
 )

@@ -6,6 +6,7 @@ Each test starts its own emulator on its own 127.0.0.x address (ur_rtde's ports 
 from __future__ import annotations
 
 import math
+import signal
 import socket
 import threading
 import time
@@ -59,6 +60,12 @@ def _arm(host: str, allow_motion: bool, **kwargs: float) -> URArm:
     kwargs.setdefault("joint_speed_rad_s", 1.0)
     kwargs.setdefault("joint_acceleration_rad_s2", 8.0)
     return URArm(host, UR5_JOINT_LIMITS_RAD, allow_motion, **kwargs)
+
+
+def _reading(arm: URArm) -> JointReading:
+    reading = arm.reading()
+    assert reading is not None, arm.health().message
+    return reading
 
 
 def _joints(arm: URArm) -> np.ndarray:
@@ -208,6 +215,47 @@ def test_connection_loss_is_shown_within_a_second_and_recovered(
         wait_for(lambda: np.allclose(_joints(arm), Q0 + 0.05, atol=1e-12), 3.0, "move")
     finally:
         arm.close()
+
+
+def test_a_lab_set_silence_is_tolerated_and_then_shown(emulator: UrEmulatorProcess) -> None:
+    """``stale_after_s`` moves the line between a pause of the controller and a lost arm.
+
+    The emulator is frozen with SIGSTOP, as a controller that stops sending: 0.6 s (over
+    the default 0.25 s) must leave the arm connected with fresh readings after; a freeze
+    past the lab's 2 s must show the arm lost, not earlier.
+    """
+    assert emulator.proc is not None
+    arm = _arm(emulator.host, allow_motion=False, stale_after_s=2.0)
+    try:
+        assert arm.stale_after_s == 2.0
+        assert arm.wait_connected(5.0), arm.health().message
+        emulator.proc.send_signal(signal.SIGSTOP)
+        try:
+            end = time.monotonic() + 0.6
+            while time.monotonic() < end:
+                assert arm.reading() is not None, arm.health().message
+                time.sleep(0.01)
+        finally:
+            emulator.proc.send_signal(signal.SIGCONT)
+        before = _reading(arm).time_s
+        wait_for(lambda: _reading(arm).time_s > before, 5.0, "a new sample")
+        assert arm.health().connected
+
+        emulator.proc.send_signal(signal.SIGSTOP)
+        try:
+            lost_after = wait_for(lambda: arm.reading() is None, 8.0, "loss shown")
+        finally:
+            emulator.proc.send_signal(signal.SIGCONT)
+        assert lost_after >= 1.9  # the lab's 2 s (less one sample), not the default 0.25 s
+    finally:
+        arm.close()
+
+
+def test_a_silence_shorter_than_three_samples_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"stale_after_s must be in \[0\.3, 5\] s .* got 0\.2"):
+        URArm("127.0.0.1", UR5_JOINT_LIMITS_RAD, False, frequency_hz=10.0, stale_after_s=0.2)
+    with pytest.raises(ValueError, match=r"got nan"):
+        URArm("127.0.0.1", UR5_JOINT_LIMITS_RAD, False, stale_after_s=float("nan"))
 
 
 def test_no_controller_at_the_address_is_a_clear_message() -> None:
