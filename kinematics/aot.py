@@ -6,8 +6,12 @@ its type registries). The kernels the Monte Carlo runs (``kinematics.aot_build``
 therefore also compiled once into a plain extension module with numba's ahead-of-time
 compiler (``numba.pycc``) and the C compiler; a later process imports that module in about
 a millisecond and needs neither numba nor scipy. The module's name carries a hash of the
-kernels' source, numba's and numpy's versions and the Python build, so any change builds
-a new one. It is kept in ``$AUGUR_CACHE_DIR``, else ``$XDG_CACHE_HOME/augur/kernels``, else
+kernels' source, numba's and numpy's versions, the Python build and this machine's CPU
+(its model and feature flags, ``cpu_identity``), so any change builds a new one. Its code
+is built for that CPU, as numba's JIT builds it: the same results bit for bit, somewhat
+faster than for a generic x86-64 (``kinematics.aot_build``), and a machine that shares
+the cache folder with another CPU gets a module of its own. It is kept in
+``$AUGUR_CACHE_DIR``, else ``$XDG_CACHE_HOME/augur/kernels``, else
 ``~/.cache/augur/kernels`` (like numba's cache, the only files this package touches).
 
 Where no C compiler exists, or a build failed (the failure is kept next to the module so
@@ -68,6 +72,52 @@ def cache_dir() -> Path:
     return Path(base) / "augur" / "kernels"
 
 
+# The /proc/cpuinfo fields that tell a CPU's instruction set apart (x86 and Arm); the rest
+# (clock, core numbers) changes from core to core or from one second to the next.
+_CPU_FIELDS = frozenset(
+    {
+        "vendor_id",
+        "cpu family",
+        "model",
+        "model name",
+        "stepping",
+        "flags",
+        "Features",
+        "CPU implementer",
+        "CPU architecture",
+        "CPU variant",
+        "CPU part",
+        "CPU revision",
+    }
+)
+
+
+def cpu_identity_of(cpuinfo: str) -> bytes:
+    """Return the fields of ``cpuinfo``'s first processor that name its instruction set."""
+    first = cpuinfo.strip().split("\n\n", 1)[0]
+    lines = []
+    for line in first.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in _CPU_FIELDS:
+            lines.append(f"{key.strip()}: {' '.join(value.split())}")
+    return "\n".join(lines).encode()
+
+
+@functools.cache
+def cpu_identity() -> bytes:
+    """Return what tells this machine's CPU apart, for code built for it; empty where unknown.
+
+    Read from Linux's ``/proc/cpuinfo`` (0.1 ms; llvmlite's own query costs an 80 ms
+    import at every start). Where it cannot be read, the module is built for a generic
+    CPU of the architecture (``kinematics.aot_build``).
+    """
+    try:
+        text = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return b""
+    return cpu_identity_of(text)
+
+
 @functools.cache
 def module_name() -> str:
     """Return the module's name: ``augur_kernels_`` and a hash of all that its code depends on."""
@@ -77,6 +127,7 @@ def module_name() -> str:
         digest.update((here / name).read_bytes())
     digest.update(numba_version())
     digest.update(f"{np.__version__} {sys.version} {sys.platform}".encode())
+    digest.update(cpu_identity())
     return "augur_kernels_" + digest.hexdigest()[:16]
 
 

@@ -3,8 +3,12 @@
 Imported only to build (``kinematics.aot.build``). Each export calls the very numba
 function the JIT runs (``kinematics.batch``, ``kinematics.batch_full``,
 ``kinematics.sample_kernels``), so both give the same results bit for bit
-(``tests/kinematics/test_aot.py``); no fast-math, generic x86-64 code, so the module also
-runs on another CPU that shares the cache.
+(``tests/kinematics/test_aot.py``): no fast-math, and code for this machine's CPU, its
+model and its features as the JIT reads them (``target``). A 1e6-trial Monte Carlo
+(``analyze``, the bench's pose, medians of 7) took 0.13-0.17 s instead of 0.15-0.20 s
+built for a generic x86-64, six runs of each in turns (AMD EPYC, 2 cores, 2026-12-21).
+The module's name carries the CPU's identity (``aot.cpu_identity``), so another CPU
+sharing the cache folder builds its own.
 
 numba.pycc's Python wrappers hold the GIL during the call, while the Monte Carlo runs its
 chunks on worker threads. Each export therefore releases the GIL itself around the kernel,
@@ -20,6 +24,8 @@ in one line and the JIT kernels run instead.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -109,6 +115,43 @@ _EXPORTS = {
 }
 
 
+def target() -> tuple[str, str]:
+    """Return the CPU model and the features the module's code is built for.
+
+    This machine's, as numba's JIT reads them (llvmlite's host CPU name and features),
+    where ``aot.cpu_identity`` can tell this CPU apart in the module's name; else
+    ``("", "")``: a generic CPU of the architecture, which any CPU sharing the cache runs.
+    """
+    if not aot.cpu_identity():
+        return "", ""
+    import llvmlite.binding as llvm
+    from numba.core import config
+    from numba.core.codegen import get_host_cpu_features
+
+    # numba's own overrides (NUMBA_CPU_NAME, NUMBA_CPU_FEATURES), as its JIT reads them.
+    name = getattr(config, "CPU_NAME", None) or llvm.get_host_cpu_name()
+    return str(name), str(getattr(config, "CPU_FEATURES", None) or get_host_cpu_features())
+
+
+@contextmanager
+def _aot_features(features: str) -> Iterator[None]:
+    """Give numba's ahead-of-time code generator ``features`` while the module is built.
+
+    numba.pycc takes a CPU model (``CC.target_cpu``) but no features: its code generator
+    then takes every feature of that model. A virtual machine may hide some of them (e.g.
+    AVX-512 of a server CPU), and code using one would stop at its first instruction; the
+    features this CPU reports are what numba's JIT builds for.
+    """
+    from numba.core.codegen import AOTCPUCodegen
+
+    original = AOTCPUCodegen._customize_tm_features
+    AOTCPUCodegen._customize_tm_features = lambda self: features  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        AOTCPUCodegen._customize_tm_features = original  # type: ignore[method-assign]
+
+
 def compile_module(name: str, directory: Path, file_name: str) -> Path:
     """Compile the exports into extension module ``name`` as ``directory / file_name``."""
     with warnings.catch_warnings():
@@ -118,7 +161,10 @@ def compile_module(name: str, directory: Path, file_name: str) -> Path:
     cc = CC(name)
     cc.output_dir = str(directory)
     cc.output_file = file_name
+    cpu, features = target()
+    cc.target_cpu = cpu
     for export, signature in SIGNATURES.items():
         cc.export(export, signature)(_EXPORTS[export])
-    cc.compile()
+    with _aot_features(features):
+        cc.compile()
     return directory / file_name

@@ -333,6 +333,70 @@ def test_the_module_name_follows_the_kernel_source() -> None:
     assert aot.module_path().name.startswith(name)
 
 
+# Two processors of one x86 machine as /proc/cpuinfo lists them (abridged), the second
+# at another clock.
+CPUINFO = """processor\t: 0
+vendor_id\t: AuthenticAMD
+cpu family\t: 25
+model\t\t: 1
+model name\t: AMD EPYC
+stepping\t: 1
+cpu MHz\t\t: 2445.406
+core id\t\t: 0
+flags\t\t: fpu sse2 avx avx2 fma
+bogomips\t: 4890.81
+
+processor\t: 1
+vendor_id\t: AuthenticAMD
+cpu MHz\t\t: 3100.000
+core id\t\t: 1
+flags\t\t: fpu sse2 avx avx2 fma
+"""
+
+
+def test_the_cpu_is_named_by_its_model_and_flags_not_its_clock() -> None:
+    identity = aot.cpu_identity_of(CPUINFO)
+    assert identity == (
+        b"vendor_id: AuthenticAMD\ncpu family: 25\nmodel: 1\nmodel name: AMD EPYC\n"
+        b"stepping: 1\nflags: fpu sse2 avx avx2 fma"
+    )
+    assert aot.cpu_identity_of(CPUINFO.replace("2445.406", "1800.000")) == identity
+    assert aot.cpu_identity_of(CPUINFO.replace(" avx2", "", 1)) != identity  # a hidden feature
+    arm = "processor\t: 0\nBogoMIPS\t: 50.00\nFeatures\t: fp asimd\nCPU part\t: 0xd0c\n"
+    assert aot.cpu_identity_of(arm) == b"Features: fp asimd\nCPU part: 0xd0c"
+
+
+def test_another_cpu_sharing_the_cache_gets_a_module_of_its_own(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    names = []
+    for identity in (b"flags: sse2 avx2", b"flags: sse2"):
+        monkeypatch.setattr(aot, "cpu_identity", lambda identity=identity: identity)
+        aot.module_name.cache_clear()
+        names.append(aot.module_name())
+    monkeypatch.undo()
+    aot.module_name.cache_clear()  # this machine's name again for the tests after
+    assert names[0] != names[1]
+
+
+def test_the_module_is_built_for_this_cpu_as_the_jit_is(monkeypatch: pytest.MonkeyPatch) -> None:
+    pytest.importorskip("numba")
+    import llvmlite.binding as llvm
+    from numba.core.codegen import AOTCPUCodegen, get_host_cpu_features
+
+    from kinematics import aot_build
+
+    if aot.cpu_identity():
+        assert aot_build.target() == (llvm.get_host_cpu_name(), get_host_cpu_features())
+    monkeypatch.setattr(aot, "cpu_identity", lambda: b"")
+    assert aot_build.target() == ("", "")  # unknown CPU: generic code, which any CPU runs
+    # The features reach numba's ahead-of-time code generator only while a module builds.
+    original = AOTCPUCodegen._customize_tm_features
+    with aot_build._aot_features("+avx2"):
+        assert AOTCPUCodegen._customize_tm_features(None) == "+avx2"  # type: ignore[arg-type]
+    assert AOTCPUCodegen._customize_tm_features is original
+
+
 def test_an_mc_analysis_imports_neither_numba_nor_scipy() -> None:
     if aot.load() is None:
         pytest.skip(f"no module compiled ahead of time: {aot.unavailable()}")
