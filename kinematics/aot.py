@@ -29,6 +29,7 @@ import importlib.util
 import os
 import shlex
 import sys
+import time
 from pathlib import Path
 from types import ModuleType
 
@@ -200,7 +201,38 @@ def load() -> ModuleType | None:
         with contextlib.suppress(OSError):
             path.unlink()
         return None
+    with contextlib.suppress(OSError):  # in use: ``prune`` keeps it (a read-only cache: kept)
+        os.utime(path)
     return module
+
+
+# A compiled module, a build's failure or a warm-up's record unused this long is deleted
+# when a new module is built (``prune``): a kernel source, numba, numpy, Python or the CPU
+# changed since, and each such change leaves a module of about 0.8 MB behind.
+UNUSED_DAYS = 30
+
+
+def prune(now: float | None = None) -> list[Path]:
+    """Delete the cache's modules, failures and records unused for ``UNUSED_DAYS``; return them.
+
+    A module counts as used when it was last loaded (``load`` touches it); this source's
+    module and failure are kept whatever their age. Another installation that shares the
+    folder and still runs its module keeps it by using it; one unused for a month builds
+    it again (half a minute) when it next runs. Files that cannot be deleted are left.
+    """
+    limit = (time.time() if now is None else now) - UNUSED_DAYS * 86400.0
+    keep = {module_path(), _failure_path()}
+    removed = []
+    with contextlib.suppress(OSError), os.scandir(cache_dir()) as entries:
+        for entry in entries:
+            path = Path(entry.path)
+            if not entry.name.startswith(("augur_kernels_", "jit_cached_")) or path in keep:
+                continue
+            with contextlib.suppress(OSError):
+                if entry.is_file(follow_symlinks=False) and entry.stat().st_mtime < limit:
+                    path.unlink()
+                    removed.append(path)
+    return removed
 
 
 def build() -> Path:
@@ -223,4 +255,8 @@ def build() -> Path:
     except Exception as exc:
         _record_failure(exc)
         raise
+    from kinematics import jit_cache
+
+    prune()
+    jit_cache.prune()
     return target

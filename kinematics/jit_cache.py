@@ -14,8 +14,10 @@ It is ``$XDG_CACHE_HOME/augur/numba/<key>`` (else ``~/.cache/augur/numba/<key>``
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+import time
 import zlib
 from pathlib import Path
 
@@ -48,8 +50,42 @@ def configure() -> None:
     """Point numba's cache at ``cache_dir()`` unless the user chose one (``NUMBA_CACHE_DIR``)."""
     if os.environ.get(ENV):
         return
-    path = str(cache_dir())
+    folder = cache_dir()
+    path = str(folder)
     os.environ[ENV] = path  # read by numba at its import; inherited by child processes
+    with contextlib.suppress(OSError):  # in use: ``prune`` keeps it
+        os.utime(folder)
     config = sys.modules.get("numba.core.config")
     if config is not None:  # numba imported before this package: its kernels not yet made
         config.CACHE_DIR = path  # type: ignore[attr-defined]
+
+
+# A folder of an older state of the kinematics files unused this long is deleted when the
+# module compiled ahead of time is next built (``kinematics.aot.build``): each folder holds
+# 0.5-2 MB of machine code, and every install or edit of the kinematics starts a new one.
+UNUSED_DAYS = 30
+_KEY_LENGTH = 16
+
+
+def prune(now: float | None = None) -> list[Path]:
+    """Delete the key folders beside ``cache_dir()`` unused for ``UNUSED_DAYS``; return them.
+
+    A folder counts as used when a process last pointed numba at it (``configure`` touches
+    it); the current one is kept whatever its age. Only names of the key's form are
+    looked at, and what cannot be deleted is left.
+    """
+    import shutil  # 5 ms: only here, not at every import of the package
+
+    limit = (time.time() if now is None else now) - UNUSED_DAYS * 86400.0
+    current = cache_dir()
+    removed = []
+    with contextlib.suppress(OSError), os.scandir(current.parent) as entries:
+        for entry in entries:
+            name = entry.name
+            if len(name) != _KEY_LENGTH or name.strip("0123456789abcdef") or name == current.name:
+                continue
+            with contextlib.suppress(OSError):
+                if entry.is_dir(follow_symlinks=False) and entry.stat().st_mtime < limit:
+                    shutil.rmtree(entry.path)
+                    removed.append(Path(entry.path))
+    return removed

@@ -7,9 +7,11 @@ skipped, saying why, and the fallback tests still run.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -395,6 +397,54 @@ def test_the_module_is_built_for_this_cpu_as_the_jit_is(monkeypatch: pytest.Monk
     with aot_build._aot_features("+avx2"):
         assert AOTCPUCodegen._customize_tm_features(None) == "+avx2"  # type: ignore[arg-type]
     assert AOTCPUCodegen._customize_tm_features is original
+
+
+def test_a_new_build_deletes_what_went_unused_for_a_month(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from kinematics import aot_build, jit_cache
+
+    folder = tmp_path / "kernels"
+    folder.mkdir()
+    monkeypatch.setenv(aot.ENV_CACHE_DIR, str(folder))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv(jit_cache.ENV, raising=False)
+    stale = [
+        folder / "augur_kernels_0123456789abcdef.cpython-311-x86_64-linux-gnu.so",
+        folder / "augur_kernels_0123456789abcdef.failed.txt",
+        folder / "jit_cached_0123456789abcdef",
+        tmp_path / "augur" / "numba" / ("0" * 16),  # numba's folder of an older source
+    ]
+    used = folder / "augur_kernels_fedcba9876543210.cpython-311-x86_64-linux-gnu.so"
+    unrelated = folder / "notes.txt"
+    stale[-1].mkdir(parents=True)
+    for path in [*stale[:-1], used, unrelated]:
+        path.write_bytes(b"x")
+    old = time.time() - aot.UNUSED_DAYS * 86400.0 - 60.0
+    for path in [*stale, unrelated]:
+        os.utime(path, (old, old))
+
+    def compile_module(name: str, directory: Path, file_name: str) -> Path:
+        (directory / file_name).write_bytes(b"built")  # what the compiler leaves, fast
+        return directory / file_name
+
+    monkeypatch.setattr(aot_build, "compile_module", compile_module)
+    assert aot.build().read_bytes() == b"built"
+    assert [path.exists() for path in stale] == [False] * len(stale)
+    assert used.exists() and unrelated.exists()
+    # A build's own module is kept whatever its time says.
+    os.utime(aot.module_path(), (old, old))
+    assert aot.prune() == [] and aot.module_path().exists()
+
+
+def test_loading_the_module_marks_it_used() -> None:
+    path = aot.module_path()
+    if not path.exists():
+        pytest.skip(f"no module compiled ahead of time: {aot.unavailable()}")
+    before = path.stat().st_mtime
+    os.utime(path, (before - 3600.0, before - 3600.0))
+    assert aot.load() is not None
+    assert path.stat().st_mtime > time.time() - 60.0
 
 
 def test_an_mc_analysis_imports_neither_numba_nor_scipy() -> None:

@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -66,3 +67,27 @@ def test_a_fresh_process_compiles_its_kernels_into_that_folder(tmp_path: Path) -
     folder = Path(out.stdout.strip())
     assert folder.parent == tmp_path / "augur" / "numba"
     assert any(p.name.startswith("batch._nominal_trig") for p in folder.rglob("*.nbi"))
+
+
+def test_key_folders_unused_for_a_month_are_deleted_and_the_current_one_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv(jit_cache.ENV, raising=False)
+    monkeypatch.setitem(sys.modules, "numba.core.config", None)  # this process's numba stays
+    current = jit_cache.cache_dir()
+    root = current.parent
+    old, recent, other = root / ("0" * 16), root / ("a" * 16), root / "my-notes-00000"
+    for folder in (current, old, recent, other):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "kernel.nbi").write_bytes(b"index")
+    now = time.time()
+    month = jit_cache.UNUSED_DAYS * 86400.0
+    for folder in (current, old, other):
+        os.utime(folder, (now - month - 60.0, now - month - 60.0))
+    os.utime(recent, (now - month + 3600.0, now - month + 3600.0))
+    assert jit_cache.prune(now) == [old]
+    assert not old.exists() and current.exists() and recent.exists() and other.exists()
+    # Pointing numba at the current folder marks it used.
+    jit_cache.configure()
+    assert current.stat().st_mtime > now - 60.0
