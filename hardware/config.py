@@ -308,14 +308,10 @@ def _ur_settings(ur: _Reader) -> dict[str, Any]:
         except ValueError as exc:
             raise ur.fail("host", host, "a host name or IP address") from exc
     frequency = ur.number("rtde_frequency_hz", 1.0, 500.0, "Hz")
-    stale_ms = ur.number("stale_after_ms", 0.0, 1e3 * RTDE_STALE_AFTER_MAX_S, "ms")
-    if stale_ms is not None and stale_ms < 3e3 / (frequency or 125.0):
-        raise ur.fail(
-            "stale_after_ms",
-            ur.table["stale_after_ms"],
-            f"at least three RTDE samples ({3e3 / (frequency or 125.0):g} ms at "
-            f"{frequency or 125.0:g} Hz) and at most {1e3 * RTDE_STALE_AFTER_MAX_S:g} ms",
-        )
+    # At least three RTDE samples (24 ms at 125 Hz), as URArm requires.
+    stale_ms = ur.number(
+        "stale_after_ms", 3e3 / (frequency or 125.0), 1e3 * RTDE_STALE_AFTER_MAX_S, "ms"
+    )
     joint_limits = None
     limits = ur.ranges("joint_limits_deg", 6, "deg")
     if limits is not None:
