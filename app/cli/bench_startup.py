@@ -124,20 +124,31 @@ def numpy_reference_mc(
     return pos.mean(axis=0), np.cov(pos, rowvar=False), np.quantile(pos, [0.025, 0.975], axis=0)
 
 
-def first_and_warm(settings: AnalysisSettings) -> tuple[float, float, float, str]:
-    """Return (kernel load, first, median of warm) seconds of 1e6-trial Monte Carlo, and
-    which kernels ran ("aot" or "jit", ``kinematics.kernels.MonteCarloKernels.source``).
+def first_and_warm(
+    settings: AnalysisSettings, processes: int = 3
+) -> tuple[float, float, float, str]:
+    """Return (kernel load, first, warm) seconds of a 1e6-trial Monte Carlo, and which
+    kernels ran ("aot" or "jit", ``kinematics.kernels.MonteCarloKernels.source``).
 
-    In a fresh process: the import of ``kinematics.montecarlo`` (and its kernels), then
-    the first analysis and three more.
+    In each of ``processes`` fresh processes: the import of ``kinematics.montecarlo`` (and
+    its kernels), then the first analysis and three more (warm: their median). Each
+    figure is the median over the processes: one process's first call alone varied from
+    0.95 to 1.33 times its warm ones on the 2-core machine (eight runs, 2026-12-21).
     """
     fields = {"joints_deg": list(settings.joints_deg), "stage_mm": list(settings.stage_mm)}
-    out = subprocess.run(
-        [sys.executable, "-c", _FIRST_CALL_SCRIPT, json.dumps(fields)],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
-    found = json.loads(out.strip().splitlines()[-1])
-    times = found["times"]
-    return found["load"], times[0], pystats.median(times[1:]), found["source"]
+    loads, firsts, warms, sources = [], [], [], set()
+    for _ in range(processes):
+        out = subprocess.run(
+            [sys.executable, "-c", _FIRST_CALL_SCRIPT, json.dumps(fields)],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        found = json.loads(out.strip().splitlines()[-1])
+        times = found["times"]
+        loads.append(found["load"])
+        firsts.append(times[0])
+        warms.append(pystats.median(times[1:]))
+        sources.add(found["source"])
+    source = sources.pop() if len(sources) == 1 else "+".join(sorted(sources))
+    return pystats.median(loads), pystats.median(firsts), pystats.median(warms), source
