@@ -134,22 +134,28 @@ def target() -> tuple[str, str]:
 
 
 @contextmanager
-def _aot_features(features: str) -> Iterator[None]:
+def _aot_features(features: str) -> Iterator[bool]:
     """Give numba's ahead-of-time code generator ``features`` while the module is built.
 
     numba.pycc takes a CPU model (``CC.target_cpu``) but no features: its code generator
     then takes every feature of that model. A virtual machine may hide some of them (e.g.
     AVX-512 of a server CPU), and code using one would stop at its first instruction; the
-    features this CPU reports are what numba's JIT builds for.
+    features this CPU reports are what numba's JIT builds for. Yields whether they could
+    be given: False where numba's code generator no longer has the method that picks
+    them (a later numba), and the module is then built for a generic CPU.
     """
-    from numba.core.codegen import AOTCPUCodegen
+    from numba.core import codegen
 
-    original = AOTCPUCodegen._customize_tm_features
-    AOTCPUCodegen._customize_tm_features = lambda self: features  # type: ignore[method-assign]
+    aot_codegen = getattr(codegen, "AOTCPUCodegen", None)
+    original = getattr(aot_codegen, "_customize_tm_features", None)
+    if aot_codegen is None or original is None:
+        yield False
+        return
+    aot_codegen._customize_tm_features = lambda self: features
     try:
-        yield
+        yield True
     finally:
-        AOTCPUCodegen._customize_tm_features = original  # type: ignore[method-assign]
+        aot_codegen._customize_tm_features = original
 
 
 def compile_module(name: str, directory: Path, file_name: str) -> Path:
@@ -162,9 +168,9 @@ def compile_module(name: str, directory: Path, file_name: str) -> Path:
     cc.output_dir = str(directory)
     cc.output_file = file_name
     cpu, features = target()
-    cc.target_cpu = cpu
     for export, signature in SIGNATURES.items():
         cc.export(export, signature)(_EXPORTS[export])
-    with _aot_features(features):
+    with _aot_features(features) as given:
+        cc.target_cpu = cpu if given else ""  # a model without its features: generic code
         cc.compile()
     return directory / file_name

@@ -394,9 +394,13 @@ def test_the_module_is_built_for_this_cpu_as_the_jit_is(monkeypatch: pytest.Monk
     assert aot_build.target() == ("", "")  # unknown CPU: generic code, which any CPU runs
     # The features reach numba's ahead-of-time code generator only while a module builds.
     original = AOTCPUCodegen._customize_tm_features
-    with aot_build._aot_features("+avx2"):
-        assert AOTCPUCodegen._customize_tm_features(None) == "+avx2"  # type: ignore[arg-type]
+    with aot_build._aot_features("+avx2") as given:
+        assert given and AOTCPUCodegen._customize_tm_features(None) == "+avx2"  # type: ignore[arg-type]
     assert AOTCPUCodegen._customize_tm_features is original
+    # A numba whose code generator picks them elsewhere: told, so the build goes generic.
+    monkeypatch.delattr(AOTCPUCodegen, "_customize_tm_features")
+    with aot_build._aot_features("+avx2") as given:
+        assert not given
 
 
 def test_a_new_build_deletes_what_went_unused_for_a_month(
