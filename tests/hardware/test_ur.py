@@ -246,7 +246,9 @@ def test_a_lab_set_silence_is_tolerated_and_then_shown(emulator: UrEmulatorProce
             lost_after = wait_for(lambda: arm.reading() is None, 8.0, "loss shown")
         finally:
             emulator.proc.send_signal(signal.SIGCONT)
-        assert lost_after >= 1.9  # the lab's 2 s (less one sample), not the default 0.25 s
+        # The lab's 2 s, not the default 0.25 s (less a margin: the controller may have been
+        # silent a little already when it was frozen).
+        assert lost_after >= 1.5
     finally:
         arm.close()
 
