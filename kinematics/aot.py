@@ -29,11 +29,12 @@ import importlib.util
 import os
 import shlex
 import sys
-import time
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
+
+from kinematics import jit_cache
 
 ENV_KERNELS = "AUGUR_KERNELS"
 ENV_CACHE_DIR = "AUGUR_CACHE_DIR"
@@ -99,8 +100,9 @@ def cpu_identity_of(cpuinfo: str) -> bytes:
     lines = []
     for line in first.splitlines():
         key, _, value = line.partition(":")
-        if key.strip() in _CPU_FIELDS:
-            lines.append(f"{key.strip()}: {' '.join(value.split())}")
+        name = key.strip()
+        if name in _CPU_FIELDS:
+            lines.append(f"{name}: {' '.join(value.split())}")
     return "\n".join(lines).encode()
 
 
@@ -206,33 +208,25 @@ def load() -> ModuleType | None:
     return module
 
 
-# A compiled module, a build's failure or a warm-up's record unused this long is deleted
-# when a new module is built (``prune``): a kernel source, numba, numpy, Python or the CPU
-# changed since, and each such change leaves a module of about 0.8 MB behind.
-UNUSED_DAYS = 30
-
-
 def prune(now: float | None = None) -> list[Path]:
-    """Delete the cache's modules, failures and records unused for ``UNUSED_DAYS``; return them.
+    """Delete the cache's modules, failures and records unused for
+    ``jit_cache.UNUSED_DAYS``; return them.
 
     A module counts as used when it was last loaded (``load`` touches it); this source's
     module and failure are kept whatever their age. Another installation that shares the
     folder and still runs its module keeps it by using it; one unused for a month builds
-    it again (half a minute) when it next runs. Files that cannot be deleted are left.
+    it again (half a minute) when it next runs.
     """
-    limit = (time.time() if now is None else now) - UNUSED_DAYS * 86400.0
     keep = {module_path(), _failure_path()}
-    removed = []
-    with contextlib.suppress(OSError), os.scandir(cache_dir()) as entries:
-        for entry in entries:
-            path = Path(entry.path)
-            if not entry.name.startswith(("augur_kernels_", "jit_cached_")) or path in keep:
-                continue
-            with contextlib.suppress(OSError):
-                if entry.is_file(follow_symlinks=False) and entry.stat().st_mtime < limit:
-                    path.unlink()
-                    removed.append(path)
-    return removed
+
+    def wanted(entry: os.DirEntry[str]) -> bool:
+        return (
+            entry.name.startswith(("augur_kernels_", "jit_cached_"))
+            and Path(entry.path) not in keep
+            and entry.is_file(follow_symlinks=False)
+        )
+
+    return jit_cache.delete_unused(cache_dir(), wanted, now)
 
 
 def build() -> Path:
@@ -255,8 +249,6 @@ def build() -> Path:
     except Exception as exc:
         _record_failure(exc)
         raise
-    from kinematics import jit_cache
-
     prune()
     jit_cache.prune()
     return target

@@ -19,6 +19,7 @@ import os
 import sys
 import time
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 ENV = "NUMBA_CACHE_DIR"
@@ -60,32 +61,56 @@ def configure() -> None:
         config.CACHE_DIR = path  # type: ignore[attr-defined]
 
 
-# A folder of an older state of the kinematics files unused this long is deleted when the
-# module compiled ahead of time is next built (``kinematics.aot.build``): each folder holds
-# 0.5-2 MB of machine code, and every install or edit of the kinematics starts a new one.
+# What augur keeps in its caches (numba's folders here, the compiled modules and records of
+# ``kinematics.aot``) and has not used this long is deleted when a new module compiled
+# ahead of time is built (``kinematics.aot.build``): every install or edit of the
+# kinematics starts a numba folder of 0.5-2 MB, every change of the kernels, numba,
+# numpy, Python or the CPU a module of 0.8 MB.
 UNUSED_DAYS = 30
 _KEY_LENGTH = 16
+
+
+def delete_unused(
+    folder: Path, wanted: Callable[[os.DirEntry[str]], bool], now: float | None = None
+) -> list[Path]:
+    """Delete the entries of ``folder`` that ``wanted`` picks and that went unused (their
+    time) for ``UNUSED_DAYS``, a folder with what it holds; return them.
+
+    What cannot be read or deleted is left (another process may be deleting it too).
+    """
+    import shutil  # 5 ms: only here, not at every import of the package
+
+    limit = (time.time() if now is None else now) - UNUSED_DAYS * 86400.0
+    removed = []
+    with contextlib.suppress(OSError), os.scandir(folder) as entries:
+        for entry in entries:
+            with contextlib.suppress(OSError):
+                if not wanted(entry) or entry.stat(follow_symlinks=False).st_mtime >= limit:
+                    continue
+                if entry.is_dir(follow_symlinks=False):
+                    shutil.rmtree(entry.path)
+                else:
+                    os.unlink(entry.path)
+                removed.append(Path(entry.path))
+    return removed
 
 
 def prune(now: float | None = None) -> list[Path]:
     """Delete the key folders beside ``cache_dir()`` unused for ``UNUSED_DAYS``; return them.
 
     A folder counts as used when a process last pointed numba at it (``configure`` touches
-    it); the current one is kept whatever its age. Only names of the key's form are
-    looked at, and what cannot be deleted is left.
+    it); the current one is kept whatever its age. Only folders with names of the key's
+    form are looked at.
     """
-    import shutil  # 5 ms: only here, not at every import of the package
-
-    limit = (time.time() if now is None else now) - UNUSED_DAYS * 86400.0
     current = cache_dir()
-    removed = []
-    with contextlib.suppress(OSError), os.scandir(current.parent) as entries:
-        for entry in entries:
-            name = entry.name
-            if len(name) != _KEY_LENGTH or name.strip("0123456789abcdef") or name == current.name:
-                continue
-            with contextlib.suppress(OSError):
-                if entry.is_dir(follow_symlinks=False) and entry.stat().st_mtime < limit:
-                    shutil.rmtree(entry.path)
-                    removed.append(Path(entry.path))
-    return removed
+
+    def wanted(entry: os.DirEntry[str]) -> bool:
+        name = entry.name
+        return (
+            len(name) == _KEY_LENGTH
+            and not name.strip("0123456789abcdef")
+            and name != current.name
+            and entry.is_dir(follow_symlinks=False)
+        )
+
+    return delete_unused(current.parent, wanted, now)

@@ -424,7 +424,7 @@ def test_a_new_build_deletes_what_went_unused_for_a_month(
     stale[-1].mkdir(parents=True)
     for path in [*stale[:-1], used, unrelated]:
         path.write_bytes(b"x")
-    old = time.time() - aot.UNUSED_DAYS * 86400.0 - 60.0
+    old = time.time() - jit_cache.UNUSED_DAYS * 86400.0 - 60.0
     for path in [*stale, unrelated]:
         os.utime(path, (old, old))
 
