@@ -132,14 +132,7 @@ def test_join_names_the_poses_the_export_lacks() -> None:
 def test_the_pose_list_runs_on_the_emulated_ur_and_zaber_chain(checker) -> None:  # type: ignore[no-untyped-def]
     """collect over the live backend, against the hardware emulators on loopback."""
     pytest.importorskip("rtde_receive")
-    from hardware.config import LabConfig, ZaberSpec
-    from hardware.emulators.zaber import ZaberChainEmulator
-    from hardware.live import LiveBackend
-    from tests.hardware.emulator_process import (
-        EMULATOR_STALE_AFTER_S,
-        start_ur_emulator,
-        wait_for,
-    )
+    from tests.hardware.emulator_process import emulated_lab
 
     q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
     poses = np.array(
@@ -148,41 +141,11 @@ def test_the_pose_list_runs_on_the_emulated_ur_and_zaber_chain(checker) -> None:
             np.r_[q0 + [0.0, -0.05, 0.05, 0.0, 0.05, 0.1], 0.006, 0.002, 0.004],
         ]
     )
-    ur = start_ur_emulator()
-    stages = ZaberChainEmulator("127.0.0.1", 0, speed_m_s=0.05).start()
-    try:
-        config = LabConfig(
-            ur_host=ur.host,
-            zaber=ZaberSpec("tcp", "127.0.0.1", stages.port),
-            joint_speed_rad_s=1.0,
-            joint_acceleration_rad_s2=8.0,
-            ur_stale_after_s=EMULATOR_STALE_AFTER_S,
-        )
-        with LiveBackend(config, allow_motion=True) as backend:
-            # Upper bounds only (each returns once it holds): a loaded run of the whole suite
-            # has taken seconds to connect and to home.
-            wait_for(lambda: backend.state().healthy, 30.0, "both devices connected")
-            wait_for(
-                lambda: backend.arm is not None and backend.arm.motion_ready(), 30.0, "UR script"
-            )
-            backend.home_stages()
-            wait_for(
-                lambda: (
-                    backend.stages is not None
-                    and (r := backend.stages.reading()) is not None
-                    and all(r.homed)
-                    and not any(r.busy)
-                ),
-                30.0,
-                "homing",
-            )
-            state = backend.state()
-            start = np.r_[state.joints_rad, state.stage_m]
-            wf.check_route(ROBOT, checker, start, poses, ("A", "B"))
-            run = wf.collect(backend, poses, ("A", "B"))
-    finally:
-        stages.close()
-        ur.kill()
+    with emulated_lab() as backend:
+        state = backend.state()
+        start = np.r_[state.joints_rad, state.stage_m]
+        wf.check_route(ROBOT, checker, start, poses, ("A", "B"))
+        run = wf.collect(backend, poses, ("A", "B"))
     assert run.points_tracker_m is None  # live: the tracker's export comes separately
     # The readings at each stop: the emulated arm reaches its target to its encoder
     # resolution, the stages to a microstep (loose bounds, 1e-4 rad and 1 um).

@@ -256,74 +256,37 @@ def test_closed_loop_on_the_emulated_ur_and_zaber_chain() -> None:
     """
     pytest.importorskip("rtde_receive")
     from hardware.base import BackendError
-    from hardware.config import LabConfig, ZaberSpec
-    from hardware.emulators.zaber import ZaberChainEmulator
-    from hardware.live import LiveBackend
     from hardware.tracker import backend_pose_source
-    from tests.hardware.emulator_process import (
-        EMULATOR_STALE_AFTER_S,
-        start_ur_emulator,
-        wait_for,
-    )
+    from tests.hardware.emulator_process import emulated_lab
 
     q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
     robot = make_robot()
     chain = build_chain(robot)
     target = end_pose(chain, chain.new_data(), np.r_[q0, MID])[1]
-    ur = start_ur_emulator()
-    stages = ZaberChainEmulator("127.0.0.1", 0, speed_m_s=0.05).start()
-    try:
-        config = LabConfig(
-            ur_host=ur.host,
-            zaber=ZaberSpec("tcp", "127.0.0.1", stages.port),
-            joint_speed_rad_s=1.0,
-            joint_acceleration_rad_s2=8.0,
-            ur_stale_after_s=EMULATOR_STALE_AFTER_S,
+    with emulated_lab() as backend:
+        rng = np.random.default_rng(66)
+        tracker = SimulatedTracker(
+            robot,
+            backend_pose_source(backend),
+            realtime=False,
+            seed=66,
+            joint_offset_rad=rng.normal(0.0, math.radians(0.05), 6),
         )
-        with LiveBackend(config, allow_motion=True) as backend:
-            # Upper bounds only (each returns once it holds): a loaded run of the whole suite
-            # has taken seconds to connect and to home.
-            wait_for(lambda: backend.state().healthy, 30.0, "both devices connected")
-            wait_for(
-                lambda: backend.arm is not None and backend.arm.motion_ready(), 30.0, "UR script"
-            )
-            backend.home_stages()
-            wait_for(
-                lambda: (
-                    backend.stages is not None
-                    and (r := backend.stages.reading()) is not None
-                    and all(r.homed)
-                    and not any(r.busy)
-                ),
-                30.0,
-                "homing",
-            )
-            rng = np.random.default_rng(66)
-            tracker = SimulatedTracker(
+        try:
+            run = run_fine_positioning(
+                backend,
+                tracker,
                 robot,
-                backend_pose_source(backend),
-                realtime=False,
-                seed=66,
-                joint_offset_rad=rng.normal(0.0, math.radians(0.05), 6),
+                DEFAULT_TRACKER2BASE,
+                target,
+                q0,
+                tolerance_m=30e-6,
+                readings=20,
+                settle_timeout_s=10.0,
             )
-            try:
-                run = run_fine_positioning(
-                    backend,
-                    tracker,
-                    robot,
-                    DEFAULT_TRACKER2BASE,
-                    target,
-                    q0,
-                    tolerance_m=30e-6,
-                    readings=20,
-                    settle_timeout_s=10.0,
-                )
-            except BackendError as exc:  # say which device, and why: the message does not
-                devices = [(d.name, d.connected, d.message) for d in backend.state().devices]
-                pytest.fail(f"{exc}; devices now: {devices}")
-    finally:
-        stages.close()
-        ur.kill()
+        except BackendError as exc:  # say which device, and why: the message does not
+            devices = [(d.name, d.connected, d.message) for d in backend.state().devices]
+            pytest.fail(f"{exc}; devices now: {devices}")
     assert run.reason == "converged", run.message
     assert run.steps[0].error_norm_m > 200e-6
     assert run.final_error_m <= 30e-6

@@ -15,9 +15,14 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from hardware.live import LiveBackend
 
 REPO = Path(__file__).resolve().parents[2]
 READY = "Ctrl-C stops"
@@ -126,6 +131,53 @@ def start_ur_emulator(extra_args: Sequence[str] = ()) -> UrEmulatorProcess:
         except RuntimeError as exc:  # address still in use: try the next one
             last_error = exc
     raise RuntimeError(f"no free loopback address for the UR emulator: {last_error}")
+
+
+@contextmanager
+def emulated_lab() -> Iterator[LiveBackend]:
+    """A motion-enabled live backend on both emulators, ready for a whole workflow.
+
+    The UR emulator in its own process and a Zaber chain emulator (50 mm/s), both on
+    loopback; yielded once both devices are connected, ur_rtde's script runs and the
+    stages are homed; closed, and the emulators stopped, on exit. The controller may be
+    silent for ``EMULATOR_STALE_AFTER_S``.
+    """
+    from hardware.config import LabConfig, ZaberSpec
+    from hardware.emulators.zaber import ZaberChainEmulator
+    from hardware.live import LiveBackend
+
+    ur = start_ur_emulator()
+    stages = ZaberChainEmulator("127.0.0.1", 0, speed_m_s=0.05).start()
+    try:
+        config = LabConfig(
+            ur_host=ur.host,
+            zaber=ZaberSpec("tcp", "127.0.0.1", stages.port),
+            joint_speed_rad_s=1.0,
+            joint_acceleration_rad_s2=8.0,
+            ur_stale_after_s=EMULATOR_STALE_AFTER_S,
+        )
+        with LiveBackend(config, allow_motion=True) as backend:
+            # Upper bounds only (each returns once it holds): a loaded run of the whole suite
+            # has taken seconds to connect and to home.
+            wait_for(lambda: backend.state().healthy, 30.0, "both devices connected")
+            wait_for(
+                lambda: backend.arm is not None and backend.arm.motion_ready(), 30.0, "UR script"
+            )
+            backend.home_stages()
+            wait_for(
+                lambda: (
+                    backend.stages is not None
+                    and (r := backend.stages.reading()) is not None
+                    and all(r.homed)
+                    and not any(r.busy)
+                ),
+                30.0,
+                "homing",
+            )
+            yield backend
+    finally:
+        stages.close()
+        ur.kill()
 
 
 def unused_ur_host() -> str:
