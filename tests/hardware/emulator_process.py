@@ -133,6 +133,12 @@ def start_ur_emulator(extra_args: Sequence[str] = ()) -> UrEmulatorProcess:
     raise RuntimeError(f"no free loopback address for the UR emulator: {last_error}")
 
 
+def stages_homed(backend: LiveBackend) -> bool:
+    """Whether ``backend``'s stages report every axis homed and none moving."""
+    reading = None if backend.stages is None else backend.stages.reading()
+    return reading is not None and all(reading.homed) and not any(reading.busy)
+
+
 @contextmanager
 def emulated_lab() -> Iterator[LiveBackend]:
     """A motion-enabled live backend on both emulators, ready for a whole workflow.
@@ -164,16 +170,7 @@ def emulated_lab() -> Iterator[LiveBackend]:
                 lambda: backend.arm is not None and backend.arm.motion_ready(), 30.0, "UR script"
             )
             backend.home_stages()
-            wait_for(
-                lambda: (
-                    backend.stages is not None
-                    and (r := backend.stages.reading()) is not None
-                    and all(r.homed)
-                    and not any(r.busy)
-                ),
-                30.0,
-                "homing",
-            )
+            wait_for(lambda: stages_homed(backend), 30.0, "homing")
             yield backend
     finally:
         stages.close()

@@ -17,6 +17,7 @@ from hardware.live import LiveBackend
 from hardware.sim import SimulatedBackend
 from tests.hardware.emulator_process import (
     UrEmulatorProcess,
+    stages_homed,
     start_ur_emulator,
     unused_ur_host,
     wait_for,
@@ -87,16 +88,7 @@ def test_moves_both_devices_when_allowed(ur: UrEmulatorProcess, chain: ZaberChai
             backend.move_to(q, s)
         assert ur.events("rtde: movej") == []  # nothing sent while a device was not ready
         backend.home_stages()
-        wait_for(
-            lambda: (
-                backend.stages is not None
-                and (r := backend.stages.reading()) is not None
-                and all(r.homed)
-                and not any(r.busy)
-            ),
-            3.0,
-            "homing",
-        )
+        wait_for(lambda: stages_homed(backend), 3.0, "homing")
         backend.move_to(q, s)
 
         def arrived() -> bool:
