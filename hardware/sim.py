@@ -298,6 +298,8 @@ class SimulatedBackend:
             self._reached[0] is self._joints_target and self._reached[1] is self._stage_target
         ):
             return  # at rest: the branch below would copy the targets again, and draw nothing
+        if dt <= 0.0:
+            return  # no time has passed (a move commanded since the tick's clock reading)
         dq = self._joints_target - self._joints_true
         ds = self._stage_target - self._stage_true
         # Synchronised move (like moveJ): scale the whole step so that no axis exceeds its
@@ -321,9 +323,11 @@ class SimulatedBackend:
         period = 1.0 / self.rate_hz
         next_tick = time.monotonic() + period
         while not self._closing.wait(max(0.0, next_tick - time.monotonic())):
-            now = time.monotonic()
             with self._lock:
-                self._step(max(0.0, now - self._last_step))
+                # Read under the lock: a move commanded while this tick waited for it
+                # sets ``_last_step`` later than a reading taken before.
+                now = time.monotonic()
+                self._step(now - self._last_step)
                 self._state = self._sample(now)
                 self._last_step = now
             # Fixed schedule, so the rate does not drift with the work per tick; after a

@@ -189,6 +189,25 @@ def test_a_move_commanded_at_rest_covers_no_time_from_before_it() -> None:
         assert moved <= speed * elapsed + 1e-12, (moved, elapsed)
 
 
+def test_a_tick_with_no_time_since_the_move_command_moves_nothing_and_the_stream_goes_on() -> None:
+    """A move commanded while a tick waited for the lock leaves it no time to cover: that
+    tick divided by zero, which ended the simulation's thread, and with it every reading
+    and move (found under a profiler, where a test's move then never finished)."""
+    with SimulatedBackend(seed=9, initial_joints_rad=Q_HOME, rate_hz=1000.0) as sim:
+        sim.move_to(Q_HOME + 0.1, np.array([0.01, 0.02, 0.03]))
+        with sim._lock:
+            before = sim._joints_true.copy(), sim._stage_true.copy()
+            sim._step(0.0)  # what the tick ran once the command had released the lock
+            np.testing.assert_array_equal(sim._joints_true, before[0])
+            np.testing.assert_array_equal(sim._stage_true, before[1])
+        # The stream goes on, and so does the move.
+        _distinct_readings(sim, 5, timeout_s=10.0)
+        deadline = time.monotonic() + 30.0
+        while sim.is_moving() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        np.testing.assert_array_equal(sim.true_pose()[0], Q_HOME + 0.1)
+
+
 def test_stop_halts_where_the_machine_is() -> None:
     with SimulatedBackend(joint_speed_rad_s=0.5, seed=8, initial_joints_rad=Q_HOME) as sim:
         sim.move_to(Q_HOME + 1.0, np.array([0.04, 0.04, 0.04]))
