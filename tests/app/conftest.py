@@ -106,15 +106,40 @@ def display(dashboard: Dashboard) -> Iterator[BrowserDisplay]:
         yield one
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    """Headless Chromium for one module's blank pages; skipped, saying why, where missing.
+BLANK_PAGES = pytest.mark.xdist_group("blank_pages")
+"""The mark of the tests that take the ``browser`` fixture: on one xdist worker, in a row,
+so that they share one Chromium (a launch is about 1.9 CPU-s of the browser and
+playwright's driver; with the tests spread, each worker that ran one launched its own,
+per module)."""
 
-    One per module, as ``tests.app.browser.chromium`` explains."""
+_BROWSER: dict[str, Any] = {}
+"""The open ``browser`` and the context that closes it, while tests that take it follow
+each other (``pytest_runtest_teardown``)."""
+
+
+@pytest.fixture
+def browser() -> Any:
+    """Headless Chromium for blank pages, shared by the tests that take it while they come
+    one after another (``BLANK_PAGES``), closed after the last; skipped, saying why, where
+    missing.
+
+    Not kept to the worker's end: ``tests.app.browser.chromium`` explains why."""
     from tests.app.browser import chromium, chromium_missing_reason
 
     reason = chromium_missing_reason()
     if reason is not None:
         pytest.skip(f"browser test skipped: {reason}")
-    with chromium() as opened:
-        yield opened
+    if not _BROWSER:
+        opened = chromium()
+        _BROWSER["browser"] = opened.__enter__()
+        _BROWSER["context"] = opened
+    return _BROWSER["browser"]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    """After a test, close the shared ``browser`` unless the next test takes it too."""
+    yield
+    if _BROWSER and (nextitem is None or "browser" not in getattr(nextitem, "fixturenames", ())):
+        _BROWSER.pop("browser")
+        _BROWSER.pop("context").__exit__(None, None, None)

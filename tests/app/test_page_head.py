@@ -23,7 +23,7 @@ from websockets.http11 import Request, Response
 
 from app.dashboard import page_head
 from app.dashboard.page_head import HEAD_JS, MULTISAMPLING_LOG, with_head_script
-from tests.app.conftest import simulated_dashboard
+from tests.app.conftest import BLANK_PAGES, simulated_dashboard
 
 PAGE = b"<!doctype html><html><head><title>t</title></head><body><canvas></canvas></body></html>"
 
@@ -144,6 +144,7 @@ def _page(
 
 
 @pytest.mark.browser
+@BLANK_PAGES
 @pytest.mark.parametrize(
     ("query", "gpu", "antialias", "says"),
     [
@@ -162,6 +163,7 @@ def test_multisampling_is_off_under_software_webgl_only(
 
 
 @pytest.mark.browser
+@BLANK_PAGES
 def test_the_renderer_is_read_once_a_page_for_both_scripts(browser: Any) -> None:
     """The head script reads the WebGL renderer; the light box's check reuses what it read."""
     from app.dashboard.scene import _DETECT_SOFTWARE_JS, RENDERER_LOG

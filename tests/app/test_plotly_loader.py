@@ -20,7 +20,7 @@ import pytest
 from app.dashboard.client_fixes import PLOTLY_PURGE_GUARD_JS
 from app.dashboard.plotly_loader import LOAD_JS, SHIM_JS, factory_js
 from app.dashboard.rawclient import RawClient
-from tests.app.conftest import drawn, simulated_dashboard
+from tests.app.conftest import BLANK_PAGES, drawn, simulated_dashboard
 from tests.hardware.emulator_process import wait_for
 
 PLOTLY_MARK = "* plotly.js v"
@@ -90,6 +90,7 @@ TWO_PLOTS = """() => {
 
 
 @pytest.mark.browser
+@BLANK_PAGES
 @pytest.mark.slow
 def test_plots_made_before_plotly_js_are_drawn_once_it_runs_and_a_rerun_keeps_it(
     browser: Any,
@@ -123,6 +124,7 @@ def test_plots_made_before_plotly_js_are_drawn_once_it_runs_and_a_rerun_keeps_it
 
 
 @pytest.mark.browser
+@BLANK_PAGES
 @pytest.mark.slow
 def test_plotly_js_runs_by_itself_on_a_page_that_never_asks(browser: Any) -> None:
     page = browser.new_page()
