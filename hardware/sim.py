@@ -24,7 +24,7 @@ import time
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from hardware.base import DeviceHealth, MachineState, MotionNotAllowedError
+from hardware.base import BackendError, DeviceHealth, MachineState, MotionNotAllowedError
 from hardware.limits import (
     STAGE_TRAVEL_M,
     UR5_JOINT_LIMITS_RAD,
@@ -157,6 +157,7 @@ class SimulatedBackend:
         # command on (a move commanded at rest never covers time from before it).
         self._last_step = time.monotonic()
 
+        self._failure: str | None = None  # why the streaming thread ended, if it failed
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._run, name="augur-sim", daemon=True)
         self._thread.start()
@@ -178,12 +179,15 @@ class SimulatedBackend:
         Raises:
             MotionNotAllowedError: Built with ``motion_allowed=False``.
             ValueError: A target is NaN or outside the limits; nothing moves then.
+            BackendError: The simulation's thread has stopped (a fault of its own).
         """
         if not self.motion_allowed:
             raise MotionNotAllowedError(f"{self.name}: motion was not allowed")
         q = check_joints(joints_rad, self.joint_limits_rad)
         s = check_stage(stage_m, self.stage_travel_m)
         with self._lock:
+            if self._failure is not None:
+                raise BackendError(f"{self.name}: {self._failure}")
             if not self._moving():
                 # At rest: the time since the last tick (long, after a stall of this
                 # process) passed before the command and moves nothing.
@@ -214,10 +218,13 @@ class SimulatedBackend:
 
         Raises:
             ValueError: A value is NaN or outside the limits; the pose is left unchanged.
+            BackendError: The simulation's thread has stopped (a fault of its own).
         """
         q = check_joints(joints_rad, self.joint_limits_rad)
         s = check_stage(stage_m, self.stage_travel_m)
         with self._lock:
+            if self._failure is not None:
+                raise BackendError(f"{self.name}: {self._failure}")
             self._joints_true = q.copy()
             self._joints_target = q.copy()
             if not np.array_equal(s, self._stage_true):
@@ -320,6 +327,25 @@ class SimulatedBackend:
             self._stage_true = self._stage_true + ds / needed
 
     def _run(self) -> None:
+        try:
+            self._stream()
+        except Exception as exc:
+            # Readings that stop must not look current: both devices are shown lost, with
+            # why, and moves are refused (``move_to``). Raised again for the thread's hook.
+            why = f"the simulation stopped: {type(exc).__name__}: {exc}"
+            with self._lock:
+                self._failure = why
+                last = self._state
+                self._state = MachineState(
+                    None,
+                    None,
+                    last.joints_time_s,
+                    last.stage_time_s,
+                    tuple(DeviceHealth(d.name, False, d.last_update_s, why) for d in last.devices),
+                )
+            raise
+
+    def _stream(self) -> None:
         period = 1.0 / self.rate_hz
         next_tick = time.monotonic() + period
         while not self._closing.wait(max(0.0, next_tick - time.monotonic())):

@@ -494,7 +494,10 @@ class Dashboard:
         backend = self.backend
         if not isinstance(backend, PoseSettable) or self.machine.live:
             return
-        backend.set_pose(request.joints_rad, request.stage_m)
+        try:
+            backend.set_pose(request.joints_rad, request.stage_m)
+        except BackendError:
+            pass  # a simulation that stopped: its devices show as lost, with why (machine panel)
 
     def _update_method_note(self, settings: AnalysisSettings) -> None:
         reason = lotus_unavailable_reason(settings)

@@ -256,3 +256,36 @@ def test_a_live_arm_without_stages_mirrors_the_joints_only(tmp_path: Path) -> No
     finally:
         dash.close()
         server.stop()
+
+
+def test_a_simulation_that_stops_is_shown_lost_and_the_sliders_still_analyse(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from hardware.sim import SimulatedBackend
+
+    sim = SimulatedBackend(seed=3)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    dash = plain_dashboard(server, sim, tmp_path, live=False)
+    dash.machine.close()
+    try:
+        assert dash.wait_idle(30.0)
+
+        def fault(dt: float) -> None:
+            raise ZeroDivisionError("float division by zero")
+
+        monkeypatch.setattr(sim, "_step", fault)
+        monkeypatch.setattr(threading, "excepthook", lambda args: None)  # expected here
+        sim._thread.join(timeout=10.0)
+        dash.machine.poll_once()
+        assert "**disconnected** — the simulation stopped: ZeroDivisionError" in (
+            dash.machine.status.content
+        )
+        # The analysis is the model's, not the machine's: a slider change is still analysed.
+        moved = LINEAR.replace(joints_deg=(12.0, -60.0, 90.0, -120.0, -90.0, 0.0))
+        dash.apply_settings(moved)
+        assert dash.wait_idle(30.0) and dash.shown is not None
+        assert dash.shown.computed.settings.joints_deg[0] == 12.0
+    finally:
+        dash.close()
+        sim.close()
+        server.stop()

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
 import pytest
 
-from hardware.base import Backend, MachineState
+from hardware.base import Backend, BackendError, MachineState
 from hardware.sim import ENCODER_STEP_RAD, MICROSTEP_M, SimulatedBackend
 
 Q_HOME = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
@@ -206,6 +207,34 @@ def test_a_tick_with_no_time_since_the_move_command_moves_nothing_and_the_stream
         while sim.is_moving() and time.monotonic() < deadline:
             time.sleep(0.01)
         np.testing.assert_array_equal(sim.true_pose()[0], Q_HOME + 0.1)
+
+
+def test_a_simulation_whose_thread_fails_shows_both_devices_lost_and_refuses_moves(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Readings that stop must not look current (as a live device's would be shown lost)."""
+    with SimulatedBackend(seed=10, initial_joints_rad=Q_HOME) as sim:
+        assert sim.state().healthy
+
+        def fault(dt: float) -> None:
+            raise ZeroDivisionError("float division by zero")
+
+        monkeypatch.setattr(sim, "_step", fault)
+        monkeypatch.setattr(threading, "excepthook", lambda args: None)  # expected here
+        sim._thread.join(timeout=10.0)
+        assert not sim._thread.is_alive()
+        state = sim.state()
+        assert not state.healthy and state.joints_rad is None and state.stage_m is None
+        for device in state.devices:
+            assert not device.connected
+            assert (
+                device.message
+                == "the simulation stopped: ZeroDivisionError: float division by zero"
+            )
+        with pytest.raises(BackendError, match="the simulation stopped: ZeroDivisionError"):
+            sim.move_to(Q_HOME, np.zeros(3))
+        with pytest.raises(BackendError, match="the simulation stopped"):
+            sim.set_pose(Q_HOME, np.zeros(3))
 
 
 def test_stop_halts_where_the_machine_is() -> None:
