@@ -12,6 +12,7 @@ a time, so that no worker is left with a long test at the end while the other is
 
 from __future__ import annotations
 
+import gc
 import os
 import subprocess
 import sys
@@ -173,3 +174,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         module = item.nodeid.split("::", 1)[0]
         module_rank[module] = min(module_rank.get(module, len(_FIRST)), _start_rank(item))
     items.sort(key=lambda item: module_rank[item.nodeid.split("::", 1)[0]])
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """What collection imported (about 2000 modules: numpy, scipy, numba, viser ...) lives
+    to the end of the run: kept out of the garbage collector's full passes, each of which
+    walked all of it again (a worker's 7-10 full passes took 0.9-1.5 CPU-s of its run)."""
+    gc.freeze()
