@@ -1,8 +1,8 @@
 """A simulated augmented robot: UR5 joints and three X-LSM050A stages, no hardware.
 
 The simulation holds a true pose that moves toward the commanded target at bounded speeds
-and streams readings at ``rate_hz`` from a background thread, with the errors a real
-machine shows:
+and gives readings at ``rate_hz`` (from a background thread while it moves, drawn when
+read at rest), with the errors a real machine shows:
 
 - joints: Gaussian encoder noise of standard deviation ``joint_noise_sigma_rad`` on every
   sample, then quantisation to the 20-bit absolute encoder step 2*pi/2**20 rad (UR joints
@@ -139,11 +139,11 @@ class SimulatedBackend:
         q0 = np.zeros(6) if initial_joints_rad is None else initial_joints_rad
         s0 = self.stage_travel_m[:, 0] if initial_stage_m is None else initial_stage_m
         self._lock = threading.Lock()
-        # Each tick at rest would compute the same: the targets it found reached (``_step``
-        # returns at once while they are these very arrays; every command assigns new
-        # ones), and the stage reading before rounding, for the true stage position and
-        # repeatability draw it was made from (``_stage_reading``). An idle dashboard's
-        # simulation: 3.3 % of a core instead of 5 %.
+        # A reading at rest computes what the one before did, but for the noise: the stage
+        # reading before rounding is kept for the true stage position and repeatability
+        # draw it was made from (``_stage_reading``), and ``_step`` returns at once while
+        # the targets it found reached are these very arrays (every command assigns new
+        # ones).
         self._reached: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._stage_source: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._stage_before_rounding = np.zeros(3)
@@ -158,15 +158,32 @@ class SimulatedBackend:
         self._last_step = time.monotonic()
 
         self._failure: str | None = None  # why the streaming thread ended, if it failed
+        self._period_s = 1.0 / self.rate_hz
         self._closing = threading.Event()
+        # Set by every command, and by close: the thread sleeps at rest until it is.
+        self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name="augur-sim", daemon=True)
         self._thread.start()
 
     # --- Backend interface ---------------------------------------------------------------
 
     def state(self) -> MachineState:
-        """Return the latest streamed reading (rad, m); never blocks on the simulation."""
+        """Return the latest reading (rad, m); never blocks on the simulation.
+
+        While a move runs, the thread streams one reading a tick. At rest only the noise
+        would change from tick to tick, so the thread sleeps and a reading is drawn here
+        instead, when the last is a tick period old: the same readings to whoever reads
+        them, without a thread waking ``rate_hz`` times a second for nobody (an idle
+        simulation took 3.3 % of a core).
+        """
         with self._lock:
+            if (
+                self._failure is None
+                and not self._closing.is_set()
+                and not self._moving()
+                and time.monotonic() - self._state_time_s() >= self._period_s
+            ):
+                self._state = self._sample(time.monotonic())
             return self._state
 
     def move_to(self, joints_rad: ArrayLike, stage_m: ArrayLike) -> None:
@@ -194,6 +211,7 @@ class SimulatedBackend:
                 self._last_step = time.monotonic()
             self._joints_target = q.copy()
             self._stage_target = s.copy()
+        self._wake.set()
 
     def stop(self) -> None:
         """Stop every axis where it is now."""
@@ -204,6 +222,7 @@ class SimulatedBackend:
     def close(self) -> None:
         """Stop the streaming thread; safe to call more than once."""
         self._closing.set()
+        self._wake.set()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
 
@@ -345,10 +364,26 @@ class SimulatedBackend:
                 )
             raise
 
+    def _state_time_s(self) -> float:
+        """When the latest reading was taken (the caller holds the lock)."""
+        taken = self._state.joints_time_s
+        return -math.inf if taken is None else taken
+
     def _stream(self) -> None:
-        period = 1.0 / self.rate_hz
+        period = self._period_s
         next_tick = time.monotonic() + period
-        while not self._closing.wait(max(0.0, next_tick - time.monotonic())):
+        while not self._closing.is_set():
+            self._wake.clear()  # before the check: a command after it sets it again
+            with self._lock:
+                resting = not self._moving()
+            if resting:
+                # Nothing to advance: readings are drawn on demand (``state``) until a
+                # command wakes the thread; its first tick comes a period after that.
+                self._wake.wait()
+                next_tick = time.monotonic() + period
+                continue
+            if self._closing.wait(max(0.0, next_tick - time.monotonic())):
+                break
             with self._lock:
                 # Read under the lock: a move commanded while this tick waited for it
                 # sets ``_last_step`` later than a reading taken before.

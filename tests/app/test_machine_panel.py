@@ -275,6 +275,7 @@ def test_a_simulation_that_stops_is_shown_lost_and_the_sliders_still_analyse(
 
         monkeypatch.setattr(sim, "_step", fault)
         monkeypatch.setattr(threading, "excepthook", lambda args: None)  # expected here
+        sim.move_to(sim.true_pose()[0] + 0.1, sim.true_pose()[1])  # ticks while it moves
         sim._thread.join(timeout=10.0)
         dash.machine.poll_once()
         assert "**disconnected** — the simulation stopped: ZeroDivisionError" in (

@@ -190,6 +190,30 @@ def test_a_move_commanded_at_rest_covers_no_time_from_before_it() -> None:
         assert moved <= speed * elapsed + 1e-12, (moved, elapsed)
 
 
+def test_at_rest_readings_are_drawn_when_read_and_a_move_streams_again() -> None:
+    """At rest nothing draws readings nobody reads (an idle dashboard's simulation woke
+    125 times a second for it); read, they are fresh draws at most one a tick period."""
+    rate = 200.0
+    with SimulatedBackend(seed=11, initial_joints_rad=Q_HOME, rate_hz=rate) as sim:
+        draws = []
+        sample = sim._sample
+        sim._sample = lambda now: draws.append(now) or sample(now)  # type: ignore[method-assign]
+        time.sleep(0.3)
+        assert draws == []  # 60 ticks' time, nobody reading
+        readings = _distinct_readings(sim, 20, timeout_s=10.0)
+        times = np.array([r.joints_time_s for r in readings])
+        assert np.diff(times).min() >= 1.0 / rate
+        assert len({tuple(r.joints_rad) for r in readings}) > 1  # fresh noise
+        # A move streams one reading a tick without anybody reading, until it arrives
+        # (0.25 rad at 0.5 rad/s: 0.5 s, 100 ticks; a stall of the thread merges some).
+        del draws[:]
+        sim.move_to(Q_HOME + 0.25, sim.true_pose()[1])
+        deadline = time.monotonic() + 30.0
+        while sim.is_moving() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not sim.is_moving() and len(draws) >= 10
+
+
 def test_a_tick_with_no_time_since_the_move_command_moves_nothing_and_the_stream_goes_on() -> None:
     """A move commanded while a tick waited for the lock leaves it no time to cover: that
     tick divided by zero, which ended the simulation's thread, and with it every reading
@@ -221,6 +245,7 @@ def test_a_simulation_whose_thread_fails_shows_both_devices_lost_and_refuses_mov
 
         monkeypatch.setattr(sim, "_step", fault)
         monkeypatch.setattr(threading, "excepthook", lambda args: None)  # expected here
+        sim.move_to(Q_HOME + 0.1, np.zeros(3))  # the thread ticks while a move runs
         sim._thread.join(timeout=10.0)
         assert not sim._thread.is_alive()
         state = sim.state()
