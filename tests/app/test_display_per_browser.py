@@ -145,22 +145,24 @@ def test_the_pdf_figure_fits_the_window_height_the_browser_reports(dash: Dashboa
                 and dash.wait_idle(0.0)
             )
 
-        # What reaches the box's callbacks, which run on viser's thread pool (one change's
-        # maybe after the next one's, or after the refit it caused).
+        # What reaches the box's callbacks, which run on viser's thread pool, each reading
+        # the box's value when it runs: the 1080's is awaited before anything else is
+        # sent (it ran after the 0 had arrived once, in a loaded run, and read 0).
         reached: list[float] = []
         display.window_height.on_update(lambda e: reached.append(e.target.value))
         raw.update(display.window_height, value=1080.0)  # as the page's script sends it
         taller = pdf_aspect(1080)
         assert taller > from_canvas + 0.1
         wait_for(lambda: drawn_at(taller), 10.0, "the figure refitted to 1080 px")
+        wait_for(lambda: reached == [1080.0], 10.0, "the 1080 to reach the box")
         # Refused by the gate (outside the box's bounds, not a number), then 0: only the
         # 0 reaches the box.
         raw.update(display.window_height, value=1e9)
         raw.update(display.window_height, value=math.nan)
         raw.update(display.window_height, value=0.0)  # the box emptied: the canvas again
         wait_for(lambda: drawn_at(from_canvas), 10.0, "the figure back at the canvas's height")
-        wait_for(lambda: len(reached) >= 2, 10.0, "the 1080 and the 0 to reach the box")
-        assert sorted(reached) == [0.0, 1080.0]
+        wait_for(lambda: len(reached) >= 2, 10.0, "the 0 to reach the box")
+        assert reached == [1080.0, 0.0]
 
 
 def test_browsers_that_connect_together_each_get_their_own_controls(dash: Dashboard) -> None:
