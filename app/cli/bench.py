@@ -139,11 +139,13 @@ BROWSER_TARGETS = {
 
 def print_browser() -> None:
     """Print the dashboard's figures in headless Chromium, or why they were skipped."""
+    from app.dashboard.bench import quiet_viser
     from app.dashboard.bench_browser import bench_browser
 
-    print("\ndashboard in headless Chromium (1920x1080, software WebGL)")
+    print("\ndashboard in headless Chromium (1920x1080, software WebGL)", flush=True)
     try:
-        rows, notes = bench_browser()
+        with quiet_viser():
+            rows, notes = bench_browser()
     except RuntimeError as exc:
         print(f"  skipped: {exc}")
         return
@@ -287,10 +289,12 @@ def run(args: argparse.Namespace) -> int:
 
     bench_planning()
     if args.dashboard:
-        from app.dashboard.bench import bench_dashboard
+        from app.dashboard.bench import bench_dashboard, quiet_viser
 
-        print("\ndashboard (server side, medians)")
-        for name, seconds in bench_dashboard():
+        print("\ndashboard (server side, medians)", flush=True)
+        with quiet_viser():
+            rows = bench_dashboard()
+        for name, seconds in rows:
             target = "(target median < 50 ms)" if "slider" in name else ""
             print(f"  {name:<48} {seconds * 1e3:9.2f} ms   {target}")
         print_browser()

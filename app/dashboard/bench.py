@@ -11,9 +11,13 @@ a lone result): their own cost, building and assigning them, is timed apart.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import statistics
 import tempfile
 import time
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import viser
@@ -21,6 +25,27 @@ import viser
 from app.dashboard.compute import DASHBOARD_SAMPLES
 from app.dashboard.controls import DEFAULT_SETTINGS
 from app.dashboard.rawclient import RawClient
+
+# What viser says of a message to a browser that has left; the benches' raw clients
+# leave with messages still on their way (the STOP bench's flood of report clicks).
+_LEFT_CLIENT_WARNING = r"Queued a \w+ on a closed connection"
+
+
+@contextlib.contextmanager
+def quiet_viser() -> Iterator[None]:
+    """Keep the servers that a bench starts and stops out of its printed table.
+
+    viser prints a banner with its address when a server starts and a line when it stops,
+    whatever its ``verbose`` says, and warns of each message queued to a client that has
+    left: on the standard output (captured here and dropped) and as warnings (ignored
+    here), between the bench's own rows. Errors are raised as before.
+    """
+    with (
+        contextlib.redirect_stdout(io.StringIO()),
+        warnings.catch_warnings(),
+    ):
+        warnings.filterwarnings("ignore", message=_LEFT_CLIENT_WARNING, category=UserWarning)
+        yield
 
 
 def time_slider_updates(dashboard: object, repeats: int) -> list[float]:

@@ -118,6 +118,7 @@ class ReportLimits:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.per_minute = per_minute
+        self._concurrent = concurrent
         self._slots = threading.BoundedSemaphore(concurrent)
         self._recent: deque[float] = deque()
         self._lock = threading.Lock()
@@ -141,6 +142,20 @@ class ReportLimits:
 
     def release(self) -> None:
         self._slots.release()
+
+    def wait_done(self, timeout_s: float) -> bool:
+        """Block until no bundle is being made; False if one still is after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        taken = 0
+        try:
+            while taken < self._concurrent:
+                if not self._slots.acquire(timeout=max(deadline - time.monotonic(), 0.0)):
+                    return False
+                taken += 1
+            return True
+        finally:
+            for _ in range(taken):
+                self._slots.release()
 
     def run(
         self, client: viser.ClientHandle | None, make: Callable[[viser.ClientHandle | None], T]

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from app.dashboard.access import Access
+from app.dashboard.bench import quiet_viser
 from app.dashboard.lab import open_dashboard, shut_down
 from app.dashboard.rawclient import RawClient
 from hardware.config import LabConfig, ZaberSpec
@@ -91,6 +92,9 @@ def bench_stop() -> list[tuple[str, list[float]]]:
                 for _ in range(PRESSES):
                     flooded.append(_press(operator, stop, clock))
                     time.sleep(0.1)
+            # The bundle the flood got made ends (saved, its download to a browser that
+            # has left dropped) before the server stops, not among the printed rows.
+            dash.report_limits.wait_done(60.0)
         finally:
             shut_down(dash, server, backend)
             chain.close()
@@ -99,7 +103,8 @@ def bench_stop() -> list[tuple[str, list[float]]]:
 
 def print_stop_bench() -> None:
     """Print the STOP figures with the flooded/quiet ratio."""
-    results = bench_stop()
+    with quiet_viser():
+        results = bench_stop()
     base = statistics.median(results[0][1])
     print("\nSTOP at the device (Zaber emulator), from a raw websocket client")
     for label, times in results:
