@@ -262,6 +262,7 @@ def test_a_simulation_that_stops_is_shown_lost_and_the_sliders_still_analyse(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from hardware.sim import SimulatedBackend
+    from tests.hardware.faults import stop_with_a_fault
 
     sim = SimulatedBackend(seed=3)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -269,14 +270,7 @@ def test_a_simulation_that_stops_is_shown_lost_and_the_sliders_still_analyse(
     dash.machine.close()
     try:
         assert dash.wait_idle(30.0)
-
-        def fault(dt: float) -> None:
-            raise ZeroDivisionError("float division by zero")
-
-        monkeypatch.setattr(sim, "_step", fault)
-        monkeypatch.setattr(threading, "excepthook", lambda args: None)  # expected here
-        sim.move_to(sim.true_pose()[0] + 0.1, sim.true_pose()[1])  # ticks while it moves
-        sim._thread.join(timeout=10.0)
+        stop_with_a_fault(sim, monkeypatch)
         dash.machine.poll_once()
         assert "**disconnected** — the simulation stopped: ZeroDivisionError" in (
             dash.machine.status.content

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 import numpy as np
@@ -11,6 +10,7 @@ import pytest
 
 from hardware.base import Backend, BackendError, MachineState
 from hardware.sim import ENCODER_STEP_RAD, MICROSTEP_M, SimulatedBackend
+from tests.hardware.faults import stop_with_a_fault
 
 Q_HOME = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
 
@@ -239,15 +239,7 @@ def test_a_simulation_whose_thread_fails_shows_both_devices_lost_and_refuses_mov
     """Readings that stop must not look current (as a live device's would be shown lost)."""
     with SimulatedBackend(seed=10, initial_joints_rad=Q_HOME) as sim:
         assert sim.state().healthy
-
-        def fault(dt: float) -> None:
-            raise ZeroDivisionError("float division by zero")
-
-        monkeypatch.setattr(sim, "_step", fault)
-        monkeypatch.setattr(threading, "excepthook", lambda args: None)  # expected here
-        sim.move_to(Q_HOME + 0.1, np.zeros(3))  # the thread ticks while a move runs
-        sim._thread.join(timeout=10.0)
-        assert not sim._thread.is_alive()
+        stop_with_a_fault(sim, monkeypatch)
         state = sim.state()
         assert not state.healthy and state.joints_rad is None and state.stage_m is None
         for device in state.devices:
