@@ -177,13 +177,14 @@ class SimulatedBackend:
         simulation took 3.3 % of a core).
         """
         with self._lock:
+            now = time.monotonic()
             if (
                 self._failure is None
                 and not self._closing.is_set()
                 and not self._moving()
-                and time.monotonic() - self._state_time_s() >= self._period_s
+                and now - self._state_time_s() >= self._period_s
             ):
-                self._state = self._sample(time.monotonic())
+                self._state = self._sample(now)
             return self._state
 
     def move_to(self, joints_rad: ArrayLike, stage_m: ArrayLike) -> None:
