@@ -19,6 +19,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kinematics import jit_cache
 from kinematics.kernel_layout import (  # noqa: F401  (re-exported: their home was here)
     N_SUMS,
     SUM_HIGH,
@@ -32,6 +33,8 @@ from kinematics.kernel_layout import (  # noqa: F401  (re-exported: their home w
     chain_constants,
 )
 from kinematics.model import N_INPUTS, AugmentedRobot
+
+jit_cache.numba_loaded()  # a command hears of a kernel compiled (``noting_compiles``)
 
 # Joint deviations up to this (rad, 2.9 deg) take their sine and cosine from the series
 # below; larger ones from the library's.

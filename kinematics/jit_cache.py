@@ -10,6 +10,10 @@ build), so that any change there starts an empty cache: one compile, then loads 
 It is ``$XDG_CACHE_HOME/augur/numba/<key>`` (else ``~/.cache/augur/numba/<key>``), set as
 ``NUMBA_CACHE_DIR`` when the package is imported, before numba reads it. A
 ``NUMBA_CACHE_DIR`` of the user's own is left alone (numba's own rules then apply).
+
+A kernel missing from the cache compiles on its first call, for a fraction of a second
+to half a minute; ``noting_compiles`` tells a command when that happens, so that it can
+say so rather than seem to hang.
 """
 
 from __future__ import annotations
@@ -17,9 +21,10 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 ENV = "NUMBA_CACHE_DIR"
@@ -45,6 +50,11 @@ def cache_dir() -> Path:
     """Return the folder of numba's cache for the kinematics files as they are now."""
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "augur" / "numba" / key()
+
+
+def cache_dir_in_use() -> str:
+    """Return the folder numba caches into: the user's ``NUMBA_CACHE_DIR``, else ``cache_dir()``."""
+    return os.environ.get(ENV) or str(cache_dir())
 
 
 def configure() -> None:
@@ -114,3 +124,60 @@ def prune(now: float | None = None) -> list[Path]:
         )
 
     return delete_unused(current.parent, wanted, now)
+
+
+# The blocks of ``noting_compiles`` now open, each a function of the kernel's name, and
+# whether numba's listener that calls them is registered (once, when numba has loaded).
+_NOTES: list[Callable[[str], None]] = []
+_LISTENING = threading.Lock()
+_listener: object | None = None
+
+
+@contextlib.contextmanager
+def noting_compiles(note: Callable[[str], None]) -> Iterator[None]:
+    """Within the block, call ``note(kernel)`` once, when numba first compiles one of
+    augur's kernels, in whichever thread.
+
+    Only a compile: a kernel found in numba's cache is loaded, and numba tells nobody of
+    that. ``kernel`` is its module (less ``kinematics.``) and name, e.g.
+    ``plan_kernels.jacobian_serial``. numba need not be loaded yet: the kernel modules
+    call ``numba_loaded`` when they have imported it.
+    """
+    done = threading.Lock()
+
+    def first(kernel: str) -> None:
+        if done.acquire(blocking=False):
+            note(kernel)
+
+    _NOTES.append(first)
+    if "numba" in sys.modules:
+        numba_loaded()
+    try:
+        yield
+    finally:
+        _NOTES.remove(first)
+
+
+def numba_loaded() -> None:
+    """Register, once a process, numba's listener of its compiles (``noting_compiles``)."""
+    global _listener
+    with _LISTENING:
+        if _listener is not None:
+            return
+        from numba.core import event
+
+        class Compiles(event.Listener):  # type: ignore[misc]
+            def on_start(self, ev: event.Event) -> None:
+                function = getattr(ev.data.get("dispatcher"), "py_func", None)
+                module = getattr(function, "__module__", "") or ""
+                if function is None or not module.startswith("kinematics.") or not _NOTES:
+                    return  # another package's kernel, or nobody to tell
+                kernel = f"{module.removeprefix('kinematics.')}.{function.__qualname__}"
+                for note in list(_NOTES):
+                    note(kernel)
+
+            def on_end(self, ev: event.Event) -> None:
+                pass
+
+        _listener = Compiles()
+        event.register("numba:compile", _listener)

@@ -126,8 +126,10 @@ def jit_kernels() -> MonteCarloKernels:
 
 
 def dispatchers() -> list[object]:
-    """Return every compiled kernel (numba dispatchers) that the sampling methods call."""
-    from kinematics import batch, batch_full, sample_kernels
+    """Return every compiled kernel (numba dispatchers) that Python calls: the sampling
+    methods', and the inverse kinematics' and the planner's (``kinematics.plan_kernels``:
+    the Plan tab, ``augur plan``, ``augur map``, the calibration's pose plans)."""
+    from kinematics import batch, batch_full, plan_kernels, sample_kernels
 
     return [
         batch.positions_chunk,
@@ -143,6 +145,9 @@ def dispatchers() -> list[object]:
         sample_kernels._histogram_kernel,
         sample_kernels._quadratic_kernel,
         sample_kernels._minmax_kernel,
+        plan_kernels.flange_kernel,
+        plan_kernels.jacobian_serial,
+        plan_kernels.jacobian_parallel,
     ]
 
 
@@ -275,7 +280,7 @@ def warm(stop: threading.Event | None = None) -> float:
 
 def _warming_steps() -> Iterator[None]:
     """Load (or compile) the kernels, a few at a time: ``warm`` may stop between two steps."""
-    from kinematics import batch, batch_full, sample_kernels
+    from kinematics import batch, batch_full, ik, planning, sample_kernels
     from kinematics.analysis import analyze
     from kinematics.inputs import make_inputs
     from kinematics.model import INPUT_NAMES, make_robot
@@ -306,3 +311,23 @@ def _warming_steps() -> Iterator[None]:
     sample_kernels.tails(positions, 3)
     sample_kernels.mean_and_central_moments(positions)
     sample_kernels.histograms(positions, positions.min(axis=0), positions.max(axis=0), 8)
+    yield
+    # lotus's grids (deviations in another layout than the Monte Carlo's): two pose inputs,
+    # and a pose input with a further parameter (the full model's kernel).
+    two = np.zeros(nominal.size)
+    two[:2] = 1e-3
+    analyze(robot, make_inputs(nominal, two), "lotus", lotus_points=33)
+    with_d2 = np.zeros(extended.size)
+    with_d2[[0, -1]] = 1e-3, 1e-5
+    analyze(
+        robot,
+        make_inputs(extended.nominal, with_d2, names=extended.names),
+        "lotus",
+        lotus_points=33,
+    )
+    yield
+    # The inverse kinematics' and the planner's: a plan search calls both Jacobian kernels,
+    # the serial one for fewer than PARALLEL_FROM configurations, the parallel one beyond.
+    ik.flange_transform(robot.dh, nominal[:6])
+    planning.end_point_jacobians(robot, nominal)
+    planning.end_point_jacobians(robot, np.repeat(nominal[None], planning.PARALLEL_FROM, axis=0))

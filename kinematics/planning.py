@@ -153,7 +153,7 @@ def objective_values(
 
 # Below this many configurations the threads cost more than they save (a search's
 # refinement evaluates one point at a time).
-_PARALLEL_FROM = 4096
+PARALLEL_FROM = 4096
 
 
 def end_point_jacobians(
@@ -175,7 +175,7 @@ def end_point_jacobians(
     # import), and the dashboard imports this module at its start for the objectives.
     from kinematics.plan_kernels import jacobian_parallel, jacobian_serial
 
-    kernel = jacobian_parallel if xv.shape[0] >= _PARALLEL_FROM else jacobian_serial
+    kernel = jacobian_parallel if xv.shape[0] >= PARALLEL_FROM else jacobian_serial
     kernel(xv, chain_constants(robot), p, jac)
     return p, jac
 

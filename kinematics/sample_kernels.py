@@ -12,8 +12,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from kinematics import jit_cache
 from kinematics.kernel_layout import PowerSums  # noqa: F401  (re-exported: its home was here)
 from kinematics.summary_pass import Pools, summary_pass  # noqa: F401  (re-exported)
+
+jit_cache.numba_loaded()  # a command hears of a kernel compiled (``noting_compiles``)
 
 _BLOCKS = 64
 

@@ -79,12 +79,15 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def _run_quietly(args: argparse.Namespace) -> int | None:
-    """Run the chosen command; floating-point warnings become one note line on stderr.
+    """Run the chosen command; floating-point warnings become one note line on stderr, and
+    a first compile of a kernel says so in one line (``saying_when_compiling``).
 
-    Inputs are bounded so that the maths stays finite; if numpy still warns, the user gets
-    a plain sentence rather than numpy's file, line and source text.
+        Inputs are bounded so that the maths stays finite; if numpy still warns, the user gets
+        a plain sentence rather than numpy's file, line and source text.
     """
-    with warnings.catch_warnings(record=True) as caught:
+    from app.cli.warming import saying_when_compiling
+
+    with warnings.catch_warnings(record=True) as caught, saying_when_compiling(args.command):
         warnings.simplefilter("always", RuntimeWarning)
         status: int | None = args.func(args)
     problems = sorted({str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)})

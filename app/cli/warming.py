@@ -3,12 +3,48 @@ compiled or why numba's JIT runs instead, load them early."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
+from collections.abc import Iterator
+
+# Whether this process has said that it compiles (``announce_compiling``): the line of
+# ``saying_when_compiling`` would then say it twice.
+_said_compiling = threading.Event()
 
 
 def _say(command: str, text: str) -> None:
     print(f"augur {command}: {text}", file=sys.stderr, flush=True)
+
+
+def _say_compiling(command: str, text: str) -> None:
+    _said_compiling.set()
+    _say(command, text)
+
+
+@contextlib.contextmanager
+def saying_when_compiling(command: str) -> Iterator[None]:
+    """Within a command: one line on stderr when it first compiles one of numba's kernels.
+
+    Whatever the command runs: lotus, the validation, the planner and the inverse
+    kinematics (``augur plan``, ``map``, ``calibrate``, the Plan tab) each compile their
+    kernels on their first call where numba's cache has none (an empty cache, or one left
+    behind by an edit of the kinematics), for seconds to a minute, which would otherwise
+    look like a hang. Silent where ``announce_compiling`` has said it already.
+    """
+    from kinematics import jit_cache
+
+    def note(kernel: str) -> None:
+        if not _said_compiling.is_set():
+            _say_compiling(
+                command,
+                f"compiling numba's kernels for this machine, once (seconds to a minute, "
+                f"{kernel} first); later runs load them from {jit_cache.cache_dir_in_use()}",
+            )
+
+    _said_compiling.clear()
+    with jit_cache.noting_compiles(note):
+        yield
 
 
 def announce_compiling(command: str) -> bool:
@@ -25,7 +61,7 @@ def announce_compiling(command: str) -> bool:
     if reason is None:
         if aot.module_path().exists():
             return False
-        _say(
+        _say_compiling(
             command,
             "compiling the Monte Carlo kernels ahead of time for this machine, once "
             f"(5-60 s), into {aot.cache_dir()}",
@@ -36,7 +72,7 @@ def announce_compiling(command: str) -> bool:
     from kinematics import kernels
 
     if not kernels.cached():
-        _say(
+        _say_compiling(
             command,
             "compiling the Monte Carlo kernels for this machine, once (about half a "
             "minute); later runs load them from numba's cache",

@@ -1,0 +1,136 @@
+"""The warm-up covers what users run, and a command that must compile says so.
+
+``kernels.warm`` is what ``augur serve`` runs before or after its first result (and the
+suite once per session): every numba kernel the commands and the dashboard call, with the
+array layouts they call it with. A kernel it left out compiles at a user's first use on an
+empty cache (the planner's kernels, 4 s of CPU, at the first Plan search; lotus's layout,
+at its first analysis), and it did so silently.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from kinematics import jit_cache
+
+REPO = Path(__file__).resolve().parents[2]
+
+# The commands' paths to every kind of kernel, small: the planner (serial Jacobians, the
+# inverse kinematics, the Monte Carlo re-check), a map (the parallel Jacobians), lotus of
+# a pose input and of a further parameter (the full model), the Monte Carlo with its
+# validation on the full model, the tracker's simulated readings.
+COMMANDS = [
+    ["plan", "--target-mm=-500,-200,300", "--grid", "4", "--samples", "2000"],
+    ["map", "--plane", "z=300", "--grid", "4", "--mc-samples", "2000", "--json"],
+    [
+        "analyze",
+        "--method",
+        "lotus",
+        "--joint-sigma-deg",
+        "0.01,0,0,0,0,0",
+        "--stage-sigma-um",
+        "0",
+    ],
+    ["analyze", "--method", "lotus", "--joint-sigma-deg", "0", "--stage-sigma-um", "0"]
+    + ["--input", "d2=0.01mm"],
+    ["analyze", "--method", "mc", "--samples", "2000", "--validate", "--input", "d2=0.01mm"],
+    ["tracker", "simulate", "--out", "{tmp}/readings.csv"],
+]
+# In a fresh process: warm, then run each command and name every numba kernel that got
+# an array type the warm-up did not load (on an empty cache: a compile in front of the user).
+SCRIPT = """
+import contextlib, io, json, sys
+import numba
+from app.cli import main
+from kinematics import batch, batch_full, kernels, plan_kernels, sample_kernels
+
+def loaded():
+    return {
+        f"{m.__name__}.{name}": set(map(str, kernel.signatures))
+        for m in (batch, batch_full, sample_kernels, plan_kernels)
+        for name, kernel in vars(m).items()
+        if isinstance(kernel, numba.core.registry.CPUDispatcher)
+    }
+
+kernels.warm()
+report = []
+for command in json.loads(sys.argv[1]):
+    before, said = loaded(), io.StringIO()
+    with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+        status = main(command)
+    after = loaded()
+    report.append([command, status, sorted(k for k in after if after[k] - before[k]),
+                   said.getvalue()[-400:]])
+print(json.dumps(report))
+"""
+
+
+def _in_a_fresh_process(
+    code: str, *args: str, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    # Not this process's numba folder (``jit_cache.configure`` sets the variable, which a
+    # child would keep as the user's choice): the child's is named by its cache home.
+    inherited = {k: v for k, v in os.environ.items() if k != jit_cache.ENV}
+    done = subprocess.run(
+        [sys.executable, "-c", code, *args],
+        cwd=REPO,
+        env={**inherited, "PYTHONPATH": str(REPO), **(env or {})},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
+@pytest.mark.slow
+def test_after_the_warm_up_no_command_loads_a_kernel_it_did_not(tmp_path: Path) -> None:
+    commands = [[word.format(tmp=tmp_path) for word in c] for c in COMMANDS]
+    done = _in_a_fresh_process(SCRIPT, json.dumps(commands))
+    report = json.loads(done.stdout.splitlines()[-1])
+    assert len(report) == len(COMMANDS)
+    for command, status, new, said in report:
+        assert status == 0, f"augur {' '.join(command)}: {said}"
+        assert new == [], f"augur {' '.join(command)} loaded kernels the warm-up did not: {new}"
+
+
+# Two kernels compiled in the block, then the first again (loaded from the cache it left),
+# then one compiled after the block: one line, for the first. numba itself loads in the
+# block, as in a command.
+NOTING = """
+import sys
+import numpy as np
+from app.cli.warming import saying_when_compiling
+
+with saying_when_compiling("plan"):
+    assert "numba" not in sys.modules  # it loads with the kernels, in the block
+    from kinematics import batch, ik, planning
+    from kinematics.model import make_robot
+
+    robot = make_robot("ur5")
+    ik.flange_transform(robot.dh, np.zeros(6))
+    planning.end_point_jacobians(robot, np.zeros(9))
+print("in the block", file=sys.stderr)
+batch._nominal_trig(np.zeros(9), np.zeros(51))
+print("after it", file=sys.stderr)
+"""
+
+
+@pytest.mark.slow
+def test_a_command_that_compiles_says_so_once_and_a_cached_load_says_nothing(
+    tmp_path: Path,
+) -> None:
+    empty = {"XDG_CACHE_HOME": str(tmp_path)}  # numba's cache is a folder under it
+    lines = _in_a_fresh_process(NOTING, env=empty).stderr.splitlines()
+    assert lines[1:] == ["in the block", "after it"], lines
+    assert lines[0].startswith("augur plan: compiling numba's kernels for this machine, once")
+    assert "plan_kernels.flange_kernel first" in lines[0]
+    assert str(tmp_path) in lines[0]  # where the next runs load them from
+    again = _in_a_fresh_process(NOTING, env=empty).stderr.splitlines()
+    assert again == ["in the block", "after it"]
