@@ -167,10 +167,11 @@ def closed_loop_covariance(
         return reg + f0
     cy = f0 + tracker
     z = accept_radius_m**2 / (np.trace(cy) / 3.0)
-    # Here: scipy.stats costs about 0.6 s of every process that imports it (the dashboard).
-    from scipy import stats
+    # chi2.cdf is scipy.special's chdtr (what scipy.stats.chi2.cdf calls): scipy.stats
+    # took 1.4 s to import at the dashboard's first Plan search, scipy.special 0.06 s.
+    from scipy import special
 
-    c = float(stats.chi2.cdf(z, 5) / stats.chi2.cdf(z, 3))
+    c = float(special.chdtr(5, z) / special.chdtr(3, z))
     gain = f0 @ np.linalg.inv(cy)
     return reg + f0 - gain @ f0 + c * gain @ cy @ gain.T
 

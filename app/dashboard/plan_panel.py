@@ -118,6 +118,10 @@ class PlanPanel:
         self.current = current
         self.apply_settings = apply_settings
         self.result: PlanResult | None = None
+        # The candidate whose PDFs the figure shows: a new options list calls
+        # ``_show_selected`` from the dropdown's update too, and building the figure twice
+        # cost 0.1-0.4 s of every search.
+        self._figure_of: Planned | None = None
         self._lock = threading.Lock()
         self._busy = False
         gui = server.gui
@@ -325,8 +329,9 @@ class PlanPanel:
 
     def _show_selected(self) -> None:
         cand = self.selected()
-        if cand is None or cand.closed_loop is None:
+        if cand is None or cand.closed_loop is None or cand is self._figure_of:
             return
+        self._figure_of = cand
         c = pdf_curves(cand.closed_loop)
         self.pdf_plot.figure = pdf_comparison_figure(
             c.open_grid_m, c.open_pdf, c.closed_grid_m, c.closed_pdf

@@ -15,18 +15,29 @@ def test_rank_colours_go_from_green_to_red() -> None:
     assert best[1] > best[0] and worst[0] > worst[1]
 
 
-def test_find_then_use_sets_the_pose(dashboard: Dashboard) -> None:
+def test_find_then_use_sets_the_pose(dashboard: Dashboard, monkeypatch: pytest.MonkeyPatch) -> None:
+    from app.dashboard import plan_panel
+
+    built: list[object] = []
+    figure = plan_panel.pdf_comparison_figure
+    monkeypatch.setattr(
+        plan_panel, "pdf_comparison_figure", lambda *a: built.append(a) or figure(*a)
+    )
     panel = dashboard.plan
     panel.target[0].value, panel.target[1].value, panel.target[2].value = -500.0, -200.0, 300.0
     panel._plan_job()
     result = panel.result
     assert result is not None and len(result.candidates) >= 4
+    # The first candidate's open- and closed-loop PDFs, built once (the new options list
+    # also selects it).
+    assert len(built) == 1
     assert "candidates" in panel.table.content and "| 1 |" in panel.table.content
     assert candidates_markdown(result) == panel.table.content
     # Ghost arms for every candidate, the best drawn in green.
     visible = [g for g in panel._ghosts if g.visible]
     assert len(visible) == min(8, len(result.candidates))
     panel.choice.value = panel.choice.options[1]
+    assert len(built) == 2  # the second candidate's
     panel.use_selected()
     assert dashboard.wait_idle(60.0)
     shown = dashboard.shown.computed

@@ -63,10 +63,16 @@ def test_lotus_normal_cdf_is_scipy_stats_bit_for_bit() -> None:
 
 def test_what_the_dashboard_imports_loads_no_scipy_stats() -> None:
     # scipy.stats costs about 0.6 s of every process that imports it; these modules use it
-    # only in functions the dashboard's start never calls (lotus for its MAX_INPUTS).
+    # only in functions the dashboard's start never calls (lotus for its MAX_INPUTS). The
+    # closed-loop PDF of every Plan candidate needs chi-square CDFs: scipy.special's
+    # (scipy.stats took 1.4 s at the first Plan search).
     loaded = _modules_after(
         "import kinematics.tracker_compare, kinematics.calibration, kinematics.closed_loop\n"
-        "import kinematics.encoders, kinematics.planning, kinematics.lotus"
+        "import kinematics.encoders, kinematics.planning, kinematics.lotus\n"
+        "import numpy as np\n"
+        "from kinematics.closed_loop import LoopNoise, closed_loop_covariance\n"
+        "noise = LoopNoise(tracker_u_m=5e-6, readings=4, stage_repeatability_m=1e-6)\n"
+        "closed_loop_covariance(np.eye(3), noise, accept_radius_m=6e-6)"
     )
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
 
