@@ -66,7 +66,7 @@ for command in json.loads(sys.argv[1]):
         status = main(command)
     after = loaded()
     report.append([command, status, sorted(k for k in after if after[k] - before[k]),
-                   said.getvalue()[-400:]])
+                   "compiling" in said.getvalue(), said.getvalue()[-400:]])
 print(json.dumps(report))
 """
 
@@ -95,14 +95,16 @@ def test_after_the_warm_up_no_command_loads_a_kernel_it_did_not(tmp_path: Path) 
     done = _in_a_fresh_process(SCRIPT, json.dumps(commands))
     report = json.loads(done.stdout.splitlines()[-1])
     assert len(report) == len(COMMANDS)
-    for command, status, new, said in report:
+    for command, status, new, compiling, said in report:
         assert status == 0, f"augur {' '.join(command)}: {said}"
         assert new == [], f"augur {' '.join(command)} loaded kernels the warm-up did not: {new}"
+        # Every kernel came from numba's cache: no line about compiling.
+        assert not compiling, f"augur {' '.join(command)}: {said}"
 
 
-# Two kernels compiled in the block, then the first again (loaded from the cache it left),
-# then one compiled after the block: one line, for the first. numba itself loads in the
-# block, as in a command.
+# Two kernels compiled in the block, the first again, then one compiled after the block:
+# one line, for the first. numba itself loads in the block, as in a command. (Three of
+# the smallest kernels: compiling is most of the test's CPU.)
 NOTING = """
 import sys
 import numpy as np
@@ -110,20 +112,20 @@ from app.cli.warming import saying_when_compiling
 
 with saying_when_compiling("plan"):
     assert "numba" not in sys.modules  # it loads with the kernels, in the block
-    from kinematics import batch, ik, planning
-    from kinematics.model import make_robot
+    from kinematics import batch, ik, sample_kernels
+    from kinematics.robots import robot_dh
 
-    robot = make_robot("ur5")
-    ik.flange_transform(robot.dh, np.zeros(6))
-    planning.end_point_jacobians(robot, np.zeros(9))
+    ik.flange_transform(robot_dh("ur5"), np.zeros(6))
+    batch._nominal_trig(np.zeros(9), np.zeros(51))
+    ik.flange_transform(robot_dh("ur5"), np.zeros((2, 6)))
 print("in the block", file=sys.stderr)
-batch._nominal_trig(np.zeros(9), np.zeros(51))
+sample_kernels._tail_cuts(np.ones((3, 4), dtype=np.int64), 2)
 print("after it", file=sys.stderr)
 """
 
 
 @pytest.mark.slow
-def test_a_command_that_compiles_says_so_once_and_a_cached_load_says_nothing(
+def test_a_command_that_compiles_says_so_once(
     tmp_path: Path,
 ) -> None:
     empty = {"XDG_CACHE_HOME": str(tmp_path)}  # numba's cache is a folder under it
@@ -132,5 +134,4 @@ def test_a_command_that_compiles_says_so_once_and_a_cached_load_says_nothing(
     assert lines[0].startswith("augur plan: compiling numba's kernels for this machine, once")
     assert "plan_kernels.flange_kernel first" in lines[0]
     assert str(tmp_path) in lines[0]  # where the next runs load them from
-    again = _in_a_fresh_process(NOTING, env=empty).stderr.splitlines()
-    assert again == ["in the block", "after it"]
+    # (A command whose kernels load from the cache says nothing: the test above.)
