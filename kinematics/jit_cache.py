@@ -127,9 +127,9 @@ def prune(now: float | None = None) -> list[Path]:
 
 
 # The blocks of ``noting_compiles`` now open, each a function of the kernel's name, and
-# whether numba's listener that calls them is registered (once, when numba has loaded).
+# numba's listener that calls them (registered once, when numba has loaded, under the lock).
 _NOTES: list[Callable[[str], None]] = []
-_LISTENING = threading.Lock()
+_REGISTERING = threading.Lock()
 _listener: object | None = None
 
 
@@ -161,7 +161,7 @@ def noting_compiles(note: Callable[[str], None]) -> Iterator[None]:
 def numba_loaded() -> None:
     """Register, once a process, numba's listener of its compiles (``noting_compiles``)."""
     global _listener
-    with _LISTENING:
+    with _REGISTERING:
         if _listener is not None:
             return
         from numba.core import event

@@ -79,11 +79,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def _run_quietly(args: argparse.Namespace) -> int | None:
-    """Run the chosen command; floating-point warnings become one note line on stderr, and
-    a first compile of a kernel says so in one line (``saying_when_compiling``).
+    """Run the chosen command; floating-point warnings become one note line on stderr.
 
-        Inputs are bounded so that the maths stays finite; if numpy still warns, the user gets
-        a plain sentence rather than numpy's file, line and source text.
+    Inputs are bounded so that the maths stays finite; if numpy still warns, the user gets
+    a plain sentence rather than numpy's file, line and source text. A kernel that must be
+    compiled first is said in one line too (``warming.saying_when_compiling``).
     """
     from app.cli.warming import saying_when_compiling
 
