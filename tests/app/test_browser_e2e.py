@@ -178,6 +178,9 @@ def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
     # Light rendering also draws the 3-D view at LIGHT_PIXEL_RATIO of the screen's
     # density, through viser's own settings; a page opened with ?fixedDpr (this one,
     # LOW_DPR) keeps its density. The script is run here as it is sent, but for that.
+    # (Not where the page was opened at the browser's density for screenshots.)
+    if SHOTS:
+        return
     settings = "window.__viserTestpoints.devSettings"
     assert page.evaluate(f"{settings}.get().fixedDpr") == LOW_DPR
     try:
