@@ -135,27 +135,21 @@ _listener: object | None = None
 
 @contextlib.contextmanager
 def noting_compiles(note: Callable[[str], None]) -> Iterator[None]:
-    """Within the block, call ``note(kernel)`` once, when numba first compiles one of
-    augur's kernels, in whichever thread.
+    """Within the block, call ``note(kernel)`` as numba starts to compile one of augur's
+    kernels, in whichever thread (the kernels it calls may follow).
 
     Only a compile: a kernel found in numba's cache is loaded, and numba tells nobody of
     that. ``kernel`` is its module (less ``kinematics.``) and name, e.g.
     ``plan_kernels.jacobian_serial``. numba need not be loaded yet: the kernel modules
     call ``numba_loaded`` when they have imported it.
     """
-    done = threading.Lock()
-
-    def first(kernel: str) -> None:
-        if done.acquire(blocking=False):
-            note(kernel)
-
-    _NOTES.append(first)
+    _NOTES.append(note)
     if "numba" in sys.modules:
         numba_loaded()
     try:
         yield
     finally:
-        _NOTES.remove(first)
+        _NOTES.remove(note)
 
 
 def numba_loaded() -> None:

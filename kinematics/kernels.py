@@ -280,13 +280,15 @@ def warm(stop: threading.Event | None = None) -> float:
 
 def _warming_steps() -> Iterator[None]:
     """Load (or compile) the kernels, a few at a time: ``warm`` may stop between two steps."""
+    # The module first: the Monte Carlo's kernels load when kinematics.montecarlo is
+    # imported (below), and without the module they are numba's, compiled where missing.
+    build_ahead_of_time()
     from kinematics import batch, batch_full, ik, planning, sample_kernels
     from kinematics.analysis import analyze
     from kinematics.inputs import make_inputs
     from kinematics.model import INPUT_NAMES, make_robot
     from kinematics.montecarlo import draw
 
-    build_ahead_of_time()
     # The Monte Carlo's own kernels: the compiled module's, or where it is missing the JIT
     # ones (loading those where the module runs would load, or compile, unused code).
     monte_carlo()

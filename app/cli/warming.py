@@ -8,9 +8,12 @@ import sys
 import threading
 from collections.abc import Iterator
 
-# Whether this process has said that it compiles (``announce_compiling``): the line of
+# Whether this command has said that numba compiles its JIT kernels (``announce_compiling``,
+# where they run instead of the module compiled ahead of time): the line of
 # ``saying_when_compiling`` would then say it twice.
 _said_compiling = threading.Event()
+# Set while the module compiled ahead of time is built, which its own line announces.
+_building = threading.Event()
 
 
 def _say(command: str, text: str) -> None:
@@ -30,17 +33,25 @@ def saying_when_compiling(command: str) -> Iterator[None]:
     kinematics (``augur plan``, ``map``, ``calibrate``, the Plan tab) each compile their
     kernels on their first call where numba's cache has none (an empty cache, or one left
     behind by an edit of the kinematics), for seconds to a minute, which would otherwise
-    look like a hang. Silent where ``announce_compiling`` has said it already.
+    look like a hang. Silent where ``announce_compiling`` has said already that numba's
+    JIT kernels compile.
     """
     from kinematics import jit_cache
 
+    once = threading.Lock()
+
     def note(kernel: str) -> None:
-        if not _said_compiling.is_set():
-            _say_compiling(
-                command,
-                f"compiling numba's kernels for this machine, once (seconds to a minute, "
-                f"{kernel} first); later runs load them from {jit_cache.cache_dir_in_use()}",
-            )
+        if _building.is_set():
+            return
+        with once:
+            if _said_compiling.is_set():
+                return
+            _said_compiling.set()
+        _say(
+            command,
+            f"compiling numba's kernels for this machine, once (seconds to a minute, "
+            f"{kernel} first); later runs load them from {jit_cache.cache_dir_in_use()}",
+        )
 
     _said_compiling.clear()
     with jit_cache.noting_compiles(note):
@@ -61,7 +72,7 @@ def announce_compiling(command: str) -> bool:
     if reason is None:
         if aot.module_path().exists():
             return False
-        _say_compiling(
+        _say(  # a build of its own: numba's JIT kernels, if compiled after it, say so too
             command,
             "compiling the Monte Carlo kernels ahead of time for this machine, once "
             f"(5-60 s), into {aot.cache_dir()}",
@@ -82,15 +93,21 @@ def announce_compiling(command: str) -> bool:
 
 def prepare_kernels(command: str) -> None:
     """Build the ahead-of-time module where it must be (saying so), before a one-shot analysis."""
-    if not announce_compiling(command):
-        return
+    if announce_compiling(command):
+        _build_module(command)
+
+
+def _build_module(command: str) -> None:
     from kinematics import aot
 
+    _building.set()  # numba.pycc compiles through numba's JIT machinery: already said
     try:
         aot.build()
     except Exception as exc:  # any failure of numba.pycc or the C compiler: JIT instead
         first = (str(exc).strip().splitlines() or [""])[0][:120]
         _say(command, f"compiling failed ({type(exc).__name__}: {first}); numba's JIT kernels run")
+    finally:
+        _building.clear()
 
 
 class Warming:
@@ -147,9 +164,15 @@ def start_warming(command: str) -> Warming:
     Started before the slow imports of a long-running command (``serve``) so that both
     proceed together. A one-shot command only prepares the Monte Carlo's (``prepare_kernels``):
     its own analysis loads the few kernels it uses faster than a warm-up of all of them.
+
+    A module that must be built is built here, first (once per machine and source): the
+    dashboard's imports load the Monte Carlo's kernels (``kinematics.montecarlo``), and
+    beside a build under way they found no module and compiled numba's JIT kernels of the
+    Monte Carlo as well, which that process then ran.
     """
     from kinematics import aot, kernels
 
-    must_build = announce_compiling(command)
+    if announce_compiling(command):
+        _build_module(command)
     runs_jit = aot.unavailable() is not None
-    return Warming(needed_first=must_build or runs_jit or not kernels.cached())
+    return Warming(needed_first=runs_jit or not kernels.cached())

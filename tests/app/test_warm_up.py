@@ -135,3 +135,38 @@ def test_a_command_that_compiles_says_so_once(
     assert "plan_kernels.flange_kernel first" in lines[0]
     assert str(tmp_path) in lines[0]  # where the next runs load them from
     # (A command whose kernels load from the cache says nothing: the test above.)
+
+
+def test_a_module_to_build_is_built_before_the_warm_up_starts(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # ``augur serve`` warms up beside its imports, and the dashboard's imports load the
+    # Monte Carlo's kernels: beside a build under way they found no module and compiled
+    # numba's Monte Carlo kernels as well (found on an empty cache by the compile line,
+    # "batch.positions_chunk first"), which that process then ran.
+    from app.cli import warming
+    from kinematics import aot, kernels
+
+    built: list[str] = []
+    monkeypatch.setattr(warming, "announce_compiling", lambda command: True)
+    monkeypatch.setattr(aot, "build", lambda: built.append("build"))
+    monkeypatch.setattr(aot, "unavailable", lambda: None)
+    monkeypatch.setattr(kernels, "cached", lambda: True)
+    started = warming.start_warming("serve")
+    assert built == ["build"]  # done by the time the imports start
+    assert not started.needed_first  # and nothing left for the first analysis to wait for
+
+
+def test_the_warm_up_builds_the_module_before_it_loads_the_monte_carlo() -> None:
+    # The Monte Carlo's kernels load when kinematics.montecarlo is imported: before the
+    # build, they would be numba's, compiled where missing, and kept for the process.
+    code = (
+        "import sys\n"
+        "from kinematics import kernels\n"
+        "def build():\n"
+        "    print('kinematics.montecarlo' in sys.modules)\n"
+        "    raise SystemExit(0)\n"
+        "kernels.build_ahead_of_time = build\n"
+        "next(kernels._warming_steps())\n"
+    )
+    assert _in_a_fresh_process(code).stdout.split() == ["False"]
