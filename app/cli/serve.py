@@ -311,8 +311,9 @@ def _serve(args: argparse.Namespace, collecting: bool) -> int:
 def _start_warming(collecting: bool) -> Warming:
     """Start the kernels' warm-up where the first analysis needs it (``start_warming``).
 
-    A build or compile on its thread makes garbage for tens of seconds: the collector
-    runs again for it (only a start without either gains from having it off).
+    A compile on its thread makes garbage for tens of seconds: the collector runs again
+    for it (only a start without one gains from having it off; a module to build is
+    built with the collector on, ``warming._build_module``).
     """
     warming = start_warming("serve")
     if warming.needed_first and collecting:

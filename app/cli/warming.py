@@ -4,6 +4,7 @@ compiled or why numba's JIT runs instead, load them early."""
 from __future__ import annotations
 
 import contextlib
+import gc
 import sys
 import threading
 from collections.abc import Iterator
@@ -98,8 +99,15 @@ def prepare_kernels(command: str) -> None:
 
 
 def _build_module(command: str) -> None:
+    """Build the module compiled ahead of time, with the garbage collector on.
+
+    numba.pycc makes garbage for tens of seconds; ``augur serve`` turns the collector off
+    for its start (``app.cli.serve``), and builds here before it is on again.
+    """
     from kinematics import aot
 
+    collecting = gc.isenabled()
+    gc.enable()
     _building.set()  # numba.pycc compiles through numba's JIT machinery: already said
     try:
         aot.build()
@@ -108,14 +116,17 @@ def _build_module(command: str) -> None:
         _say(command, f"compiling failed ({type(exc).__name__}: {first}); numba's JIT kernels run")
     finally:
         _building.clear()
+        if not collecting:
+            gc.disable()
 
 
 class Warming:
     """Every compiled kernel, built or loaded (compiling, saying so) on a thread of its own.
 
     ``augur serve`` starts it before its slow imports where its first analysis needs it
-    (``needed_first``: the module to build, a kernel to compile, or the JIT Monte Carlo
-    where the module cannot run), and joins it before that analysis. Otherwise the first
+    (``needed_first``: a kernel to compile, or the JIT Monte Carlo where the module cannot
+    run; a module to build is built before, by ``start_warming``), and joins it before
+    that analysis. Otherwise the first
     analysis runs the module compiled ahead of time and needs no numba kernel: the other
     kernels (lotus, the validation, the batched forward kinematics) are only loaded from
     numba's cache, after the first result, while the user opens the page, instead of

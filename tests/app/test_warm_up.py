@@ -144,16 +144,27 @@ def test_a_module_to_build_is_built_before_the_warm_up_starts(
     # Monte Carlo's kernels: beside a build under way they found no module and compiled
     # numba's Monte Carlo kernels as well (found on an empty cache by the compile line,
     # "batch.positions_chunk first"), which that process then ran.
+    import gc
+
     from app.cli import warming
     from kinematics import aot, kernels
 
-    built: list[str] = []
+    built: list[bool] = []
     monkeypatch.setattr(warming, "announce_compiling", lambda command: True)
-    monkeypatch.setattr(aot, "build", lambda: built.append("build"))
+    monkeypatch.setattr(aot, "build", lambda: built.append(gc.isenabled()))
     monkeypatch.setattr(aot, "unavailable", lambda: None)
     monkeypatch.setattr(kernels, "cached", lambda: True)
-    started = warming.start_warming("serve")
-    assert built == ["build"]  # done by the time the imports start
+    collecting = gc.isenabled()
+    gc.disable()  # as ``augur serve`` starts
+    try:
+        started = warming.start_warming("serve")
+        off_again = not gc.isenabled()
+    finally:
+        if collecting:
+            gc.enable()
+    # Done by the time the imports start, with the collector on for numba.pycc's garbage
+    # (serve's start had it off), and off again after.
+    assert built == [True] and off_again
     assert not started.needed_first  # and nothing left for the first analysis to wait for
 
 
