@@ -125,9 +125,7 @@ print("after it", file=sys.stderr)
 
 
 @pytest.mark.slow
-def test_a_command_that_compiles_says_so_once(
-    tmp_path: Path,
-) -> None:
+def test_a_command_that_compiles_says_so_once(tmp_path: Path) -> None:
     empty = {"XDG_CACHE_HOME": str(tmp_path)}  # numba's cache is a folder under it
     lines = _in_a_fresh_process(NOTING, env=empty).stderr.splitlines()
     assert lines[1:] == ["in the block", "after it"], lines
