@@ -9,6 +9,11 @@ The Monte Carlo's kernels take the chain a DH step at a time over blocks of samp
 series of its deviation: loops the compiler runs on vector registers. A sample whose
 deviation is too large for the series takes the one-sample path (``_pose_one``), whose
 results the blocks give bit for bit where both apply.
+
+The small helpers are numba functions that LLVM inlines into the kernels, here and in
+``batch_full`` and ``sample_kernels``: numba's own inlining (``inline="always"``) gave
+the same results bit for bit at the same speed, but compiling every JIT kernel took
+31-41 s instead of 28-29 s (on 2026-12-21, in turns).
 """
 
 from __future__ import annotations
@@ -46,7 +51,7 @@ _S1, _S2, _S3, _S4 = -1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362880.0
 _C1, _C2, _C3, _C4, _C5 = -0.5, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40320.0, -1.0 / 3628800.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _cos_sin_series(c0, s0, d):  # type: ignore[no-untyped-def]
     """Return cos and sin of ``t0 + d`` from ``c0 = cos t0``, ``s0 = sin t0`` and the
     series of ``d``'s, for ``|d| <= NEAR_RAD``: no call and no branch."""
@@ -56,7 +61,7 @@ def _cos_sin_series(c0, s0, d):  # type: ignore[no-untyped-def]
     return c0 * cd - s0 * sd, s0 * cd + c0 * sd
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _cos_sin_near(t0, c0, s0, d):  # type: ignore[no-untyped-def]
     """Return cos and sin of ``t0 + d``, given ``c0 = cos t0`` and ``s0 = sin t0``.
 
@@ -83,7 +88,7 @@ def _nominal_trig(nominal, c):  # type: ignore[no-untyped-def]
     return trig
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _dh_step(r, p, ct, st, d, a, ca, sa):  # type: ignore[no-untyped-def]
     """Return rotation (9-tuple, row-major) and position (3-tuple) of ``T A``.
 
@@ -108,7 +113,7 @@ def _dh_step(r, p, ct, st, d, a, ca, sa):  # type: ignore[no-untyped-def]
     return (n00, n01, n02, n10, n11, n12, n20, n21, n22), (px, py, pz)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _stage_end(r, p, s0, s1, s2, c):  # type: ignore[no-untyped-def]
     """Return the end point (3 floats) and its rotation ``R M`` (9, row-major).
 
@@ -166,7 +171,7 @@ BLOCK = 256
 BLOCK_ROWS = 17
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _block_poses(nominal, dev, b0, m, c, trig, ref, w):  # type: ignore[no-untyped-def]
     """Fill ``w[:, :m]`` (BLOCK_ROWS, BLOCK) with the poses of samples ``b0 .. b0 + m - 1``.
 
@@ -287,7 +292,7 @@ _A1, _A2, _A3 = 1.0 / 6.0, 3.0 / 40.0, 5.0 / 112.0
 _A4, _A5, _A6 = 35.0 / 1152.0, 63.0 / 2816.0, 231.0 / 13312.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _log_terms(e00, e01, e02, e10, e11, e12, e20, e21, e22, q):  # type: ignore[no-untyped-def]
     """Return ``v`` (3 floats), ``|v|^2`` and the trace of ``G = E R_ref^T``.
 
@@ -310,7 +315,7 @@ def _log_terms(e00, e01, e02, e10, e11, e12, e20, e21, e22, q):  # type: ignore[
     return v0, v1, v2, v0 * v0 + v1 * v1 + v2 * v2, g00 + g11 + g22
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _reference(ref):  # type: ignore[no-untyped-def]
     """Return ``ref`` (3, 3) as a row-major 9-tuple (values a loop keeps in registers)."""
     return (
@@ -319,13 +324,13 @@ def _reference(ref):  # type: ignore[no-untyped-def]
     )  # fmt: skip
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _asin_ratio(y):  # type: ignore[no-untyped-def]
     """Return ``asin(x) / x`` for ``y = x^2 <= ROT_NEAR2``: no call and no branch."""
     return 1.0 + y * (_A1 + y * (_A2 + y * (_A3 + y * (_A4 + y * (_A5 + y * _A6)))))
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _rotvec(e00, e01, e02, e10, e11, e12, e20, e21, e22, ref):  # type: ignore[no-untyped-def]
     """Return the rotation vector (rad, base axes) of ``E R_ref^T`` (the log map).
 
@@ -359,7 +364,7 @@ def poses_chunk(nominal, deviations, c, ref, out, rotvec):  # type: ignore[no-un
     chunk_with_sums(nominal, deviations, c, ref, np.zeros(3), out, rotvec, np.zeros(N_SUMS))
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _add_point(sums, origin, p0, p1, p2):  # type: ignore[no-untyped-def]
     """Add one position's powers of d = p - origin, and its range, to ``sums`` (30,)."""
     d0 = p0 - origin[0]
@@ -388,7 +393,7 @@ def _add_point(sums, origin, p0, p1, p2):  # type: ignore[no-untyped-def]
     sums[23] = max(sums[23], p2)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _add_rotation(sums, w0, w1, w2):  # type: ignore[no-untyped-def]
     sums[24] += w0
     sums[25] += w1
@@ -398,7 +403,7 @@ def _add_rotation(sums, w0, w1, w2):  # type: ignore[no-untyped-def]
     sums[29] += w2 * w2
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _close_sums(sums):  # type: ignore[no-untyped-def]
     """Mirror the co-moment sums below the diagonal (only the upper ones are added)."""
     sums[6] = sums[4]

@@ -32,7 +32,7 @@ _BE, _MT, _MR, _SQ, _SC = (
 _QU, _DT = P.QUANT.start, P.DT
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _full_pose_one(x, c):  # type: ignore[no-untyped-def]
     """Return the end-point position (3 floats) and rotation (9, row-major) of vector x (54,)."""
     r = _IDENTITY

@@ -284,7 +284,7 @@ def _summary_kernel(  # type: ignore[no-untyped-def]
             _pool(pools, sizes, 6, total, cap)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _count_bin(counts, a, v, low, width):  # type: ignore[no-untyped-def]
     """Add v to bin ``int((v - low) / width)`` of row a of ``counts`` (as ``_histogram_kernel``)."""
     if width > 0.0:
@@ -292,7 +292,7 @@ def _count_bin(counts, a, v, low, width):  # type: ignore[no-untyped-def]
         counts[a, min(bins - 1, max(0, int((v - low) / width)))] += 1.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _pool(pools, sizes, row, v, cap):  # type: ignore[no-untyped-def]
     """Put v into pool ``row`` if there is room; count it either way."""
     if sizes[row] < cap:
@@ -300,7 +300,7 @@ def _pool(pools, sizes, row, v, cap):  # type: ignore[no-untyped-def]
     sizes[row] += 1
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _squared_distance(values, s, center, whiten):  # type: ignore[no-untyped-def]
     """Return ``|whiten (values[s] - center)|^2``."""
     total = 0.0
