@@ -296,7 +296,9 @@ def _serve(args: argparse.Namespace, collecting: bool) -> int:
         print(f"reports go to {args.reports_dir.resolve()}; Ctrl+C stops.", flush=True)
         _print_first_analysis(dashboard)
         if not stopping.is_set():  # a signal during start-up: no kernels to load now
-            warming.finish_in_background()
+            from app.dashboard.plan_panel import load_first_search_libraries
+
+            warming.finish_in_background(then=load_first_search_libraries)
         while not stopping.wait(1.0):
             pass
     except KeyboardInterrupt:

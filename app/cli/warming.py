@@ -7,7 +7,7 @@ import contextlib
 import gc
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 # Whether this command has said that numba compiles its JIT kernels (``announce_compiling``,
 # where they run instead of the module compiled ahead of time): the line of
@@ -130,7 +130,8 @@ class Warming:
     analysis runs the module compiled ahead of time and needs no numba kernel: the other
     kernels (lotus, the validation, the batched forward kinematics) are only loaded from
     numba's cache, after the first result, while the user opens the page, instead of
-    holding the URL back by that much (0.7-0.9 s of CPU).
+    holding the URL back by that much (0.7-0.9 s of CPU). The libraries of a user's first
+    action follow on the same thread (``finish_in_background``'s ``then``).
     """
 
     def __init__(self, needed_first: bool) -> None:
@@ -154,11 +155,29 @@ class Warming:
         if self._thread is not None:
             self._thread.join()
 
-    def finish_in_background(self) -> None:
-        """Load the remaining kernels on the thread, unless done or started already."""
-        if self._thread is None and not self._stop.is_set():
-            self._background = True
-            self._start()
+    def finish_in_background(self, then: Callable[[], object] | None = None) -> None:
+        """Load the remaining kernels on a thread (unless the warm-up started first, which
+        has loaded them all), then call ``then``: what else a user's first action would load
+        (``augur serve`` passes the Plan tab's libraries). Once only; nothing after a stop.
+        """
+        if self._background or self._stop.is_set():
+            return
+        self._background = True
+        first = self._thread
+        self._thread = threading.Thread(
+            target=self._finish, args=(first, then), name="augur-warm", daemon=True
+        )
+        self._thread.start()
+
+    def _finish(self, first: threading.Thread | None, then: Callable[[], object] | None) -> None:
+        from kinematics import kernels
+
+        if first is None:
+            kernels.warm(self._stop)
+        else:
+            first.join()
+        if then is not None and not self._stop.is_set():
+            then()
 
     def stop(self) -> None:
         """End the warm-up after its current step, waiting for that where it runs in the

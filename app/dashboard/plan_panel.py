@@ -44,6 +44,18 @@ MAP_HALF_MM = 900.0
 ELLIPSOID_FACTOR = 20.0
 
 
+def load_first_search_libraries() -> None:
+    """Load what a first search would otherwise load in front of the user: scipy.optimize
+    (``kinematics.planning``'s refinement) and plotly's figure classes, template and JSON
+    encoder (a ``pdf_comparison_figure`` of three points per axis, sent nowhere). Half a
+    second of a first search's 0.8 s (2026-12-21); ``augur serve`` calls it on its warm-up
+    thread after the first result."""
+    from scipy import optimize  # noqa: F401
+
+    grid = np.tile([-1e-6, 0.0, 1e-6], (3, 1))
+    pdf_comparison_figure(grid, np.ones((3, 3)), grid, np.ones((3, 3))).to_json()
+
+
 def rank_color(rank: int, count: int) -> tuple[int, int, int]:
     """Return an RGB colour from green (best) to red (worst) for rank 0 .. count - 1."""
     t = 0.0 if count <= 1 else rank / (count - 1)

@@ -182,6 +182,37 @@ def test_the_warm_up_waits_for_the_first_result_unless_the_first_analysis_needs_
     assert len(started) == 2
 
 
+def test_what_a_first_action_loads_follows_the_kernels_on_the_warm_up_thread(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import threading
+
+    from app.cli.warming import Warming
+    from kinematics import kernels
+
+    order: list[str] = []
+    monkeypatch.setattr(kernels, "warm", lambda stop: order.append("kernels") or 0.0)
+
+    def then() -> None:
+        order.append(f"then on {threading.current_thread().name}")
+
+    later = Warming(needed_first=False)
+    later.finish_in_background(then=then)
+    later.stop()
+    assert order == ["kernels", "then on augur-warm"]
+    order.clear()
+    first = Warming(needed_first=True)  # every kernel loaded before the first analysis
+    first.ready_for_first_analysis()
+    first.finish_in_background(then=then)
+    first.stop()
+    assert order == ["kernels", "then on augur-warm"]  # the kernels not loaded twice
+    order.clear()
+    stopped = Warming(needed_first=False)
+    stopped.stop()
+    stopped.finish_in_background(then=then)
+    assert order == []
+
+
 def test_a_stopped_warm_up_loads_no_kernel_beyond_the_monte_carlo_s(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
