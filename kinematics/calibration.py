@@ -54,8 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 from kinematics import parameters as params
 from kinematics.model import AugmentedRobot
 from kinematics.registration import RigidTransform, register_points
-from kinematics.statistics import chi2_k
-from kinematics.tracker_compare import clopper_pearson
+from kinematics.statistics import chi2_k, clopper_pearson
 
 PARAMETER_SETS: dict[str, tuple[str, ...]] = {
     "offsets": tuple(f"theta{i}" for i in range(1, 7)),

@@ -48,7 +48,7 @@ from kinematics.fine_positioning import (
     travel_violation,
 )
 from kinematics.model import N_JOINTS, AugmentedRobot
-from kinematics.statistics import COVERAGE, chi2_k
+from kinematics.statistics import COVERAGE, chi2_k, clopper_pearson
 
 K95_3D = chi2_k(COVERAGE, 3)
 MIN_RUNS = 1000
@@ -302,18 +302,6 @@ class CoverageCheck:
     fraction: float
     interval: tuple[float, float]
     passed: bool
-
-
-def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    """Return the exact (Clopper-Pearson) two-sided interval of a binomial proportion k / n."""
-    if not 0 <= k <= n or n < 1:
-        raise ValueError(f"need 0 <= k <= n and n >= 1, got k = {k}, n = {n}")
-    from scipy import stats
-
-    alpha = 1.0 - level
-    low = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
-    high = 1.0 if k == n else float(stats.beta.ppf(1 - alpha / 2, k + 1, n - k))
-    return low, high
 
 
 def coverage(final_m: ArrayLike, cov_m2: ArrayLike, p: float = COVERAGE) -> CoverageCheck:

@@ -246,6 +246,29 @@ def normal_quantile(p: float) -> float:
     return NormalDist().inv_cdf(p)
 
 
+def clopper_pearson(successes: int, trials: int, level: float = COVERAGE) -> tuple[float, float]:
+    """Return the exact (Clopper-Pearson) two-sided interval of a binomial proportion.
+
+    ``[B(a/2; k, n - k + 1), B(1 - a/2; k + 1, n - k)]`` with ``B`` the beta quantile and
+    ``a = 1 - level`` (Clopper and Pearson, Biometrika 26, 1934). The quantile is
+    scipy.special's inverse of the regularised incomplete beta function, which is what
+    ``scipy.stats.beta.ppf`` computes (equal bit for bit over n = 1 to 1e5 on scipy 1.17),
+    without scipy.stats' import (0.6 s, at the dashboard's first tracker comparison).
+
+    Raises:
+        ValueError: Unless 0 <= successes <= trials and trials >= 1.
+    """
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {successes}/{trials}")
+    from scipy.special import betaincinv
+
+    alpha = 1.0 - level
+    k, n = successes, trials
+    low = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, alpha / 2))
+    high = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1 - alpha / 2))
+    return low, high
+
+
 def _chi3_quantile(p: float) -> float:
     """Return k with P(chi_3 <= k) = p: Newton on the closed-form chi CDF for 3 dof.
 

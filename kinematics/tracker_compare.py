@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from kinematics import statistics
 from kinematics.results import Ellipsoid
+from kinematics.statistics import clopper_pearson
 
 # Leica AT960 3-D point MPE (vendor data sheet, ISO 10360-10): 15 um + 6 um/m.
 AT960_MPE_CONSTANT_M = 15e-6
@@ -133,29 +134,6 @@ class TrackerComparison:
     consistent: bool
     std_ratio: NDArray[np.float64]
     k_95: float
-
-
-def clopper_pearson(successes: int, trials: int, level: float = 0.95) -> tuple[float, float]:
-    """Return the exact (Clopper-Pearson) two-sided interval of a binomial proportion.
-
-    ``[B(a/2; k, n - k + 1), B(1 - a/2; k + 1, n - k)]`` with ``B`` the beta quantile and
-    ``a = 1 - level`` (Clopper and Pearson, Biometrika 26, 1934).
-    """
-    if trials < 1 or not 0 <= successes <= trials:
-        raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {successes}/{trials}")
-    # Here: scipy.stats costs about 0.6 s of every process that imports it (the dashboard).
-    from scipy import stats as sps
-
-    alpha = 1.0 - level
-    low = (
-        0.0 if successes == 0 else float(sps.beta.ppf(alpha / 2, successes, trials - successes + 1))
-    )
-    high = (
-        1.0
-        if successes == trials
-        else float(sps.beta.ppf(1 - alpha / 2, successes + 1, trials - successes))
-    )
-    return low, high
 
 
 def _check_cov(name: str, cov: ArrayLike) -> NDArray[np.float64]:

@@ -12,7 +12,6 @@ from kinematics.chain import build_chain, end_jacobian
 from kinematics.closed_loop import (
     LoopNoise,
     acceptance_radius_m,
-    clopper_pearson,
     closed_loop_covariance,
     coverage,
     mapping_moments,
@@ -48,15 +47,6 @@ def test_mapping_moments_match_sampling(setup: tuple) -> None:
     sd = sample.std(axis=0)
     np.testing.assert_allclose(mean, sample.mean(axis=0), atol=5 * sd.max() / math.sqrt(4e5))
     np.testing.assert_allclose(cov, np.cov(sample.T), atol=5 * math.sqrt(2 / 4e5) * sd.max() ** 2)
-
-
-def test_clopper_pearson_is_the_exact_binomial_interval() -> None:
-    for k, n in ((0, 10), (3, 10), (950, 1000), (1000, 1000)):
-        ref = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
-        assert clopper_pearson(k, n) == pytest.approx((ref.low, ref.high), abs=1e-12)
-    assert clopper_pearson(0, 10)[1] == pytest.approx(1 - 0.025 ** (1 / 10))
-    with pytest.raises(ValueError, match="0 <= k <= n"):
-        clopper_pearson(11, 10)
 
 
 def test_equation_one_and_the_truncated_second_moment(setup: tuple) -> None:

@@ -25,6 +25,25 @@ def test_more_degrees_of_freedom_fall_back_to_scipy() -> None:
     assert statistics.chi2_k(0.95, 5) == pytest.approx(math.sqrt(stats.chi2.ppf(0.95, 5)))
 
 
+@pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (95, 100), (100, 100), (1900, 2000)])
+def test_clopper_pearson_is_the_exact_binomial_interval_of_scipy_stats(k: int, n: int) -> None:
+    ref = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+    interval = statistics.clopper_pearson(k, n)
+    assert interval == pytest.approx((ref.low, ref.high), abs=1e-12)
+    # scipy.special's inverse incomplete beta is scipy.stats.beta.ppf bit for bit.
+    alpha = 1.0 - 0.95
+    low = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2, k, n - k + 1))
+    high = 1.0 if k == n else float(stats.beta.ppf(1 - alpha / 2, k + 1, n - k))
+    assert interval == (low, high)
+
+
+def test_clopper_pearson_bounds_and_checks() -> None:
+    assert statistics.clopper_pearson(0, 10)[1] == pytest.approx(1 - 0.025 ** (1 / 10))
+    assert statistics.clopper_pearson(10, 10)[0] == pytest.approx(0.025 ** (1 / 10))
+    with pytest.raises(ValueError, match="0 <= successes <= trials"):
+        statistics.clopper_pearson(11, 10)
+
+
 def _modules_after(code: str) -> set[str]:
     out = subprocess.run(
         [sys.executable, "-c", code + "\nimport sys; print('MODULES', *sys.modules)"],
@@ -65,14 +84,16 @@ def test_what_the_dashboard_imports_loads_no_scipy_stats() -> None:
     # scipy.stats costs about 0.6 s of every process that imports it; these modules use it
     # only in functions the dashboard's start never calls (lotus for its MAX_INPUTS). The
     # closed-loop PDF of every Plan candidate needs chi-square CDFs: scipy.special's
-    # (scipy.stats took 1.4 s at the first Plan search).
+    # (scipy.stats took 1.4 s at the first Plan search); a tracker comparison's binomial
+    # interval, scipy.special's inverse incomplete beta (0.6 s at the first comparison).
     loaded = _modules_after(
         "import kinematics.tracker_compare, kinematics.calibration, kinematics.closed_loop\n"
         "import kinematics.encoders, kinematics.planning, kinematics.lotus\n"
         "import numpy as np\n"
         "from kinematics.closed_loop import LoopNoise, closed_loop_covariance\n"
         "noise = LoopNoise(tracker_u_m=5e-6, readings=4, stage_repeatability_m=1e-6)\n"
-        "closed_loop_covariance(np.eye(3), noise, accept_radius_m=6e-6)"
+        "closed_loop_covariance(np.eye(3), noise, accept_radius_m=6e-6)\n"
+        "kinematics.tracker_compare.clopper_pearson(19, 20)"
     )
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
 

@@ -10,7 +10,6 @@ from scipy import stats as sps
 
 from kinematics.tracker_compare import (
     K2_95_3D,
-    clopper_pearson,
     compare_measurements,
     ellipsoid_from_covariance,
     tracker_mpe_m,
@@ -102,14 +101,6 @@ def test_bad_inputs_are_refused() -> None:
         compare_measurements(np.zeros((5, 2)), MEAN_M, COV_MODEL, COV_TRACKER)
     with pytest.raises(ValueError, match="symmetric"):
         compare_measurements(np.zeros((5, 3)), MEAN_M, np.triu(np.ones((3, 3))), COV_TRACKER)
-
-
-@pytest.mark.parametrize(("k", "n"), [(0, 10), (3, 10), (95, 100), (100, 100), (1900, 2000)])
-def test_clopper_pearson_matches_scipy(k: int, n: int) -> None:
-    ref = sps.binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
-    low, high = clopper_pearson(k, n)
-    assert low == pytest.approx(ref.low, abs=1e-12)
-    assert high == pytest.approx(ref.high, abs=1e-12)
 
 
 def test_chi_square_constant() -> None:
