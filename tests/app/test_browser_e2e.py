@@ -1,20 +1,21 @@
-"""End to end in headless Chromium, on one page: the page draws the robot, keys on a
-focused control leave the camera alone (issue 11, item 3), a typed joint value changes the
-statistics, the report button writes the bundle with the browser's 3-D render, the Plan
-tab finds candidates and its Use button moves the pose, and the console stays clean of
-plotly's redraw error (issue 11, item 9).
+"""End to end in headless Chromium, on one page: a browser that joins late sees the
+shared current state, the page draws the robot, keys on a focused control leave the camera
+alone (issue 11, item 3), a typed joint value changes the statistics, the report button
+writes the bundle with the browser's 3-D render, the Plan tab finds candidates and its Use
+button moves the pose, the four PDF panels are on screen without scrolling at 1366 x 768
+and at 1920 x 1080 (issue 11, item 7), and the console stays clean of plotly's redraw
+error (issue 11, item 9).
 
 A page load is most of a browser test's cost (about 13 CPU-seconds of Chromium to a
 settled canvas here, software WebGL), so these checks share one dashboard, one Chromium
-and one page (``ui``), opened once for the module and kept on one xdist worker. Each check
-is its own test and makes its expectations relative to the state it finds: one that
-needs a change first asserts that the change is not already there, so an earlier check
-cannot make it pass. pytest runs them in file order; the Plan check goes back to the
-Pose tab when it ends, so the controls stay in reach whichever order they run in.
-
-(A browser that joins late and sees the shared state is checked on the layout test's
-page, ``test_browser_layout.py``.) Skipped, with the reason, where Chromium or playwright
-is missing (CI installs both).
+and one page (``ui``), opened once for the module, after another client has changed the
+pose, and kept on one xdist worker. Each check is its own test and makes its expectations
+relative to the state it finds: one that needs a change first asserts that the change is
+not already there, so an earlier check cannot make it pass. pytest runs them in file
+order; the Plan check goes back to the Pose tab when it ends, so the controls stay in
+reach whichever order they run in, and the layout checks, which resize the window, come
+last but for the console's. Skipped, with the reason, where Chromium or playwright is
+missing (CI installs both).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import pytest
 import viser
 
 from app.dashboard.app import Dashboard
+from app.dashboard.display import BrowserDisplay, pdf_aspect
 from app.dashboard.page_head import MULTISAMPLING_LOG
 from app.dashboard.scene import (
     LIGHT_KEPT,
@@ -91,6 +93,30 @@ ORDER_JS = """
 # The browser sends its camera while it moves (every eased frame) and nothing while it
 # rests: this long without a camera message and the view has settled.
 QUIET_S = 1.5
+# The pose another client sets before the page joins (not the typed check's 25 degrees).
+LATE_Q1_DEG = 15.0
+# What the page shows: its window's height in CSS px (which its script reports for the
+# server to size the PDF figure to), its canvas's pixel height (what it reports as its
+# camera's image_height, the server's fallback), the PDF figure's height over
+# width as last drawn (viser draws a plot at its panel's width times the aspect the server
+# gave it), and the figure's four panel titles and four x-axis titles (the bottom of each
+# panel) as page boxes [text, left, top, right, bottom] in CSS px.
+LAYOUT_JS = f"""() => {{
+  const canvas = document.querySelector({CANVAS!r});
+  const boxes = (els) => els.map((e) => {{ const r = e.getBoundingClientRect();
+    return [e.textContent, r.left, r.top, r.right, r.bottom]; }});
+  const titles = Array.from(document.querySelectorAll("text.annotation-text"))
+    .filter((t) => /^[abcd]\\) PDF/.test(t.textContent));
+  const plot = titles.length ? titles[0].closest(".js-plotly-plot") : null;
+  const axes = plot ? Array.from(plot.querySelectorAll("text.xtitle, text.x2title, "
+    + "text.x3title, text.x4title")) : [];
+  const drawn = plot && plot.layout && plot.layout.width
+    ? plot.layout.height / plot.layout.width : null;
+  return [window.innerHeight, canvas ? canvas.height : null, drawn,
+    boxes(titles).concat(boxes(axes))];
+}}"""
+STABLE_S = 0.5
+SIZES = [(1366, 768), (1920, 1080)]
 
 
 @dataclass
@@ -100,6 +126,7 @@ class Ui:
     dash: Dashboard
     page: Any
     reports: Path
+    joined_mean: str  # the statistics' first mean coordinate (mm) when the page joined
     console: list[str] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
 
@@ -109,10 +136,11 @@ def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Ui]:
     """One dashboard (simulated backend) and one page on it, its statistics shown."""
     reports = Path(tmp_path_factory.mktemp("reports"))
     with simulated_dashboard(reports, seed=2, served=True) as dash, chromium() as browser:
+        joined_mean = _set_by_another_client(dash, LATE_Q1_DEG)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         # Software WebGL on a loaded machine: a screenshot can take most of a minute.
         page.set_default_timeout(180_000)
-        ui = Ui(dash, page, reports)
+        ui = Ui(dash, page, reports, joined_mean)
         page.on("console", lambda message: ui.console.append(message.text))
         page.on("pageerror", lambda exc: ui.errors.append(str(exc)))
         page.on("console", lambda m: ui.errors.append(m.text) if m.type == "error" else None)
@@ -126,6 +154,30 @@ def ui(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Ui]:
             yield ui
         finally:
             page.close()
+
+
+def _set_by_another_client(dash: Dashboard, q1_deg: float) -> str:
+    """Set q1 from a client that then leaves, as a browser's number box sends it (a
+    ``GuiUpdateMessage``, ``RawClient``); return the mean text of its result.
+
+    Not the pose already, nor its numbers: else the late page would show them anyway.
+    """
+    from app.dashboard.rawclient import RawClient
+
+    assert dash.shown is not None and dash.shown.computed.settings.joints_deg[0] != q1_deg
+    mean_before = _mean_text(dash)
+    with RawClient(dash.server.get_port()) as other:
+        other.update(dash.controls.joints[0], value=q1_deg)
+        _wait_until(
+            lambda: dash.shown is not None and dash.shown.computed.settings.joints_deg[0] == q1_deg,
+            60.0,
+            "the other client's joint value to be analysed",
+        )
+        assert dash.wait_idle(60.0)
+    _wait_until(lambda: not dash.server.get_clients(), 30.0, "the other client to leave")
+    mean_text = _mean_text(dash)
+    assert mean_text != mean_before
+    return mean_text
 
 
 def _wait_until(predicate, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
@@ -147,6 +199,14 @@ def _gray(png: bytes) -> np.ndarray:
     from PIL import Image
 
     return np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=np.int16)
+
+
+def test_a_browser_joining_late_sees_the_current_state(ui: Ui) -> None:
+    page = ui.page
+    # The statistics (mm, 4 decimals) and the number box of the pose the other client set.
+    page.get_by_text(ui.joined_mean).first.wait_for(timeout=60_000)
+    row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
+    assert row.locator("input.mantine-NumberInput-input").first.input_value() == f"{LATE_Q1_DEG:g}"
 
 
 def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
@@ -374,6 +434,64 @@ def test_the_plan_tab_gives_candidates_and_use_moves_the_pose(ui: Ui) -> None:
                     page.screenshot(path=str(Path(SHOTS) / f"plan-{width}x{height}.png"))
     finally:
         page.get_by_role("tab", name="Pose", exact=True).click(force=True, timeout=30_000)
+
+
+def _fitted_boxes(page: Any, dash: Dashboard, display: BrowserDisplay) -> list[Any]:
+    """Return the figure's boxes once the page shows the figure fitted to its window.
+
+    The page reports its window's height (CSS px, into its display's window-height box)
+    and its canvas size with its camera, the server refits the figure to the window
+    (``BrowserDisplay.fit_to_window``) and sends it, the page draws it: until then the
+    boxes are those of a figure for another height. Then they move for a while more
+    (plotly's automatic margins redraw it): they are taken once unchanged for ``STABLE_S``.
+    The box must hold the window's height, not the canvas's pixel height, from which the
+    server must not size the figure: here the canvas has half as many pixels as CSS
+    pixels (``LOW_DPR``), as a page at 2 device pixels per CSS pixel has twice as many.
+    """
+    deadline = time.monotonic() + 90.0
+    boxes: list[Any] = []
+    while time.monotonic() < deadline:
+        window_height, canvas_height, drawn_aspect, again = page.evaluate(LAYOUT_JS)
+        aspect = pdf_aspect(window_height)
+        fitted = (
+            display.window_height.value == window_height
+            and display.client.camera.image_height == canvas_height
+            and abs(float(display.pdf_plot.aspect) - aspect) < 1e-3
+            and dash.wait_idle(0.0)
+            and drawn_aspect is not None
+            and abs(drawn_aspect - aspect) < 1e-3
+            and len(again) == 8
+        )
+        if fitted and again == boxes:
+            return boxes
+        boxes = again if fitted else []
+        page.wait_for_timeout(STABLE_S * 1000)
+    raise AssertionError(f"the PDF figure did not settle at the window's height: {boxes}")
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_the_four_pdfs_are_on_screen_without_scrolling(ui: Ui, size: tuple[int, int]) -> None:
+    """On the module's one page, its window set to ``size``.
+
+    A window resized to a size is laid out as one opened at it: the panel is CSS, the
+    canvas follows the window, and the browser reports the canvas's new height with its
+    camera, from which the server refits the PDF figure (``_fitted_boxes`` waits for that
+    refit and for the page to draw it, whichever size came first). Measured: the eight
+    boxes of a page opened at 1920 x 1080 and of one opened at 1366 x 768 and then resized
+    to it agree to 0.1 px, and likewise the other way round.
+    """
+    width, height = size
+    page = ui.page
+    (display,) = ui.dash.displays.values()
+    page.set_viewport_size({"width": width, "height": height})
+    boxes = _fitted_boxes(page, ui.dash, display)
+    texts = [b[0] for b in boxes]
+    assert sum(t.startswith(("a)", "b)", "c)", "d)")) for t in texts) == 4, texts
+    for text, left, top, right, bottom in boxes:
+        assert 0 <= left and right <= width and 0 <= top and bottom <= height, (
+            f"{text!r} at ({left:.0f}, {top:.0f})-({right:.0f}, {bottom:.0f}) is outside "
+            f"the {width} x {height} window"
+        )
 
 
 def test_the_console_has_no_plotly_redraw_error(ui: Ui) -> None:
