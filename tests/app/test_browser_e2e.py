@@ -195,6 +195,12 @@ def _mean_text(dash: Dashboard) -> str:
     return f"{dash.shown.computed.result.mean_m[0] * 1e3:.4f}"
 
 
+def _q1_box(page: Any) -> Any:
+    """Return q1's number box on the Pose tab (a playwright locator)."""
+    row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
+    return row.locator("input.mantine-NumberInput-input").first
+
+
 def _gray(png: bytes) -> np.ndarray:
     from PIL import Image
 
@@ -205,8 +211,7 @@ def test_a_browser_joining_late_sees_the_current_state(ui: Ui) -> None:
     page = ui.page
     # The statistics (mm, 4 decimals) and the number box of the pose the other client set.
     page.get_by_text(ui.joined_mean).first.wait_for(timeout=60_000)
-    row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
-    assert row.locator("input.mantine-NumberInput-input").first.input_value() == f"{LATE_Q1_DEG:g}"
+    assert _q1_box(page).input_value() == f"{LATE_Q1_DEG:g}"
 
 
 def test_the_page_draws_the_robot_in_light_rendering(ui: Ui) -> None:
@@ -281,8 +286,7 @@ def test_a_typed_joint_value_changes_the_statistics_and_the_report_is_saved(ui: 
     before = dash.shown.computed.result.mean_m.copy()
     (display,) = dash.displays.values()  # this browser's statistics table
     stats_before = display.stats.content
-    row = page.locator("div.mantine-Flex-root", has=page.get_by_text("q1 (°)", exact=True))
-    box = row.locator("input.mantine-NumberInput-input").first
+    box = _q1_box(page)
     box.fill("25")
     box.press("Enter")
     _wait_until(
