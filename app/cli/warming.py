@@ -142,11 +142,12 @@ class Warming:
         if needed_first:
             self._start()
 
-    def _start(self) -> None:
-        from kinematics import kernels
-
+    def _start(
+        self, first: threading.Thread | None = None, then: Callable[[], object] | None = None
+    ) -> None:
+        """Run ``_finish(first, then)`` on the warm-up's thread (a new one)."""
         self._thread = threading.Thread(
-            target=kernels.warm, args=(self._stop,), name="augur-warm", daemon=True
+            target=self._finish, args=(first, then), name="augur-warm", daemon=True
         )
         self._thread.start()
 
@@ -163,13 +164,10 @@ class Warming:
         if self._background or self._stop.is_set():
             return
         self._background = True
-        first = self._thread
-        self._thread = threading.Thread(
-            target=self._finish, args=(first, then), name="augur-warm", daemon=True
-        )
-        self._thread.start()
+        self._start(self._thread, then)
 
     def _finish(self, first: threading.Thread | None, then: Callable[[], object] | None) -> None:
+        """Load every kernel (or wait for the thread ``first``, which does), then ``then``."""
         from kinematics import kernels
 
         if first is None:
