@@ -83,38 +83,3 @@ def test_use_on_a_watched_live_machine_moves_nothing(dashboard: Dashboard) -> No
         assert switch.value is True and "Move machine to slider pose" in panel.status.content
     finally:
         panel.machine = saved
-
-
-FIRST_SEARCH = """
-import json, sys
-from app.dashboard.plan_panel import load_first_search_libraries, pdf_comparison_figure
-from app.formats.request import AnalysisSettings
-from app.workflows.closed_loop import pdf_curves
-from app.workflows.plan import PlanRequest, run_plan
-from kinematics.planning import make_objective
-load_first_search_libraries()
-before = set(sys.modules)
-request = PlanRequest(settings=AnalysisSettings(), target_mm=(-500.0, -200.0, 300.0),
-    orientation="vertical", objective=make_objective("volume"), recheck=1, mc_samples=2000,
-    seed=1, closed_loop=True)
-c = pdf_curves(run_plan(request).candidates[0].closed_loop)
-pdf_comparison_figure(c.open_grid_m, c.open_pdf, c.closed_grid_m, c.closed_pdf).to_json()
-print("NEW", json.dumps(sorted(set(sys.modules) - before)))
-"""
-
-
-@pytest.mark.slow
-def test_after_the_preload_a_first_search_imports_no_scipy_or_plotly_module() -> None:
-    """What ``augur serve`` loads on its warm-up thread after the first result is all the
-    scipy and plotly a search and its PDF figure use: in a fresh process, nothing of
-    either is imported by them afterwards (without it: scipy.optimize and plotly's
-    layout classes, half a second of the first search)."""
-    import json
-    import subprocess
-    import sys
-
-    out = subprocess.run(
-        [sys.executable, "-c", FIRST_SEARCH], capture_output=True, text=True, check=True
-    ).stdout
-    new = json.loads(out.split("NEW", 1)[1])
-    assert [m for m in new if m.split(".")[0] in ("scipy", "plotly", "_plotly_utils")] == []

@@ -218,15 +218,3 @@ def test_on_the_controller_table_the_report_and_next_steps_use_it(
     assert np.all(np.abs(comparison.mean_offset_m) < bound)
     calibrated_p = np.array(dash.shown.computed.result.nominal_position_m)
     assert np.linalg.norm(calibrated_p - nominal_p) > 10 * np.linalg.norm(bound)
-
-
-@pytest.mark.slow
-def test_the_simulated_dashboard_loads_no_vendor_sdk() -> None:
-    import subprocess
-    import sys
-
-    code = "import sys, app.dashboard.app; print(*sys.modules)"
-    loaded = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout.split()
-    assert not [m for m in loaded if m.startswith(("rtde_", "zaber_motion"))]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -80,37 +81,101 @@ def test_lotus_normal_cdf_is_scipy_stats_bit_for_bit() -> None:
     np.testing.assert_array_equal(normal_cdf(x), stats.norm.cdf(x))
 
 
-def test_what_the_dashboard_imports_loads_no_scipy_stats() -> None:
+# A fresh process as ``augur serve`` starts: it imports the dashboard and builds it before
+# it prints its address ("started"); the modules of the dashboard's other tabs then run
+# their first computations ("used"); on the warm-up thread after the first result, it
+# loads what a first Plan search uses (``load_first_search_libraries``), and a search and
+# its PDF figure (JSON-encoded, as viser sends it) follow ("searched": only what they
+# imported). One process for the checks below: each such process costs one to two
+# CPU-seconds.
+DASHBOARD_START = """
+import json, sys
+def mark(phase, since=()):
+    print(phase, json.dumps(sorted(set(sys.modules) - set(since))), sep="\\t")
+import app.dashboard.app
+from app.formats.request import AnalysisSettings, lotus_unavailable_reason
+assert lotus_unavailable_reason(AnalysisSettings())
+mark("started")
+import kinematics.tracker_compare, kinematics.calibration, kinematics.closed_loop
+import kinematics.encoders, kinematics.planning, kinematics.lotus
+import numpy as np
+from kinematics.closed_loop import LoopNoise, closed_loop_covariance
+noise = LoopNoise(tracker_u_m=5e-6, readings=4, stage_repeatability_m=1e-6)
+closed_loop_covariance(np.eye(3), noise, accept_radius_m=6e-6)
+kinematics.tracker_compare.clopper_pearson(19, 20)
+mark("used")
+from app.dashboard.plan_panel import load_first_search_libraries, pdf_comparison_figure
+from app.workflows.closed_loop import pdf_curves
+from app.workflows.plan import PlanRequest, run_plan
+from kinematics.planning import make_objective
+load_first_search_libraries()
+before = set(sys.modules)
+request = PlanRequest(settings=AnalysisSettings(), target_mm=(-500.0, -200.0, 300.0),
+    orientation="vertical", objective=make_objective("volume"), recheck=1, mc_samples=2000,
+    seed=1, closed_loop=True)
+c = pdf_curves(run_plan(request).candidates[0].closed_loop)
+pdf_comparison_figure(c.open_grid_m, c.open_pdf, c.closed_grid_m, c.closed_pdf).to_json()
+mark("searched", before)
+"""
+ONE_START = pytest.mark.xdist_group("dashboard_start")
+
+
+@pytest.fixture(scope="module")
+def dashboard_start() -> dict[str, set[str]]:
+    """Return the modules of each phase of ``DASHBOARD_START``, run in a fresh process."""
+    out = subprocess.run(
+        [sys.executable, "-c", DASHBOARD_START], capture_output=True, text=True, check=True
+    ).stdout
+    phases = dict(line.split("\t", 1) for line in out.splitlines() if "\t" in line)
+    return {phase: set(json.loads(modules)) for phase, modules in phases.items()}
+
+
+@ONE_START
+def test_the_dashboards_import_and_build_load_no_numba_and_no_scipy_spatial(
+    dashboard_start: dict[str, set[str]],
+) -> None:
+    # numba (about 0.4 s) loads with the JIT kernels on the warm-up thread afterwards,
+    # scipy.spatial (about 0.5 s) was only for quaternions and one Euler rotation
+    # (kinematics.frames). Each dashboard, as it is built, also asks lotus how many inputs
+    # it takes (the method's note): kinematics.lotus, whose kernels load where it runs.
+    loaded = dashboard_start["started"]
+    assert "viser" in loaded and "kinematics.lotus" in loaded  # what was meant was imported
+    assert "numba" not in loaded
+    assert not {m for m in loaded if m.startswith(("scipy.spatial", "scipy.special"))}
+    assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
+
+
+@ONE_START
+def test_the_simulated_dashboard_loads_no_vendor_sdk(
+    dashboard_start: dict[str, set[str]],
+) -> None:
+    loaded = dashboard_start["started"]
+    assert "app.dashboard.app" in loaded
+    assert not [m for m in loaded if m.startswith(("rtde_", "zaber_motion"))]
+
+
+@ONE_START
+def test_what_the_dashboards_tabs_compute_first_loads_no_scipy_stats(
+    dashboard_start: dict[str, set[str]],
+) -> None:
     # scipy.stats costs about 0.6 s of every process that imports it; these modules use it
     # only in functions the dashboard's start never calls (lotus for its MAX_INPUTS). The
     # closed-loop PDF of every Plan candidate needs chi-square CDFs: scipy.special's
     # (scipy.stats took 1.4 s at the first Plan search); a tracker comparison's binomial
     # interval, scipy.special's inverse incomplete beta (0.6 s at the first comparison).
-    loaded = _modules_after(
-        "import kinematics.tracker_compare, kinematics.calibration, kinematics.closed_loop\n"
-        "import kinematics.encoders, kinematics.planning, kinematics.lotus\n"
-        "import numpy as np\n"
-        "from kinematics.closed_loop import LoopNoise, closed_loop_covariance\n"
-        "noise = LoopNoise(tracker_u_m=5e-6, readings=4, stage_repeatability_m=1e-6)\n"
-        "closed_loop_covariance(np.eye(3), noise, accept_radius_m=6e-6)\n"
-        "kinematics.tracker_compare.clopper_pearson(19, 20)"
-    )
+    loaded = dashboard_start["used"]
+    assert {"kinematics.encoders", "scipy.special"} <= loaded
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
 
 
-def test_the_dashboards_import_and_build_load_no_numba_and_no_scipy_spatial() -> None:
-    # Every `augur serve` imports the dashboard before it prints its address, and its first
-    # analysis needs neither: numba (about 0.4 s) loads with the JIT kernels on the warm-up
-    # thread afterwards, scipy.spatial (about 0.5 s) was only for quaternions and one Euler
-    # rotation (kinematics.frames). Each dashboard, as it is built, also asks lotus how many
-    # inputs it takes (the method's note): kinematics.lotus, whose kernels load where it runs.
-    # One process for both checks: each such process costs about a CPU-second.
-    loaded = _modules_after(
-        "import app.dashboard.app\n"
-        "from app.formats.request import AnalysisSettings, lotus_unavailable_reason\n"
-        "assert lotus_unavailable_reason(AnalysisSettings())"
-    )
-    assert "viser" in loaded and "kinematics.lotus" in loaded  # what was meant was imported
-    assert "numba" not in loaded
-    assert not {m for m in loaded if m.startswith(("scipy.spatial", "scipy.special"))}
-    assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
+@ONE_START
+def test_after_the_preload_a_first_search_imports_no_scipy_or_plotly_module(
+    dashboard_start: dict[str, set[str]],
+) -> None:
+    """What ``augur serve`` loads on its warm-up thread after the first result is all the
+    scipy and plotly a search and its PDF figure use: nothing of either is imported by
+    them afterwards (without it: scipy.optimize and plotly's layout classes, half a second
+    of the first search)."""
+    searched = dashboard_start["searched"]
+    assert "kinematics.plan_kernels" in searched  # the search ran
+    assert [m for m in searched if m.split(".")[0] in ("scipy", "plotly", "_plotly_utils")] == []
