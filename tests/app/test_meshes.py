@@ -176,11 +176,13 @@ def test_a_cached_load_gives_the_meshes_of_a_fresh_one(empty_cache: Path, fresh:
     )
 
 
-@pytest.mark.parametrize("damage", ["garbage", "truncated", "bad index", "bad faces"])
-def test_a_damaged_cache_file_is_rebuilt(empty_cache: Path, fresh: Fresh, damage: str) -> None:
-    path = ur5_urdf_path()
-    file = meshes.cache_file(meshes.cache_key(path))
-    # The file a load from the files writes (what the test above checks it writes).
+DAMAGES = ["garbage", "truncated", "bad index", "bad faces"]
+
+
+def _damaged_cache_file(fresh: Fresh, damage: str) -> Path:
+    """Write the cache file a load from the files writes (what the test above checks it
+    writes), damage it by ``damage`` (one of ``DAMAGES``) and return it."""
+    file = meshes.cache_file(meshes.cache_key(ur5_urdf_path()))
     meshes.write_parts(file, fresh.parts)
     assert meshes.read_parts(file) is not None
     good = file.read_bytes()
@@ -197,9 +199,21 @@ def test_a_damaged_cache_file_is_rebuilt(empty_cache: Path, fresh: Fresh, damage
             arrays["faces0"] = arrays["faces0"] + len(arrays["vertices0"])  # out of range
         with file.open("wb") as out:
             np.savez(out, **arrays)
-    assert meshes.read_parts(file) is None
+    return file
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+def test_a_damaged_cache_file_reads_as_none(empty_cache: Path, fresh: Fresh, damage: str) -> None:
+    assert meshes.read_parts(_damaged_cache_file(fresh, damage)) is None
+
+
+def test_a_damaged_cache_file_is_rebuilt(empty_cache: Path, fresh: Fresh) -> None:
+    # What a load does with a file that reads as None is the same whatever its damage
+    # (``read_parts`` tells them all apart, above): from the files again, each damage a
+    # rebuild of 0.65 CPU-s, so one is rebuilt here.
+    file = _damaged_cache_file(fresh, "bad faces")
     meshes._PARTS.clear()
-    _same_scene(fresh.seen, meshes.load_urdf(path))  # from the files again
+    _same_scene(fresh.seen, meshes.load_urdf(ur5_urdf_path()))  # from the files again
     assert meshes.read_parts(file) is not None  # written again, whole
     assert not list(empty_cache.glob("*.tmp"))
 
