@@ -122,7 +122,10 @@ def print_monte_carlo_process(
     )
     load, first, warm, source = startup.first_and_warm(settings)
     kind = KERNEL_SOURCES.get(source, source)
-    print("  fresh processes, same pose, analyze() in process (medians of 3 processes):")
+    print(
+        "  fresh processes, same pose, analyze() in process "
+        f"(medians of {startup.FIRST_CALL_PROCESSES} processes):"
+    )
     print(f"    import kinematics.montecarlo ({kind})  {load:6.3f} s")
     print(
         f"    first call {first:6.3f} s, warm {warm:6.3f} s   {first / warm:5.2f} x warm"

@@ -124,16 +124,21 @@ def numpy_reference_mc(
     return pos.mean(axis=0), np.cov(pos, rowvar=False), np.quantile(pos, [0.025, 0.975], axis=0)
 
 
+FIRST_CALL_PROCESSES = 5
+"""Fresh processes of ``first_and_warm``: one process's first call alone varied from 0.95
+to 1.33 times its warm ones on the 2-core machine (eight runs, 2026-12-21), and the median
+of three from 1.07 to 1.19 (six rounds, 2026-12-21), against a target of 1.2."""
+
+
 def first_and_warm(
-    settings: AnalysisSettings, processes: int = 3
+    settings: AnalysisSettings, processes: int = FIRST_CALL_PROCESSES
 ) -> tuple[float, float, float, str]:
     """Return (kernel load, first, warm) seconds of a 1e6-trial Monte Carlo, and which
     kernels ran ("aot" or "jit", ``kinematics.kernels.MonteCarloKernels.source``).
 
     In each of ``processes`` fresh processes: the import of ``kinematics.montecarlo`` (and
     its kernels), then the first analysis and three more (warm: their median). Each
-    figure is the median over the processes: one process's first call alone varied from
-    0.95 to 1.33 times its warm ones on the 2-core machine (eight runs, 2026-12-21).
+    figure is the median over the processes (``FIRST_CALL_PROCESSES``).
     """
     fields = {"joints_deg": list(settings.joints_deg), "stage_mm": list(settings.stage_mm)}
     loads, firsts, warms, sources = [], [], [], set()
