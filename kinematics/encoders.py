@@ -20,12 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kinematics import statistics
 from kinematics.inputs import InputModel, make_inputs
 from kinematics.model import N_INPUTS, N_JOINTS
 
-# D'Agostino-Pearson's K^2 combines the skewness and kurtosis tests; scipy's kurtosis
-# test needs at least 20 samples (D'Agostino, Belanger, D'Agostino 1990).
-MIN_SAMPLES_NORMALITY = 20
+# D'Agostino-Pearson's K^2 combines the skewness and kurtosis tests; its kurtosis test
+# needs at least 20 samples (D'Agostino, Belanger, D'Agostino 1990).
+MIN_SAMPLES_NORMALITY = statistics.MIN_NORMALITY_SAMPLES
 # With fewer distinct readings than this, the histogram is a few quantisation levels and
 # a test against a continuous normal law measures the quantiser, not the noise.
 MIN_DISTINCT_NORMALITY = 5
@@ -232,11 +233,8 @@ def joint_statistics(
             "below the encoder step, so skewness, kurtosis and normality are undefined"
         )
     else:
-        # Here: scipy.stats costs about 0.6 s of every process that imports it (the dashboard).
-        from scipy import stats as sps
-
-        skew = float(sps.skew(q, bias=False))
-        kurt = float(sps.kurtosis(q, fisher=True, bias=False))
+        skew = statistics.sample_skewness(q)
+        kurt = statistics.sample_excess_kurtosis(q)
         assert step is not None
         sheppard = float(np.sqrt(max(std**2 - step**2 / 12.0, 0.0)))
         if levels.size < MIN_DISTINCT_NORMALITY:
@@ -250,7 +248,7 @@ def joint_statistics(
                 f"{MIN_SAMPLES_NORMALITY}"
             )
         else:
-            normality_p = float(sps.normaltest(q).pvalue)
+            normality_p = statistics.dagostino_pearson(q)[1]
             if n_eff < 0.5 * n:
                 notes.append(
                     f"joint {joint}: lag-1 autocorrelation {r1:.2f} leaves about "

@@ -269,6 +269,91 @@ def clopper_pearson(successes: int, trials: int, level: float = COVERAGE) -> tup
     return low, high
 
 
+MIN_NORMALITY_SAMPLES = 20
+"""Fewest readings ``dagostino_pearson`` takes: below 20 the normal approximation of its
+kurtosis statistic does not hold (D'Agostino, Belanger and D'Agostino 1990)."""
+
+
+def _central_moments(x: NDArray[np.float64]) -> tuple[int, float, float, float]:
+    """Return (n, m2, m3, m4): the sample's biased central moments (divisor n)."""
+    d = x - x.mean()
+    d2 = d * d
+    return x.size, float(d2.mean()), float((d2 * d).mean()), float((d2 * d2).mean())
+
+
+def sample_skewness(x: NDArray[np.float64]) -> float:
+    """Return the adjusted Fisher-Pearson skewness G1 of a sample that is not constant:
+    ``g1 sqrt(n (n - 1)) / (n - 2)`` with ``g1 = m3 / m2^1.5`` (``g1`` itself for n <= 2,
+    where no adjustment exists), as ``scipy.stats.skew(x, bias=False)``."""
+    n, m2, m3, _ = _central_moments(x)
+    g1 = m3 / m2**1.5
+    return g1 * math.sqrt(n * (n - 1.0)) / (n - 2.0) if n > 2 else g1
+
+
+def sample_excess_kurtosis(x: NDArray[np.float64]) -> float:
+    """Return the adjusted excess kurtosis G2 of a sample that is not constant:
+    ``((n + 1) g2 + 6) (n - 1) / ((n - 2) (n - 3))`` with ``g2 = m4 / m2^2 - 3`` (``g2``
+    itself for n <= 3, where no adjustment exists), as
+    ``scipy.stats.kurtosis(x, fisher=True, bias=False)``."""
+    n, m2, _, m4 = _central_moments(x)
+    g2 = m4 / (m2 * m2) - 3.0
+    return ((n + 1.0) * g2 + 6.0) * (n - 1.0) / ((n - 2.0) * (n - 3.0)) if n > 3 else g2
+
+
+def dagostino_pearson(x: NDArray[np.float64]) -> tuple[float, float]:
+    """Return (K^2, p) of D'Agostino and Pearson's omnibus test of normality.
+
+    ``K^2 = Z(b1)^2 + Z(b2)^2``, the normalised skewness (D'Agostino 1970) and kurtosis
+    (Anscombe and Glynn 1983) of the sample, is chi-square with 2 degrees of freedom
+    under normality: ``p = exp(-K^2 / 2)``. The formulas of D'Agostino, Belanger and
+    D'Agostino (The American Statistician 44, 1990), which ``scipy.stats.normaltest``
+    implements (but for a sample of exactly no skewness, ``z_skew`` below); here without
+    scipy.stats' import (about 0.6 s, at the dashboard's first encoder recording).
+
+    Raises:
+        ValueError: For fewer than ``MIN_NORMALITY_SAMPLES`` readings.
+    """
+    n, m2, m3, m4 = _central_moments(x)
+    if n < MIN_NORMALITY_SAMPLES:
+        raise ValueError(
+            f"the normality test needs at least {MIN_NORMALITY_SAMPLES} readings, got {n}"
+        )
+    # Skewness: sqrt(b1) = m3 / m2^1.5 transformed to a standard normal (Johnson S_U).
+    y = m3 / m2**1.5 * math.sqrt((n + 1.0) * (n + 3.0) / (6.0 * (n - 2.0)))
+    beta2 = (
+        3.0
+        * (n * n + 27.0 * n - 70.0)
+        * (n + 1.0)
+        * (n + 3.0)
+        / ((n - 2.0) * (n + 5.0) * (n + 7.0) * (n + 9.0))
+    )
+    w2 = -1.0 + math.sqrt(2.0 * (beta2 - 1.0))
+    delta = 1.0 / math.sqrt(0.5 * math.log(w2))
+    alpha = math.sqrt(2.0 / (w2 - 1.0))
+    # scipy.stats.skewtest takes y = 1 where y = 0, so that a sample of no skewness at all
+    # (symmetric quantised readings) gets a skewness statistic above zero: here it is 0.
+    z_skew = delta * math.asinh(y / alpha)
+    # Kurtosis: b2 = m4 / m2^2 standardised, then Anscombe and Glynn's cube-root transform.
+    b2 = m4 / (m2 * m2)
+    mean_b2 = 3.0 * (n - 1.0) / (n + 1.0)
+    var_b2 = 24.0 * n * (n - 2.0) * (n - 3.0) / ((n + 1.0) ** 2 * (n + 3.0) * (n + 5.0))
+    u = (b2 - mean_b2) / math.sqrt(var_b2)
+    root_beta1 = (
+        6.0
+        * (n * n - 5.0 * n + 2.0)
+        / ((n + 7.0) * (n + 9.0))
+        * math.sqrt(6.0 * (n + 3.0) * (n + 5.0) / (n * (n - 2.0) * (n - 3.0)))
+    )
+    a = 6.0 + 8.0 / root_beta1 * (2.0 / root_beta1 + math.sqrt(1.0 + 4.0 / root_beta1**2))
+    denominator = 1.0 + u * math.sqrt(2.0 / (a - 4.0))
+    if denominator == 0.0:
+        return math.nan, math.nan
+    term = math.copysign(abs((1.0 - 2.0 / a) / denominator) ** (1.0 / 3.0), denominator)
+    z_kurt = (1.0 - 2.0 / (9.0 * a) - term) / math.sqrt(2.0 / (9.0 * a))
+    k2 = z_skew * z_skew + z_kurt * z_kurt
+    return k2, math.exp(-0.5 * k2)
+
+
 def _chi3_quantile(p: float) -> float:
     """Return k with P(chi_3 <= k) = p: Newton on the closed-form chi CDF for 3 dof.
 

@@ -81,6 +81,47 @@ def test_lotus_normal_cdf_is_scipy_stats_bit_for_bit() -> None:
     np.testing.assert_array_equal(normal_cdf(x), stats.norm.cdf(x))
 
 
+def _samples() -> list[np.ndarray]:
+    """Readings of several shapes and sizes, seeded: normal (an encoder's noise about its
+    angle), skewed, heavy-tailed, quantised to an encoder step, the smallest sizes."""
+    rng = np.random.default_rng(21)
+    step = 1e-6
+    return [
+        rng.normal(1.234, 1e-5, 5000),
+        rng.gamma(2.0, 1.0, 300),
+        rng.standard_t(3, 1000),
+        np.round(rng.normal(0.5, 3e-6, 2000) / step) * step,
+        rng.normal(0.0, 1.0, 20),
+        np.array([1.0, 2.0, 4.0]),
+        np.array([1.0, 2.0, 2.0, 5.0]),
+    ]
+
+
+def test_sample_skewness_and_kurtosis_are_scipy_stats_adjusted_ones() -> None:
+    for x in _samples():
+        skew, kurt = stats.skew(x, bias=False), stats.kurtosis(x, fisher=True, bias=False)
+        # Rounding of the same moments: relative 1e-12, and near zero the moments' own
+        # rounding (about 1e-13 of the terms G2 takes the difference of).
+        assert statistics.sample_skewness(x) == pytest.approx(skew, rel=1e-12, abs=1e-13)
+        assert statistics.sample_excess_kurtosis(x) == pytest.approx(kurt, rel=1e-12, abs=1e-12)
+
+
+def test_dagostino_pearson_is_scipy_stats_normaltest() -> None:
+    for x in _samples()[:5]:
+        k2, p = statistics.dagostino_pearson(x)
+        ref = stats.normaltest(x)
+        assert (k2, p) == pytest.approx((ref.statistic, ref.pvalue), rel=1e-11)
+    # Readings with no skewness at all (symmetric about their mean): the skewness
+    # statistic is 0, so K^2 is the kurtosis test's alone (scipy.stats.skewtest puts a
+    # positive statistic there: it takes y = 1 where y = 0).
+    symmetric = np.repeat([-2.0, -1.0, 0.0, 1.0, 2.0], [3, 10, 20, 10, 3])
+    k2, p = statistics.dagostino_pearson(symmetric)
+    assert k2 == pytest.approx(stats.kurtosistest(symmetric).statistic ** 2, rel=1e-12)
+    assert p == pytest.approx(math.exp(-k2 / 2), rel=1e-15)
+    with pytest.raises(ValueError, match="at least 20 readings, got 19"):
+        statistics.dagostino_pearson(np.arange(19.0))
+
+
 # A fresh process as ``augur serve`` starts: it imports the dashboard and builds it before
 # it prints its address ("started"); the modules of the dashboard's other tabs then run
 # their first computations ("used"); on the warm-up thread after the first result, it
@@ -103,6 +144,8 @@ from kinematics.closed_loop import LoopNoise, closed_loop_covariance
 noise = LoopNoise(tracker_u_m=5e-6, readings=4, stage_repeatability_m=1e-6)
 closed_loop_covariance(np.eye(3), noise, accept_radius_m=6e-6)
 kinematics.tracker_compare.clopper_pearson(19, 20)
+noise = np.random.default_rng(0).normal(0.0, 1e-5, (200, 6))
+kinematics.encoders.encoder_statistics(np.arange(200) * 0.008, noise)
 mark("used")
 from app.dashboard.plan_panel import load_first_search_libraries, pdf_comparison_figure
 from app.workflows.closed_loop import pdf_curves
@@ -162,7 +205,8 @@ def test_what_the_dashboards_tabs_compute_first_loads_no_scipy_stats(
     # only in functions the dashboard's start never calls (lotus for its MAX_INPUTS). The
     # closed-loop PDF of every Plan candidate needs chi-square CDFs: scipy.special's
     # (scipy.stats took 1.4 s at the first Plan search); a tracker comparison's binomial
-    # interval, scipy.special's inverse incomplete beta (0.6 s at the first comparison).
+    # interval, scipy.special's inverse incomplete beta (0.6 s at the first comparison); a
+    # recording's normality test, D'Agostino-Pearson's here (0.6 s at the first recording).
     loaded = dashboard_start["used"]
     assert {"kinematics.encoders", "scipy.special"} <= loaded
     assert "scipy.stats" not in loaded and "scipy.optimize" not in loaded
