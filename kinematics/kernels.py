@@ -28,10 +28,14 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from kinematics import aot, jit_cache
+
+if TYPE_CHECKING:
+    from kinematics.model import AugmentedRobot
 
 
 @dataclass(frozen=True)
@@ -283,7 +287,7 @@ def _warming_steps() -> Iterator[None]:
     # The module first: the Monte Carlo's kernels load when kinematics.montecarlo is
     # imported (below), and without the module they are numba's, compiled where missing.
     build_ahead_of_time()
-    from kinematics import batch, batch_full, ik, planning, sample_kernels
+    from kinematics import batch, batch_full
     from kinematics.analysis import analyze
     from kinematics.inputs import make_inputs
     from kinematics.model import INPUT_NAMES, make_robot
@@ -310,9 +314,7 @@ def _warming_steps() -> Iterator[None]:
     # The full model as numba's (lotus beyond the pose, the tracker's simulated readings).
     batch_full.sampled_positions(robot, extended, np.zeros((8, extended.size)))
     yield
-    sample_kernels.tails(positions, 3)
-    sample_kernels.mean_and_central_moments(positions)
-    sample_kernels.histograms(positions, positions.min(axis=0), positions.max(axis=0), 8)
+    _warm_statistics(positions)
     yield
     # lotus's grids (deviations in another layout than the Monte Carlo's): two pose inputs,
     # and a pose input with a further parameter (the full model's kernel).
@@ -328,6 +330,41 @@ def _warming_steps() -> Iterator[None]:
         lotus_points=33,
     )
     yield
+    _warm_planner(robot, nominal)
+
+
+def warm_beside_build() -> None:
+    """Load (or compile, once per machine) the kernels that need neither the module
+    compiled ahead of time nor the Monte Carlo's JIT kernels: the sampling statistics' and
+    the planner's (``kinematics.sample_kernels``, ``kinematics.plan_kernels``; about 10 s
+    of an empty cache's 23 on the 2-core machine).
+
+    ``augur serve`` runs it in a process of its own while it builds the module, on the
+    other core; its own warm-up then finds them in numba's cache. It imports no
+    ``kinematics.montecarlo``, whose import would load (or, without the module, compile)
+    the Monte Carlo's kernels.
+    """
+    from kinematics.model import make_robot
+
+    nominal = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0, 0.0, 0.0, 0.0])
+    nominal[6:] = (0.01, 0.02, 0.03)
+    robot = make_robot("ur5")
+    # End points shaped as the batched kernels return them: (64, 3), float64, C order.
+    _warm_statistics(np.random.default_rng(0).normal(nominal[6:], 1e-3, (64, 3)))
+    _warm_planner(robot, nominal)
+
+
+def _warm_statistics(positions: np.ndarray) -> None:
+    from kinematics import sample_kernels
+
+    sample_kernels.tails(positions, 3)
+    sample_kernels.mean_and_central_moments(positions)
+    sample_kernels.histograms(positions, positions.min(axis=0), positions.max(axis=0), 8)
+
+
+def _warm_planner(robot: AugmentedRobot, nominal: np.ndarray) -> None:
+    from kinematics import ik, planning
+
     # The inverse kinematics' and the planner's: a plan search calls both Jacobian kernels,
     # the serial one for fewer than PARALLEL_FROM configurations, the parallel one beyond.
     ik.flange_transform(robot.dh, nominal[:6])

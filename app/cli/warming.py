@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import subprocess
 import sys
 import threading
 from collections.abc import Callable, Iterator
@@ -134,8 +135,14 @@ class Warming:
     action follow on the same thread (``finish_in_background``'s ``then``).
     """
 
-    def __init__(self, needed_first: bool) -> None:
+    def __init__(self, needed_first: bool, beside: subprocess.Popen[bytes] | None = None) -> None:
+        """Args:
+        needed_first: Warm up now, for the first analysis to wait for.
+        beside: The process of ``compile_beside_build``, where one was started: the warm-up
+            waits for it before it loads the kernels it compiles, and a stop ends it.
+        """
         self.needed_first = needed_first
+        self._beside = beside
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._background = False
@@ -171,17 +178,30 @@ class Warming:
         from kinematics import kernels
 
         if first is None:
+            self._wait_beside()
             kernels.warm(self._stop)
         else:
             first.join()
         if then is not None and not self._stop.is_set():
             then()
 
+    def _wait_beside(self) -> None:
+        """Wait for the process beside the build, if any, to end (or for a stop)."""
+        beside = self._beside
+        while beside is not None and beside.poll() is None and not self._stop.wait(0.05):
+            pass
+
     def stop(self) -> None:
         """End the warm-up after its current step, waiting for that where it runs in the
         background (it only loads, no kernel is left half loaded at the exit). One started
-        first may be compiling (a minute): a Ctrl+C then does not wait for it, as before."""
+        first may be compiling (a minute): a Ctrl+C then does not wait for it, as before.
+        The process beside the build, if still compiling, is ended (numba writes each
+        kernel's cache file whole: a kernel it did not finish compiles again next time)."""
         self._stop.set()
+        if self._beside is not None and self._beside.poll() is None:
+            self._beside.terminate()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._beside.wait(5.0)
         if self._background and self._thread is not None:
             self._thread.join()
 
@@ -200,7 +220,32 @@ def start_warming(command: str) -> Warming:
     """
     from kinematics import aot, kernels
 
+    beside = None
     if announce_compiling(command):
+        beside = compile_beside_build()
         _build_module(command)
     runs_jit = aot.unavailable() is not None
-    return Warming(needed_first=runs_jit or not kernels.cached())
+    return Warming(needed_first=runs_jit or not kernels.cached(), beside=beside)
+
+
+def compile_beside_build() -> subprocess.Popen[bytes] | None:
+    """Start ``kinematics.kernels.warm_beside_build`` in a process of its own; None where
+    it cannot start (the warm-up then compiles those kernels itself).
+
+    A module is built once per machine and source, and numba's cache, which depends on
+    the same sources, is then empty too: the build (14-17 s) holds this process, and the
+    kernels that need neither the module nor the Monte Carlo's (the statistics' and the
+    planner's, about 10 s) compile meanwhile on the other core instead of after it, before
+    ``augur serve`` prints its address. Its output is discarded: whatever it failed to
+    compile, this process's warm-up compiles, saying so.
+    """
+    code = "from kinematics import kernels; kernels.warm_beside_build()"
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-c", code],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError:
+        return None

@@ -213,6 +213,54 @@ def test_what_a_first_action_loads_follows_the_kernels_on_the_warm_up_thread(
     assert order == []
 
 
+def test_the_warm_up_waits_for_the_process_beside_the_build_and_a_stop_ends_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``Warming`` loads the kernels once the process that compiled some of them beside the
+    module's build has ended (else it would compile them too), and a stop (Ctrl+C during
+    a first start) ends that process rather than wait for its compile."""
+    import subprocess
+    import sys
+    import time
+
+    from app.cli.warming import Warming
+    from kinematics import kernels
+
+    warmed_at: list[float] = []
+    monkeypatch.setattr(kernels, "warm", lambda stop: warmed_at.append(time.monotonic()) or 0.0)
+    beside = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.5)"])
+    first = Warming(needed_first=True, beside=beside)
+    first.ready_for_first_analysis()
+    assert beside.poll() == 0 and len(warmed_at) == 1  # ended by itself, then the warm-up
+    long = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    stopped = Warming(needed_first=False, beside=long)
+    t0 = time.monotonic()
+    stopped.stop()
+    assert long.poll() is not None and time.monotonic() - t0 < 10.0
+    stopped.finish_in_background()  # after a stop: nothing loads
+    assert len(warmed_at) == 1
+
+
+def test_a_module_build_starts_the_process_beside_it_first(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from app.cli import warming
+    from kinematics import aot, kernels
+
+    order: list[str] = []
+    monkeypatch.setattr(warming, "announce_compiling", lambda command: True)
+    monkeypatch.setattr(warming, "compile_beside_build", lambda: order.append("beside"))
+    monkeypatch.setattr(warming, "_build_module", lambda command: order.append("build"))
+    monkeypatch.setattr(aot, "unavailable", lambda: None)
+    monkeypatch.setattr(kernels, "cached", lambda: True)
+    warming.start_warming("serve")
+    assert order == ["beside", "build"]
+    order.clear()
+    monkeypatch.setattr(warming, "announce_compiling", lambda command: False)
+    warming.start_warming("serve")  # nothing to build: nothing beside it
+    assert order == []
+
+
 def test_a_stopped_warm_up_loads_no_kernel_beyond_the_monte_carlo_s(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -179,3 +179,25 @@ def test_the_warm_up_builds_the_module_before_it_loads_the_monte_carlo() -> None
         "next(kernels._warming_steps())\n"
     )
     assert _in_a_fresh_process(code).stdout.split() == ["False"]
+
+
+def test_the_kernels_compiled_beside_the_build_need_no_monte_carlo_kernel() -> None:
+    # ``warm_beside_build`` runs while the module is built (``augur serve``'s first start):
+    # it must load only the statistics' and the planner's kernels, and import nothing that
+    # loads the Monte Carlo's (kinematics.montecarlo), which without the module would
+    # compile numba's twins of the module in that process too.
+    code = (
+        "import sys\n"
+        "import numba\n"
+        "from kinematics import kernels\n"
+        "kernels.warm_beside_build()\n"
+        "print('kinematics.montecarlo' in sys.modules)\n"
+        "for kernel in kernels.dispatchers():\n"
+        "    if kernel.signatures:\n"
+        "        print(kernel.py_func.__module__, kernel.__name__)\n"
+    )
+    out = _in_a_fresh_process(code).stdout.splitlines()
+    assert out[0] == "False"
+    loaded = {line.split()[0] for line in out[1:]}
+    assert loaded == {"kinematics.sample_kernels", "kinematics.plan_kernels"}
+    assert len(out) - 1 == 8  # five statistics kernels, three of the planner
