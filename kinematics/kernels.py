@@ -298,8 +298,7 @@ def _warming_steps() -> Iterator[None]:
     monte_carlo()
     yield
     robot = make_robot("ur5")
-    nominal = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0, 0.0, 0.0, 0.0])
-    nominal[6:] = (0.01, 0.02, 0.03)
+    nominal = _warm_up_pose()
     inputs = make_inputs(nominal, [1e-3] * 6 + [1e-5] * 3)
     # Every kernel of mc and its validation, with the array layouts they see in use.
     analyze(robot, inputs, "mc", samples=5000, seed=0, validate=True)
@@ -346,12 +345,18 @@ def warm_beside_build() -> None:
     """
     from kinematics.model import make_robot
 
-    nominal = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0, 0.0, 0.0, 0.0])
-    nominal[6:] = (0.01, 0.02, 0.03)
+    nominal = _warm_up_pose()
     robot = make_robot("ur5")
     # End points shaped as the batched kernels return them: (64, 3), float64, C order.
     _warm_statistics(np.random.default_rng(0).normal(nominal[6:], 1e-3, (64, 3)))
     _warm_planner(robot, nominal)
+
+
+def _warm_up_pose() -> np.ndarray:
+    """Return the warm-up's nine nominal inputs: joints (rad), then stage (m)."""
+    nominal = np.radians([10.0, -80.0, 60.0, -30.0, 70.0, 20.0, 0.0, 0.0, 0.0])
+    nominal[6:] = (0.01, 0.02, 0.03)
+    return nominal
 
 
 def _warm_statistics(positions: np.ndarray) -> None:

@@ -136,10 +136,13 @@ class Warming:
     """
 
     def __init__(self, needed_first: bool, beside: subprocess.Popen[bytes] | None = None) -> None:
-        """Args:
-        needed_first: Warm up now, for the first analysis to wait for.
-        beside: The process of ``compile_beside_build``, where one was started: the warm-up
-            waits for it before it loads the kernels it compiles, and a stop ends it.
+        """Start the warm-up now where ``needed_first``.
+
+        Args:
+            needed_first: Warm up now, for the first analysis to wait for.
+            beside: The process of ``compile_beside_build``, where one was started: the
+                warm-up waits for it before it loads the kernels it compiles, and a stop
+                ends it.
         """
         self.needed_first = needed_first
         self._beside = beside
