@@ -301,7 +301,8 @@ def sample_excess_kurtosis(x: NDArray[np.float64]) -> float:
 
 
 def dagostino_pearson(x: NDArray[np.float64]) -> tuple[float, float]:
-    """Return (K^2, p) of D'Agostino and Pearson's omnibus test of normality.
+    """Return (K^2, p) of D'Agostino and Pearson's omnibus test of normality, for a sample
+    that is not constant.
 
     ``K^2 = Z(b1)^2 + Z(b2)^2``, the normalised skewness (D'Agostino 1970) and kurtosis
     (Anscombe and Glynn 1983) of the sample, is chi-square with 2 degrees of freedom
