@@ -9,7 +9,9 @@ baseline of ``augur bench``'s Monte Carlo rows, the plain numpy Monte Carlo of 1
 (median of three before the run and three after it), and reported both in seconds and in
 units of that baseline. The speed issue set its targets on a machine where that baseline
 took 1.1 s (warm 80 s, cold 176 s; targets 60 s and 90 s): the last column is the run
-scaled to such a machine.
+scaled to such a machine. Each row also gives the machine's busy CPU-seconds over the
+run (every process's, from ``/proc/stat``) and what its host took (steal time): the suite
+is bound by CPU, so its seconds are about its CPU-seconds over the cores.
 
 ``--cold`` also runs the suite on empty caches: a temporary ``XDG_CACHE_HOME`` (numba's
 kernels, the module compiled ahead of time and the meshes all live under it), with any
@@ -71,6 +73,22 @@ def run_suite(env: Mapping[str, str]) -> tuple[float, str]:
     return wall, lines[-1] if lines else ""
 
 
+def machine_cpu_s() -> tuple[float, float] | None:
+    """Return (busy, stolen) CPU-seconds of the whole machine since boot, from
+    ``/proc/stat``; None where there is none (not Linux).
+
+    Busy is user, nice, system, irq and softirq time, every process's (the workers',
+    Chromium's, the subprocesses'); stolen is what a virtual machine's host took from it.
+    """
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+    except OSError:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = map(int, fields[1:9])
+    tick = os.sysconf("SC_CLK_TCK")
+    return (user + nice + system + irq + softirq) / tick, steal / tick
+
+
 def cold_env(cache: str) -> dict[str, str]:
     """Return this environment with every augur and numba cache in the empty ``cache``."""
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "AUGUR_CACHE_DIR")}
@@ -89,7 +107,9 @@ def measure(kind: str, env: Mapping[str, str]) -> None:
     if kind == "warm" and not caches_warm():
         print("  (the kernels are not all cached: this warm run compiles them first)")
     before = reference_s()
+    cpu_before = machine_cpu_s()
     wall, summary = run_suite(env)
+    cpu_after = machine_cpu_s()
     after = reference_s()
     ref = (before + after) / 2
     scaled = wall / ref * ISSUE_REFERENCE_S
@@ -100,6 +120,14 @@ def measure(kind: str, env: Mapping[str, str]) -> None:
         f"(target <= {TARGETS_S[kind]:.0f} s: {verdict}; filed {FILED_S[kind]:.0f} s)",
         flush=True,
     )
+    if cpu_before is not None and cpu_after is not None:
+        busy, stolen = (b - a for a, b in zip(cpu_before, cpu_after, strict=True))
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        print(
+            f"        the machine: {busy:.0f} CPU-s busy of {cores} cores x {wall:.0f} s, "
+            f"{stolen:.0f} CPU-s taken by its host",
+            flush=True,
+        )
     print(f"        {summary}", flush=True)
 
 
