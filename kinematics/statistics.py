@@ -420,7 +420,18 @@ def ellipsoid(
     the axes form a proper rotation. This is the one ellipsoid builder: analysis,
     tracker comparison and the dashboard all use it.
     """
-    vals, vecs = _eig_desc(cov)
+    return _ellipsoid_of(center, *_eig_desc(cov), k, p)
+
+
+def _ellipsoid_of(
+    center: NDArray[np.float64],
+    vals: NDArray[np.float64],
+    vecs: NDArray[np.float64],
+    k: float,
+    p: float,
+) -> Ellipsoid:
+    """Return ``ellipsoid``'s result from the covariance's eigenvalues and eigenvectors
+    (``_eig_desc``)."""
     return Ellipsoid(
         center_m=np.array(center, dtype=np.float64),
         semi_axes_m=k * np.sqrt(vals),
@@ -439,8 +450,9 @@ def chi2_ellipsoid(
     real directions (JCGM 102 7.7 for a Gaussian output; a rank-deficient covariance
     spans an ellipse or a segment).
     """
-    rank = covariance_rank(cov, floor_m)
-    return ellipsoid(center, cov, chi2_k(p, rank), p), rank
+    vals, vecs = _eig_desc(cov)  # once, for the rank and the axes
+    rank = int(np.sum(_supported(vals, floor_m)))
+    return _ellipsoid_of(center, vals, vecs, chi2_k(p, rank), p), rank
 
 
 def mahalanobis_squared(
