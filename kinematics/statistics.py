@@ -233,7 +233,11 @@ def _supported(vals: NDArray[np.float64], floor_m: float) -> NDArray[np.bool_]:
 
 def covariance_rank(cov: NDArray[np.float64], floor_m: float) -> int:
     """Return the number of covariance directions whose spread is not rounding noise."""
-    vals, _ = _eig_desc(cov)
+    return _rank(_eig_desc(cov)[0], floor_m)
+
+
+def _rank(vals: NDArray[np.float64], floor_m: float) -> int:
+    """Return how many of the eigenvalues ``vals`` (descending) are real spread."""
     return int(np.sum(_supported(vals, floor_m)))
 
 
@@ -451,7 +455,7 @@ def chi2_ellipsoid(
     spans an ellipse or a segment).
     """
     vals, vecs = _eig_desc(cov)  # once, for the rank and the axes
-    rank = int(np.sum(_supported(vals, floor_m)))
+    rank = _rank(vals, floor_m)
     return _ellipsoid_of(center, vals, vecs, chi2_k(p, rank), p), rank
 
 
