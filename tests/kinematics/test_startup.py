@@ -144,8 +144,8 @@ from kinematics.closed_loop import LoopNoise, closed_loop_covariance
 noise = LoopNoise(tracker_u_m=5e-6, readings=4, stage_repeatability_m=1e-6)
 closed_loop_covariance(np.eye(3), noise, accept_radius_m=6e-6)
 kinematics.tracker_compare.clopper_pearson(19, 20)
-noise = np.random.default_rng(0).normal(0.0, 1e-5, (200, 6))
-kinematics.encoders.encoder_statistics(np.arange(200) * 0.008, noise)
+readings = np.random.default_rng(0).normal(0.0, 1e-5, (200, 6))
+kinematics.encoders.encoder_statistics(np.arange(200) * 0.008, readings)
 mark("used")
 from app.dashboard.plan_panel import load_first_search_libraries, pdf_comparison_figure
 from app.workflows.closed_loop import pdf_curves
