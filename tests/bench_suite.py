@@ -1,6 +1,6 @@
-"""Time the test suite against a baseline measured in the same run.
+"""Time the test suite against baselines measured in the same run.
 
-    python -m tests.bench_suite [--cold] [--runs N]
+    python -m tests.bench_suite [--cold] [--runs N] [--no-filed]
 
 The suite's wall time moves with the machine: on the 2-core development machine it moved
 2.4-fold over one day, with the code unchanged. Each run of the README's test command
@@ -19,6 +19,20 @@ gives the machine's busy CPU-seconds over the run (every process's, from ``/proc
 and what its host took (steal time): the suite is bound by CPU, so its seconds are about
 its CPU-seconds over the cores.
 
+The closest baseline is the suite the issue timed itself: the tests of commit
+``FILED_COMMIT``, the first round's last, which took 80 s warm and 176 s cold on the
+machine the issue was filed on, run as its README ran them (``pytest``, one process).
+Each run of today's suite is framed by a run of that one before it and one after it, in
+the same environment, and the verdict is today's suite over that one, times the filed
+seconds: a ratio of the two suites on the same machine at the same moment, which neither
+of the other baselines is (on 2026-12-21 the filed suite took 95 s warm where it took
+80 s when filed, while the import baseline was 30 % faster than then). Its tree is
+extracted with ``git archive`` from the checkout's history, for warm runs under
+``$XDG_CACHE_HOME/augur/bench-suite/`` (its numba cache is its ``__pycache__``, so a first
+extraction is run once to fill it), for cold ones in a new folder, its bytecode compiled
+and no kernel cached. ``--no-filed`` skips it (a run takes about three times as long with
+it); without git or that commit (a shallow clone) it is skipped, saying so.
+
 ``--cold`` also runs the suite on empty caches: a temporary ``XDG_CACHE_HOME`` (numba's
 kernels, the module compiled ahead of time and the meshes all live under it), with any
 ``NUMBA_CACHE_DIR`` or ``AUGUR_CACHE_DIR`` of the caller's left out.
@@ -27,13 +41,16 @@ kernels, the module compiled ahead of time and the meshes all live under it), wi
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
+import shutil
+import signal
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -44,6 +61,8 @@ ISSUE_REFERENCE_S = 1.1
 ISSUE_IMPORT_S = 0.44
 TARGETS_S = {"warm": 60.0, "cold": 90.0}
 FILED_S = {"warm": 80.0, "cold": 176.0}
+FILED_COMMIT = "3c75199"
+"""The commit whose suite the speed issue timed at ``FILED_S``: the first round's last."""
 
 
 def reference_s(repeats: int = 3) -> float:
@@ -68,25 +87,82 @@ def import_s(repeats: int = 5) -> float:
     return interleaved_medians([[sys.executable, "-c", IMPORT_BASELINE]], repeats)[0]
 
 
-def run_suite(env: Mapping[str, str]) -> tuple[float, str]:
-    """Run ``pytest -n auto`` in the checkout; return (seconds, its summary line).
+def run_suite(env: Mapping[str, str], tree: Path = REPO) -> tuple[float, str]:
+    """Run a suite; return (seconds, its summary line).
+
+    Today's (``tree`` the checkout) runs as the README says, ``pytest -n auto``; the filed
+    one (``tree`` its extracted commit) as its README said, ``pytest`` in one process.
 
     Raises:
         RuntimeError: where the suite fails (its output's last lines in the message).
     """
+    workers = ["-n", "auto"] if tree == REPO else []
+    env = dict(env) if tree == REPO else {**env, "PYTHONPATH": str(tree)}
     start = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, "-m", "pytest", "-n", "auto", "-q", "-p", "no:cacheprovider"],
-        cwd=REPO,
-        env=dict(env),
+        [sys.executable, "-m", "pytest", *workers, "-q", "-p", "no:cacheprovider"],
+        cwd=tree,
+        env=env,
         capture_output=True,
         text=True,
     )
     wall = time.perf_counter() - start
     lines = done.stdout.strip().splitlines()
     if done.returncode != 0:
-        raise RuntimeError("the suite failed:\n" + "\n".join(lines[-15:]) + done.stderr[-2000:])
+        raise RuntimeError(
+            f"the suite in {tree} failed:\n" + "\n".join(lines[-15:]) + done.stderr[-2000:]
+        )
     return wall, lines[-1] if lines else ""
+
+
+def filed_tree(cache_home: Path) -> Path:
+    """Return the filed suite's tree under ``cache_home``, extracted and warmed if it was not.
+
+    Raises:
+        RuntimeError: without git, or where the checkout's history lacks ``FILED_COMMIT``.
+    """
+    tree = cache_home / "augur" / "bench-suite" / FILED_COMMIT
+    if (tree / ".warmed").exists():
+        return tree
+    try:
+        archive = subprocess.run(
+            ["git", "-C", str(REPO), "archive", "--format=tar", FILED_COMMIT],
+            capture_output=True,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        detail = getattr(exc, "stderr", b"") or str(exc).encode()
+        raise RuntimeError(
+            f"no commit {FILED_COMMIT} to compare with (git: {detail.decode().strip()}); "
+            "a full clone has it"
+        ) from None
+    shutil.rmtree(tree, ignore_errors=True)
+    tree.mkdir(parents=True)
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    print(f"  (the filed suite, extracted to {tree}, runs once to fill its numba cache)")
+    try:
+        run_suite(os.environ, tree)
+    except RuntimeError:
+        # On its empty cache the filed code compiles in front of its own timeouts (a
+        # first ``augur serve`` took more than 20 s), which is what the speed issue is
+        # about: its cache is filled now, and a second run must pass.
+        print("  (it failed while it compiled; once more, on its cache)")
+        run_suite(os.environ, tree)
+    (tree / ".warmed").touch()
+    return tree
+
+
+def cold_copies(tree: Path, cache: Path) -> Callable[[], Path]:
+    """Return a function that makes, at each call, a new copy of the warm ``tree`` in
+    ``cache`` without numba's cached kernels (a run fills its copy's)."""
+    count = itertools.count(1)
+
+    def copy() -> Path:
+        into = cache / "bench-suite" / f"{tree.name}-{next(count)}"
+        shutil.copytree(tree, into, ignore=shutil.ignore_patterns("*.nbi", "*.nbc", ".warmed"))
+        return into
+
+    return copy
 
 
 def machine_cpu_s() -> tuple[float, float] | None:
@@ -118,37 +194,65 @@ def caches_warm() -> bool:
     return kernels.cached() and (aot.unavailable() is not None or aot.module_path().exists())
 
 
-def measure(kind: str, env: Mapping[str, str]) -> None:
-    """Run the suite once between two baselines and print the row."""
+def run_filed(env: Mapping[str, str], filed: Callable[[], Path] | None) -> float | None:
+    """Return the seconds of a run of the filed suite, or None, saying why, where it failed
+    (its time would then include the timeouts that failed it) or where there is none."""
+    if filed is None:
+        return None
+    try:
+        return run_suite(env, filed())[0]
+    except RuntimeError as exc:
+        failed = [line for line in str(exc).splitlines() if line.startswith("FAILED")]
+        print(f"  (the filed suite failed, so it gives no ratio: {'; '.join(failed) or exc})")
+        return None
+
+
+def measure(kind: str, env: Mapping[str, str], filed: Callable[[], Path] | None) -> None:
+    """Run the suite once between two baselines, and between two runs of the filed suite
+    where ``filed`` gives its tree to run, and print the row."""
     if kind == "warm" and not caches_warm():
         print("  (the kernels are not all cached: this warm run compiles them first)")
+    filed_before = run_filed(env, filed)
     before, import_before = reference_s(), import_s()
     cpu_before = machine_cpu_s()
     wall, summary = run_suite(env)
     cpu_after = machine_cpu_s()
     after, import_after = reference_s(), import_s()
+    filed_after = run_filed(env, filed)
+    target = TARGETS_S[kind]
+
+    def verdict(seconds: float) -> str:
+        return "holds" if seconds <= target else "misses"
+
     ref = (before + after) / 2
     scaled = wall / ref * ISSUE_REFERENCE_S
-    verdict = "holds" if scaled <= TARGETS_S[kind] else "misses"
     print(
         f"  {kind:4s}  {wall:6.1f} s   baseline {before:.2f} / {after:.2f} s   "
         f"{wall / ref:5.1f} x baseline   at a {ISSUE_REFERENCE_S} s baseline {scaled:5.1f} s   "
-        f"(target <= {TARGETS_S[kind]:.0f} s: {verdict}; filed {FILED_S[kind]:.0f} s)",
+        f"(target <= {target:.0f} s: {verdict(scaled)}; filed {FILED_S[kind]:.0f} s)",
         flush=True,
     )
     by_import = wall / ((import_before + import_after) / 2) * ISSUE_IMPORT_S
     print(
         f"        import baseline {import_before:.2f} / {import_after:.2f} s: "
-        f"at a {ISSUE_IMPORT_S} s import baseline {by_import:5.1f} s "
-        f"({'holds' if by_import <= TARGETS_S[kind] else 'misses'})",
+        f"at a {ISSUE_IMPORT_S} s import baseline {by_import:5.1f} s ({verdict(by_import)})",
         flush=True,
     )
+    if filed_before is not None and filed_after is not None:
+        ratio = wall / ((filed_before + filed_after) / 2)
+        by_filed = ratio * FILED_S[kind]
+        print(
+            f"        the filed suite ({FILED_COMMIT}) {filed_before:.1f} / {filed_after:.1f} s: "
+            f"{ratio:.2f} x its time, {by_filed:5.1f} s where it took {FILED_S[kind]:.0f} s "
+            f"({verdict(by_filed)})",
+            flush=True,
+        )
     if cpu_before is not None and cpu_after is not None:
         busy, stolen = (b - a for a, b in zip(cpu_before, cpu_after, strict=True))
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         print(
-            f"        the machine: {busy:.0f} CPU-s busy of {cores} cores x {wall:.0f} s, "
-            f"{stolen:.0f} CPU-s taken by its host",
+            f"        the machine: {busy:.0f} CPU-s busy of {cores} cores x {wall:.0f} s "
+            f"(today's suite), {stolen:.0f} CPU-s taken by its host",
             flush=True,
         )
     print(f"        {summary}", flush=True)
@@ -160,18 +264,38 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--cold", action="store_true", help="also run it on empty caches")
     parser.add_argument("--runs", type=int, default=1, help="runs of each kind (default 1)")
+    parser.add_argument(
+        "--no-filed",
+        action="store_true",
+        help=f"do not frame each run by the suite the issue timed (commit {FILED_COMMIT})",
+    )
     args = parser.parse_args(argv)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # Started in the background by a shell without job control (``... &``), which
+        # ignores SIGINT for it and so for every process it starts: a test that stops a
+        # server with Ctrl+C would then wait for a stop that never comes. A handler here
+        # is reset to the default in each child.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if args.runs < 1:
         parser.error(f"--runs must be at least 1, got {args.runs}")
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"test suite, pytest -n auto (load average {load} on {os.cpu_count()} cores)")
     print("  baseline: plain numpy Monte Carlo 1e6 (augur bench's), median of 3 before / after")
     print('  import baseline: python -c "import numpy, scipy.linalg", median of 5 before / after')
+    filed: Path | None = None
+    if not args.no_filed:
+        print(f"  filed suite: commit {FILED_COMMIT}'s tests, `pytest`, one run before / after")
+        cache_home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        try:
+            filed = filed_tree(cache_home)
+        except RuntimeError as exc:
+            print(f"  (the filed suite is skipped: {exc})")
     for _ in range(args.runs):
-        measure("warm", os.environ)
+        measure("warm", os.environ, (lambda: filed) if filed is not None else None)
         if args.cold:
             with tempfile.TemporaryDirectory(prefix="augur-cold-") as cache:
-                measure("cold", cold_env(cache))
+                cold = cold_copies(filed, Path(cache)) if filed is not None else None
+                measure("cold", cold_env(cache), cold)
     return 0
 
 
