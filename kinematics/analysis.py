@@ -14,6 +14,7 @@ method that uses them.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -133,8 +134,8 @@ class Spread:
 
 def _triple(values: NDArray[np.float64], notes: Notes) -> Triple:
     out = [
-        None if notes[a] is not None or not np.isfinite(values[a]) else float(values[a])
-        for a in range(3)
+        None if note is not None or not math.isfinite(value) else value
+        for value, note in zip(np.asarray(values, dtype=np.float64).tolist(), notes, strict=True)
     ]
     return out[0], out[1], out[2]
 
@@ -209,11 +210,7 @@ def _run_monte_carlo(ctx: Context) -> montecarlo.Draws:
 
 def linear_spread(ctx: Context) -> Spread:
     """First order, JCGM 100 5.1-5.2: a Gaussian with ``J cov_x J^T``."""
-    ctx.warnings.extend(
-        first_order_warnings(
-            ctx.chain, ctx.data, ctx.inputs.nominal, ctx.inputs, ctx.first.jacobian, ctx.floor
-        )
-    )
+    ctx.warnings.extend(first_order_warnings(ctx.chain, ctx.data, ctx.inputs, ctx.first, ctx.floor))
     mean, cov = ctx.p0, ctx.first.covariance_m2
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     notes = _notes(std, ctx.floor)

@@ -137,22 +137,28 @@ def end_jacobian(chain: Chain, data: pin.Data, x: ArrayLike) -> NDArray[np.float
     ).copy()
 
 
-def position_hessian(chain: Chain, data: pin.Data, x: ArrayLike) -> NDArray[np.float64]:
+def position_hessian(
+    chain: Chain, data: pin.Data, x: ArrayLike, jacobian: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
     """Return shape (3, 9, 9): second derivatives d2 p / dx_i dx_j (m / unit_i unit_j).
 
     Built from the Jacobian columns by the chain rule of rigid motions: a revolute input
     j turns every vector beyond it about its axis ``w_j`` (base frame), a prismatic one
     moves points only. For i <= j (i nearer the base), d J_j / d x_i = w_i x J_j, and the
     matrix is symmetric. Tested against finite differences of ``end_jacobian``.
+    ``jacobian`` is ``end_jacobian(chain, data, x)`` where the caller has it already.
     """
-    jac = end_jacobian(chain, data, x)
+    jac = end_jacobian(chain, data, x) if jacobian is None else jacobian
     lin, ang = jac[:3], jac[3:]
     # cross[:, i, j] = w_i x J_j for every pair, written out (np.cross costs more than
     # the arithmetic here); keep i <= j and mirror.
     (wx, wy, wz), (jx, jy, jz) = ang[:, :, None], lin[:, None, :]
     cross = np.stack([wy * jz - wz * jy, wz * jx - wx * jz, wx * jy - wy * jx])
-    upper = np.triu(np.ones((N_INPUTS, N_INPUTS), dtype=bool))
-    return np.where(upper, cross, np.swapaxes(cross, 1, 2))
+    return np.where(_UPPER, cross, np.swapaxes(cross, 1, 2))
+
+
+_UPPER = np.triu(np.ones((N_INPUTS, N_INPUTS), dtype=bool))
+"""Where i <= j in a (9, 9) matrix: the half of the Hessian built from the cross products."""
 
 
 def position_third_diagonal(

@@ -66,14 +66,20 @@ def _shifted_jacobians(
     return jac[: idx.size], jac[idx.size :]
 
 
-def position_hessian(chain: Chain, data: object, inputs: InputModel) -> NDArray[np.float64]:
+def position_hessian(
+    chain: Chain,
+    data: object,
+    inputs: InputModel,
+    jacobian: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
     """Return shape (3, n, n): ``d2 p / dx_i dx_j`` (zero where x_i or x_j is exact).
 
-    Nine inputs: pinocchio's chain, exact. More: central differences of the analytic
-    Jacobian, symmetrised.
+    Nine inputs: pinocchio's chain, exact, from ``jacobian`` (``pose_jacobian`` at the
+    nominal inputs) where the caller has it. More: central differences of the analytic
+    Jacobian, symmetrised (``jacobian`` is not used).
     """
     if not uses_parameters(inputs):
-        return pin_chain.position_hessian(chain, data, inputs.nominal)  # type: ignore[arg-type]
+        return pin_chain.position_hessian(chain, data, inputs.nominal, jacobian)  # type: ignore[arg-type]
     n, idx = inputs.size, inputs.uncertain
     hess = np.zeros((3, n, n))
     if idx.size == 0:

@@ -8,6 +8,8 @@ each axis' variance, with the correlation terms as one more entry.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -57,39 +59,40 @@ def budget(jac_p: NDArray[np.float64], inputs: InputModel) -> Budget:
 def first_order_warnings(
     chain: Chain,
     data: object,
-    x: NDArray[np.float64],
     inputs: InputModel,
-    jac: NDArray[np.float64],
+    first: FirstOrder,
     floor_m: float,
 ) -> list[str]:
-    """Return warnings where first order collapses at this configuration.
+    """Return warnings where first order (``first``, of ``inputs``) collapses at this
+    configuration.
 
     Two cases: an uncertain input whose Jacobian column (nearly) vanishes while its
     second derivative does not (first order then reports too little spread; the true
     distribution is closer to a scaled chi-square), and a near-singular arm.
     """
     warnings: list[str] = []
-    hess = position_hessian(chain, data, inputs)
+    jac = first.jacobian
+    hess = position_hessian(chain, data, inputs, jac)
     idx = inputs.uncertain
     u = inputs.std[idx]
-    first = np.linalg.norm(jac[:3, idx], axis=0) * u
-    second = 0.5 * np.linalg.norm(hess[:, idx, idx], axis=0) * u * u
-    for j, f, s in zip(idx, first, second, strict=True):
+    first_effect = np.sqrt(np.sum(jac[:3, idx] ** 2, axis=0)) * u
+    diagonal = np.diagonal(hess, axis1=1, axis2=2)[:, idx]  # d2 p / dx_j^2, (3, k)
+    second_effect = 0.5 * np.sqrt(np.sum(diagonal**2, axis=0)) * u * u
+    for j, f, s in zip(idx.tolist(), first_effect.tolist(), second_effect.tolist(), strict=True):
         if s > floor_m and f < LINEARITY_MARGIN * s:
             warnings.append(
                 f"first order is invalid for {inputs.names[j]}: its first-order effect "
                 f"({f:.3g} m) is not large against its second-order effect "
                 f"({s:.3g} m) at this pose; use mc or second-order"
             )
-    cov_x = inputs.cov()
-    first_var = np.sum((jac[:3] @ cov_x) * jac[:3], axis=1)
+    first_var = np.diagonal(first.covariance_m2)
     u2 = inputs.std**2
     second_var = 0.5 * ((hess**2) @ u2) @ u2
-    for a in range(3):
-        if np.sqrt(second_var[a]) > floor_m and first_var[a] < LINEARITY_MARGIN**2 * second_var[a]:
+    for axis, one, two in zip(AXIS_NAMES, first_var.tolist(), second_var.tolist(), strict=True):
+        if math.sqrt(two) > floor_m and one < LINEARITY_MARGIN**2 * two:
             warnings.append(
-                f"first order underestimates the spread along {AXIS_NAMES[a]}: second-order "
-                f"variance {second_var[a]:.3g} m^2 against first-order {first_var[a]:.3g} m^2"
+                f"first order underestimates the spread along {axis}: second-order "
+                f"variance {two:.3g} m^2 against first-order {one:.3g} m^2"
             )
     sv = np.linalg.svd(jac[:, :N_JOINTS], compute_uv=False)
     if sv[-1] < SINGULAR_RATIO * sv[0]:

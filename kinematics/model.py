@@ -7,6 +7,7 @@ the paper's Table 1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,23 +73,15 @@ def check_inputs(robot: AugmentedRobot, x: ArrayLike) -> NDArray[np.float64]:
             f"expected {N_INPUTS} inputs (6 joint angles, 3 stage displacements), "
             f"got shape {arr.shape}"
         )
-    limits = robot.limits
-    # A relative margin of 1e-12 admits a value typed exactly at the limit.
-    tol = 1e-12 * np.maximum(1.0, np.abs(limits).max(axis=1))
-    if (
-        np.all(np.isfinite(arr))
-        and np.all(arr >= limits[:, 0] - tol)
-        and np.all(arr <= limits[:, 1] + tol)
-    ):
-        return arr
-    for i, value in enumerate(arr):
-        if not np.isfinite(value):
-            raise ValueError(f"input {INPUT_NAMES[i]} is {value}; it must be a finite number")
-        low, high = limits[i]
-        # A relative margin of 1e-12 admits a value typed exactly at the limit.
+    # One pass in Python floats (nine values: numpy's calls would cost more than the
+    # comparisons). A relative margin of 1e-12 admits a value typed exactly at the limit.
+    for i, (value, (low, high)) in enumerate(zip(arr.tolist(), robot.limits.tolist(), strict=True)):
         tol = 1e-12 * max(1.0, abs(low), abs(high))
-        if value < low - tol or value > high + tol:
-            raise ValueError(
-                f"{_describe(i, value)} is outside its valid range {_describe_range(i, low, high)}"
-            )
+        if math.isfinite(value) and low - tol <= value <= high + tol:
+            continue
+        if not math.isfinite(value):
+            raise ValueError(f"input {INPUT_NAMES[i]} is {value}; it must be a finite number")
+        raise ValueError(
+            f"{_describe(i, value)} is outside its valid range {_describe_range(i, low, high)}"
+        )
     return arr

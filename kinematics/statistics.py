@@ -7,6 +7,7 @@ divisor M - 1, coverage intervals from order statistics, 7.7), the ellipsoid JCG
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from statistics import NormalDist  # the standard library's, not this module
@@ -25,11 +26,13 @@ COVERAGE = 0.95
 # reach; spreads below this many ulp are numerical artefacts, not distributions (the
 # paper's z-skewness of 1 divides such noise by itself).
 FLOOR_ULPS = 1024.0
+_EPS = float(np.finfo(np.float64).eps)
 
 
 def numerical_floor_m(nominal_m: NDArray[np.float64]) -> float:
     """Return the smallest standard deviation (m) that is not rounding noise at ``nominal_m``."""
-    return FLOOR_ULPS * float(np.finfo(np.float64).eps) * max(1.0, float(np.linalg.norm(nominal_m)))
+    reach = math.sqrt(float(np.dot(nominal_m, nominal_m)))  # np.linalg.norm's sum, without its call
+    return FLOOR_ULPS * _EPS * max(1.0, reach)
 
 
 def undefined_reason(std_m: float, floor_m: float) -> str | None:
@@ -215,9 +218,8 @@ def gaussian_intervals(
 
 
 def _eig_desc(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-    order = np.argsort(vals)[::-1]
-    return np.clip(vals[order], 0.0, None), vecs[:, order]
+    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))  # ascending: reversed, largest first
+    return np.clip(vals[::-1], 0.0, None), vecs[:, ::-1]
 
 
 def _supported(vals: NDArray[np.float64], floor_m: float) -> NDArray[np.bool_]:
@@ -227,8 +229,7 @@ def _supported(vals: NDArray[np.float64], floor_m: float) -> NDArray[np.bool_]:
     exceeds 64 eps of the largest one: eigh resolves eigenvalues only to about
     eps * max, so a rank-1 covariance shows spurious ones at that level.
     """
-    eps = float(np.finfo(np.float64).eps)
-    return (np.sqrt(vals) > floor_m) & (vals > 64.0 * eps * vals[0])
+    return (np.sqrt(vals) > floor_m) & (vals > 64.0 * _EPS * vals[0])
 
 
 def covariance_rank(cov: NDArray[np.float64], floor_m: float) -> int:
@@ -410,7 +411,8 @@ def proper_rotation(axes: NDArray[np.float64]) -> NDArray[np.float64]:
     column makes it a rotation and leaves the ellipsoid it spans unchanged (symmetric).
     """
     out = np.array(axes, dtype=np.float64)
-    if np.linalg.det(out) < 0.0:
+    (a, b, c), (d, e, f), (g, h, i) = out.tolist()  # a 3x3 determinant, without LAPACK's call
+    if a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) < 0.0:
         out[:, -1] = -out[:, -1]
     return out
 
@@ -485,12 +487,21 @@ def sample_k(d2: NDArray[np.float64], p: float = COVERAGE) -> float:
     return float(math.sqrt(np.partition(d2, rank)[rank]))
 
 
+@functools.lru_cache(maxsize=8)
+def _standard_normal_grid(n: int, span: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return the standard normal density on ``n`` points over ``-span..span``, read-only
+    (each first-order result scales the same grid)."""
+    unit = np.linspace(-span, span, n)
+    dens_unit = np.exp(-0.5 * unit**2) / math.sqrt(2 * math.pi)
+    unit.flags.writeable = dens_unit.flags.writeable = False
+    return unit, dens_unit
+
+
 def gaussian_pdfs(
     mean: NDArray[np.float64], std: NDArray[np.float64], n: int = 201, span: float = 5.0
 ) -> tuple[AxisPdf, AxisPdf, AxisPdf]:
     """Return normal PDFs of each axis on ``mean +/- span std`` (a point mass: one spike)."""
-    unit = np.linspace(-span, span, n)
-    dens_unit = np.exp(-0.5 * unit**2) / math.sqrt(2 * math.pi)
+    unit, dens_unit = _standard_normal_grid(n, span)
     pdfs = []
     for a in range(3):
         s = float(std[a])

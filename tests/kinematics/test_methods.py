@@ -146,6 +146,16 @@ def test_linear_matches_monte_carlo_near_linear_pose() -> None:
     assert abs(mc.ellipsoid_95.k - lin.ellipsoid_95.k) < 0.02
 
 
+def test_the_linear_warnings_name_a_wrist_singularity_and_nothing_at_a_regular_pose() -> None:
+    # q5 = 0 lines the UR5's fourth and sixth joint axes up: the arm's Jacobian loses
+    # rank there (the classic wrist singularity); at NEAR_LINEAR (q5 = 70 deg) it does not.
+    robot = NEAR_LINEAR.to_robot()
+    singular = NEAR_LINEAR.replace(joints_deg=(10, -80, 60, -30, 0, 20)).to_inputs(robot)
+    said = analyze(robot, singular, "linear").warnings
+    assert any("the arm is near a singularity" in w for w in said), said
+    assert analyze(robot, NEAR_LINEAR.to_inputs(robot), "linear").warnings == ()
+
+
 def test_second_order_where_first_order_collapses() -> None:
     # Turn joint 1 so that the end point lies on the base x axis: dx/dq1 = -y = 0, so
     # first order gives no x spread, while x = r cos(d) has std r s^2 / sqrt(2) and mean
@@ -287,6 +297,14 @@ def test_tolerance_follows_jcgm101() -> None:
     assert tolerance(1137e-6, 2) == pytest.approx(5e-5)
 
 
+def test_values_typed_at_a_limit_pass_and_one_micrometre_beyond_does_not() -> None:
+    robot = make_robot("ur5")
+    at = np.r_[np.pi, -np.pi, np.zeros(4), 0.0, 0.0508, 0.0508]
+    np.testing.assert_array_equal(check_inputs(robot, at), at)
+    with pytest.raises(ValueError, match=r"sz = 50.801 mm is outside its valid range"):
+        check_inputs(robot, at + np.r_[np.zeros(8), 1e-6])
+
+
 @pytest.mark.parametrize(
     "call, match",
     [
@@ -303,6 +321,7 @@ def test_tolerance_follows_jcgm101() -> None:
             r"q3 = 229.183 deg is outside its valid range \[-180, 180\] deg",
         ),
         (lambda r, i: check_inputs(r, np.r_[np.nan, np.zeros(8)]), "q1 is nan"),
+        (lambda r, i: check_inputs(r, np.r_[0.0, -np.inf, np.zeros(7)]), "q2 is -inf; it must"),
         (lambda r, i: make_inputs(np.zeros(9), -np.ones(9)), "standard uncertainty of q1"),
         (lambda r, i: make_inputs(np.zeros(9), np.ones(9), "cauchy"), "distribution 'cauchy'"),
         (lambda r, i: make_inputs(np.zeros(9), np.ones(9), "empirical"), "no samples"),
