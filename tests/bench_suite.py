@@ -25,13 +25,14 @@ machine the issue was filed on, run as its README ran them (``pytest``, one proc
 Each run of today's suite is framed by a run of that one before it and one after it, in
 the same environment, and the verdict is today's suite over that one, times the filed
 seconds: a ratio of the two suites on the same machine at the same moment, which neither
-of the other baselines is (on 2026-12-21 the filed suite took 95 s warm where it took
-80 s when filed, while the import baseline was 30 % faster than then). Its tree is
-extracted with ``git archive`` from the checkout's history, for warm runs under
-``$XDG_CACHE_HOME/augur/bench-suite/`` (its numba cache is its ``__pycache__``, so a first
-extraction is run once to fill it), for cold ones in a new folder, its bytecode compiled
-and no kernel cached. ``--no-filed`` skips it (a run takes about three times as long with
-it); without git or that commit (a shallow clone) it is skipped, saying so.
+of the other baselines is (on 2026-12-21 the filed suite took 93-126 s warm where it took
+80 s when filed, while the import baseline went from half the issue's 0.44 s to 1.5
+times it). Its tree is extracted with ``git archive`` from the checkout's history under
+``$XDG_CACHE_HOME/augur/bench-suite/`` and run once to fill its numba cache (its
+``__pycache__``); each cold run of it is on a new copy of that tree without the cached
+kernels. Its ``PYTHONPATH`` is its tree, so that the commands its tests start run its
+code too. ``--no-filed`` skips it (a run takes about four times as long with it); without
+git or that commit (a shallow clone) it is skipped, saying so.
 
 ``--cold`` also runs the suite on empty caches: a temporary ``XDG_CACHE_HOME`` (numba's
 kernels, the module compiled ahead of time and the meshes all live under it), with any
@@ -143,10 +144,10 @@ def filed_tree(cache_home: Path) -> Path:
     try:
         run_suite(os.environ, tree)
     except RuntimeError:
-        # On its empty cache the filed code compiles in front of its own timeouts (a
-        # first ``augur serve`` took more than 20 s), which is what the speed issue is
-        # about: its cache is filled now, and a second run must pass.
-        print("  (it failed while it compiled; once more, on its cache)")
+        # The old code's timeouts are tight where it compiles in front of them or the
+        # machine is slow (what the speed issue is about): one run of it on emulators
+        # failed so. Its cache is filled now, and a second run must pass.
+        print("  (it failed on its first run; once more, on its cache)")
         run_suite(os.environ, tree)
     (tree / ".warmed").touch()
     return tree
