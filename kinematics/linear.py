@@ -37,14 +37,15 @@ def budget(jac_p: NDArray[np.float64], inputs: InputModel) -> Budget:
     1e-12 of its gross terms (a cancellation: the shares would be noise over noise).
     """
     contrib = (jac_p * inputs.std[None, :]) ** 2
+    alone = contrib.sum(axis=1)
     if inputs.correlated().size:
         variance = np.sum((jac_p @ inputs.cov()) * jac_p, axis=1)
-        correlation = variance - contrib.sum(axis=1)
+        correlation = variance - alone
     else:  # exact zeros, not the rounding of a difference
-        variance = contrib.sum(axis=1)
+        variance = alone
         correlation = np.zeros(3)
-    gross = contrib.sum(axis=1) + np.abs(correlation)
-    ok = (variance > 1e-12 * gross)[:, None] & (gross > 0.0)[:, None]
+    gross = alone + np.abs(correlation)
+    ok = ((variance > 1e-12 * gross) & (gross > 0.0))[:, None]
     shares = np.divide(contrib, variance[:, None], out=np.zeros_like(contrib), where=ok)
     return Budget(
         input_names=inputs.names,
@@ -73,18 +74,18 @@ def first_order_warnings(
     warnings: list[str] = []
     jac = first.jacobian
     hess = position_hessian(chain, data, inputs, jac)
-    idx = inputs.uncertain
-    u = inputs.std[idx]
-    first_effect = np.sqrt(np.sum(jac[:3, idx] ** 2, axis=0)) * u
-    diagonal = np.diagonal(hess, axis1=1, axis2=2)[:, idx]  # d2 p / dx_j^2, (3, k)
+    u = inputs.std  # an exact input (u = 0) has no effect of either order
+    first_effect = np.sqrt(np.sum(jac[:3] ** 2, axis=0)) * u
+    diagonal = np.diagonal(hess, axis1=1, axis2=2)  # d2 p / dx_j^2, (3, n)
     second_effect = 0.5 * np.sqrt(np.sum(diagonal**2, axis=0)) * u * u
-    for j, f, s in zip(idx.tolist(), first_effect.tolist(), second_effect.tolist(), strict=True):
-        if s > floor_m and f < LINEARITY_MARGIN * s:
-            warnings.append(
-                f"first order is invalid for {inputs.names[j]}: its first-order effect "
-                f"({f:.3g} m) is not large against its second-order effect "
-                f"({s:.3g} m) at this pose; use mc or second-order"
-            )
+    collapsed = (second_effect > floor_m) & (first_effect < LINEARITY_MARGIN * second_effect)
+    for j in np.flatnonzero(collapsed).tolist():
+        f, s = first_effect[j], second_effect[j]
+        warnings.append(
+            f"first order is invalid for {inputs.names[j]}: its first-order effect "
+            f"({f:.3g} m) is not large against its second-order effect "
+            f"({s:.3g} m) at this pose; use mc or second-order"
+        )
     first_var = np.diagonal(first.covariance_m2)
     u2 = inputs.std**2
     second_var = 0.5 * ((hess**2) @ u2) @ u2

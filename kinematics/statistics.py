@@ -219,7 +219,7 @@ def gaussian_intervals(
 
 def _eig_desc(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))  # ascending: reversed, largest first
-    return np.clip(vals[::-1], 0.0, None), vecs[:, ::-1]
+    return np.maximum(vals[::-1], 0.0), vecs[:, ::-1]
 
 
 def _supported(vals: NDArray[np.float64], floor_m: float) -> NDArray[np.bool_]:
@@ -239,7 +239,7 @@ def covariance_rank(cov: NDArray[np.float64], floor_m: float) -> int:
 
 def _rank(vals: NDArray[np.float64], floor_m: float) -> int:
     """Return how many of the eigenvalues ``vals`` (descending) are real spread."""
-    return int(np.sum(_supported(vals, floor_m)))
+    return int(np.count_nonzero(_supported(vals, floor_m)))
 
 
 def normal_quantile(p: float) -> float:
