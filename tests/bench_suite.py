@@ -64,6 +64,10 @@ TARGETS_S = {"warm": 60.0, "cold": 90.0}
 FILED_S = {"warm": 80.0, "cold": 176.0}
 FILED_COMMIT = "3c75199"
 """The commit whose suite the speed issue timed at ``FILED_S``: the first round's last."""
+FILED_LEFT_OUT = ("tests/app/test_finepos.py::test_closed_loop_on_the_emulated_ur_and_zaber_chain",)
+"""Filed tests left out: this one failed in two of thirteen runs of that suite here, both
+with the machine slowed (its emulators' timing). Leaving it out shortens the filed suite,
+which counts against today's in the ratio, where a failed run would give none."""
 
 
 def reference_s(repeats: int = 3) -> float:
@@ -92,16 +96,17 @@ def run_suite(env: Mapping[str, str], tree: Path = REPO) -> tuple[float, str]:
     """Run a suite; return (seconds, its summary line).
 
     Today's (``tree`` the checkout) runs as the README says, ``pytest -n auto``; the filed
-    one (``tree`` its extracted commit) as its README said, ``pytest`` in one process.
+    one (``tree`` its extracted commit) as its README said, ``pytest`` in one process,
+    without ``FILED_LEFT_OUT``.
 
     Raises:
         RuntimeError: where the suite fails (its output's last lines in the message).
     """
-    workers = ["-n", "auto"] if tree == REPO else []
+    how = ["-n", "auto"] if tree == REPO else [f"--deselect={t}" for t in FILED_LEFT_OUT]
     env = dict(env) if tree == REPO else {**env, "PYTHONPATH": str(tree)}
     start = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, "-m", "pytest", *workers, "-q", "-p", "no:cacheprovider"],
+        [sys.executable, "-m", "pytest", *how, "-q", "-p", "no:cacheprovider"],
         cwd=tree,
         env=env,
         capture_output=True,
