@@ -76,12 +76,11 @@ def check_inputs(robot: AugmentedRobot, x: ArrayLike) -> NDArray[np.float64]:
     # One pass in Python floats (nine values: numpy's calls would cost more than the
     # comparisons). A relative margin of 1e-12 admits a value typed exactly at the limit.
     for i, (value, (low, high)) in enumerate(zip(arr.tolist(), robot.limits.tolist(), strict=True)):
-        tol = 1e-12 * max(1.0, abs(low), abs(high))
-        if math.isfinite(value) and low - tol <= value <= high + tol:
-            continue
         if not math.isfinite(value):
             raise ValueError(f"input {INPUT_NAMES[i]} is {value}; it must be a finite number")
-        raise ValueError(
-            f"{_describe(i, value)} is outside its valid range {_describe_range(i, low, high)}"
-        )
+        tol = 1e-12 * max(1.0, abs(low), abs(high))
+        if not low - tol <= value <= high + tol:
+            raise ValueError(
+                f"{_describe(i, value)} is outside its valid range {_describe_range(i, low, high)}"
+            )
     return arr

@@ -98,8 +98,8 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 
 def _wait_to_collect() -> None:
-    """In an xdist worker: wait, before collecting, until the controller says the Monte
-    Carlo's kernels can be loaded, not compiled.
+    """Before collecting (in an xdist worker, or in a run without xdist): wait until the
+    warm-up says the Monte Carlo's kernels can be loaded, not compiled.
 
     Importing ``kinematics.montecarlo`` (the dashboard's modules and many tests import it)
     loads its kernels: from the module compiled ahead of time where it exists, else
