@@ -103,7 +103,7 @@ def run_suite(env: Mapping[str, str], tree: Path = REPO) -> tuple[float, str]:
         RuntimeError: where the suite fails (its output's last lines in the message).
     """
     how = ["-n", "auto"] if tree == REPO else [f"--deselect={t}" for t in FILED_LEFT_OUT]
-    env = dict(env) if tree == REPO else {**env, "PYTHONPATH": str(tree)}
+    env = dict(env) if tree == REPO else filed_env(env, tree)
     start = time.perf_counter()
     done = subprocess.run(
         [sys.executable, "-m", "pytest", *how, "-q", "-p", "no:cacheprovider"],
@@ -119,6 +119,23 @@ def run_suite(env: Mapping[str, str], tree: Path = REPO) -> tuple[float, str]:
             f"the suite in {tree} failed:\n" + "\n".join(lines[-15:]) + done.stderr[-2000:]
         )
     return wall, lines[-1] if lines else ""
+
+
+def filed_env(env: Mapping[str, str], tree: Path) -> dict[str, str]:
+    """Return ``env`` for a run of the filed suite in ``tree``: its own code first on
+    ``PYTHONPATH``, and numba's cache where that code keeps it (``__pycache__`` beside its
+    sources), not in the folder today's ``kinematics`` names for this process when imported
+    (``jit_cache.configure``, by the baselines).
+
+    A caller's own ``NUMBA_CACHE_DIR`` is kept. Inherited, this process's folder had the
+    filed code compile its kernels into it at the first run after each change of today's
+    kinematics (a new folder), so that a "warm" run of it could be a compiling one.
+    """
+    from kinematics import jit_cache
+
+    ours = str(jit_cache.cache_dir())
+    kept = {k: v for k, v in env.items() if not (k == jit_cache.ENV and v == ours)}
+    return {**kept, "PYTHONPATH": str(tree)}
 
 
 def filed_tree(cache_home: Path) -> Path:

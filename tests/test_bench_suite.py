@@ -48,3 +48,19 @@ def test_a_failed_filed_run_gives_no_ratio_and_names_the_failures(
     assert bench_suite.run_filed({}, lambda: tmp_path) is None
     assert "FAILED tests/a.py::t - boom" in capsys.readouterr().out
     assert bench_suite.run_filed({}, None) is None
+
+
+def test_the_filed_suite_keeps_numbas_cache_beside_its_sources_unless_the_user_chose_one(
+    tmp_path: Path,
+) -> None:
+    from kinematics import jit_cache
+
+    tree = tmp_path / "3c75199"
+    # The folder importing today's kinematics set in this process (the baselines do).
+    ours = {jit_cache.ENV: str(jit_cache.cache_dir()), "HOME": "/home/lab"}
+    assert bench_suite.filed_env(ours, tree) == {"HOME": "/home/lab", "PYTHONPATH": str(tree)}
+    mine = {jit_cache.ENV: str(tmp_path / "mine"), "PYTHONPATH": "/elsewhere"}
+    assert bench_suite.filed_env(mine, tree) == {
+        jit_cache.ENV: str(tmp_path / "mine"),
+        "PYTHONPATH": str(tree),
+    }
