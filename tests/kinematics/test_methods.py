@@ -156,6 +156,28 @@ def test_the_linear_warnings_name_a_wrist_singularity_and_nothing_at_a_regular_p
     assert analyze(robot, NEAR_LINEAR.to_inputs(robot), "linear").warnings == ()
 
 
+@pytest.mark.parametrize("u", [0.19, 0.21])
+def test_an_input_whose_second_order_effect_nears_its_first_is_named(u: float) -> None:
+    # q1 alone turns the end point on a circle of radius r about the base z axis:
+    # |dp/dq1| = r and |d2p/dq1^2| = r, so its first-order effect is r u and its
+    # second-order one r u^2 / 2. Their ratio, 2 / u, falls below the margin of 10 at
+    # u = 0.2 rad (11.5 deg, beyond the command line's 10 deg; the API takes it).
+    robot = make_robot("ur5")
+    nominal = np.array([0.3, -1.0, 1.2, -0.5, 1.1, 0.2, 0.01, 0.02, 0.03])
+    _, p = end_pose(build_chain(robot), build_chain(robot).new_data(), nominal)
+    r = math.hypot(p[0], p[1])
+    said = analyze(robot, make_inputs(nominal, [u] + [0.0] * 8), "linear").warnings
+    named = [w for w in said if w.startswith("first order is invalid for")]
+    if u < 0.2:
+        assert named == [], said
+    else:
+        assert named == [
+            f"first order is invalid for q1: its first-order effect ({r * u:.3g} m) is not "
+            f"large against its second-order effect ({r * u * u / 2:.3g} m) at this pose; "
+            "use mc or second-order"
+        ]
+
+
 def test_second_order_where_first_order_collapses() -> None:
     # Turn joint 1 so that the end point lies on the base x axis: dx/dq1 = -y = 0, so
     # first order gives no x spread, while x = r cos(d) has std r s^2 / sqrt(2) and mean
