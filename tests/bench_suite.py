@@ -103,7 +103,7 @@ def run_suite(env: Mapping[str, str], tree: Path = REPO) -> tuple[float, str]:
         RuntimeError: where the suite fails (its output's last lines in the message).
     """
     how = ["-n", "auto"] if tree == REPO else [f"--deselect={t}" for t in FILED_LEFT_OUT]
-    env = dict(env) if tree == REPO else filed_env(env, tree)
+    env = dict(env) if tree == REPO else {**env, "PYTHONPATH": str(tree)}
     start = time.perf_counter()
     done = subprocess.run(
         [sys.executable, "-m", "pytest", *how, "-q", "-p", "no:cacheprovider"],
@@ -121,25 +121,9 @@ def run_suite(env: Mapping[str, str], tree: Path = REPO) -> tuple[float, str]:
     return wall, lines[-1] if lines else ""
 
 
-def filed_env(env: Mapping[str, str], tree: Path) -> dict[str, str]:
-    """Return ``env`` for a run of the filed suite in ``tree``: its own code first on
-    ``PYTHONPATH``, and numba's cache where that code keeps it (``__pycache__`` beside its
-    sources), not in the folder today's ``kinematics`` names for this process when imported
-    (``jit_cache.configure``, by the baselines).
-
-    A caller's own ``NUMBA_CACHE_DIR`` is kept. Inherited, this process's folder had the
-    filed code compile its kernels into it at the first run after each change of today's
-    kinematics (a new folder), so that a "warm" run of it could be a compiling one.
-    """
-    from kinematics import jit_cache
-
-    ours = str(jit_cache.cache_dir())
-    kept = {k: v for k, v in env.items() if not (k == jit_cache.ENV and v == ours)}
-    return {**kept, "PYTHONPATH": str(tree)}
-
-
-def filed_tree(cache_home: Path) -> Path:
-    """Return the filed suite's tree under ``cache_home``, extracted and warmed if it was not.
+def filed_tree(cache_home: Path, env: Mapping[str, str]) -> Path:
+    """Return the filed suite's tree under ``cache_home``, extracted and warmed (run in
+    ``env``) if it was not.
 
     Raises:
         RuntimeError: without git, or where the checkout's history lacks ``FILED_COMMIT``.
@@ -164,13 +148,13 @@ def filed_tree(cache_home: Path) -> Path:
     subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
     print(f"  (the filed suite, extracted to {tree}, runs once to fill its numba cache)")
     try:
-        run_suite(os.environ, tree)
+        run_suite(env, tree)
     except RuntimeError:
         # The old code's timeouts are tight where it compiles in front of them or the
         # machine is slow (what the speed issue is about): one run of it on emulators
         # failed so. Its cache is filled now, and a second run must pass.
         print("  (it failed on its first run; once more, on its cache)")
-        run_suite(os.environ, tree)
+        run_suite(env, tree)
     (tree / ".warmed").touch()
     return tree
 
@@ -204,10 +188,10 @@ def machine_cpu_s() -> tuple[float, float] | None:
     return (user + nice + system + irq + softirq) / tick, steal / tick
 
 
-def cold_env(cache: str) -> dict[str, str]:
-    """Return this environment with every augur and numba cache in the empty ``cache``."""
-    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "AUGUR_CACHE_DIR")}
-    return {**env, "XDG_CACHE_HOME": cache}
+def cold_env(env: Mapping[str, str], cache: str) -> dict[str, str]:
+    """Return ``env`` with every augur and numba cache in the empty ``cache``."""
+    kept = {k: v for k, v in env.items() if k not in ("NUMBA_CACHE_DIR", "AUGUR_CACHE_DIR")}
+    return {**kept, "XDG_CACHE_HOME": cache}
 
 
 def caches_warm() -> bool:
@@ -301,6 +285,12 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if args.runs < 1:
         parser.error(f"--runs must be at least 1, got {args.runs}")
+    # Every suite runs in the environment the bench was started in. Importing today's
+    # kinematics (the baselines do) names numba's folder for today's sources in this
+    # process's environment (``jit_cache.configure``); inherited, it had the filed code
+    # compile its kernels into it at its first run after each change of today's
+    # kinematics (a new folder), so that a "warm" run of it could be a compiling one.
+    env = dict(os.environ)
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"test suite, pytest -n auto (load average {load} on {os.cpu_count()} cores)")
     print("  baseline: plain numpy Monte Carlo 1e6 (augur bench's), median of 3 before / after")
@@ -308,17 +298,17 @@ def main(argv: list[str] | None = None) -> int:
     filed: Path | None = None
     if not args.no_filed:
         print(f"  filed suite: commit {FILED_COMMIT}'s tests, `pytest`, one run before / after")
-        cache_home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        cache_home = Path(env.get("XDG_CACHE_HOME") or Path.home() / ".cache")
         try:
-            filed = filed_tree(cache_home)
+            filed = filed_tree(cache_home, env)
         except RuntimeError as exc:
             print(f"  (the filed suite is skipped: {exc})")
     for _ in range(args.runs):
-        measure("warm", os.environ, (lambda: filed) if filed is not None else None)
+        measure("warm", env, (lambda: filed) if filed is not None else None)
         if args.cold:
             with tempfile.TemporaryDirectory(prefix="augur-cold-") as cache:
                 cold = cold_copies(filed, Path(cache)) if filed is not None else None
-                measure("cold", cold_env(cache), cold)
+                measure("cold", cold_env(env, cache), cold)
     return 0
 
 

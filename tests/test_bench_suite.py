@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -34,7 +36,7 @@ def test_a_missing_filed_commit_is_a_message_naming_it(
 ) -> None:
     monkeypatch.setattr(bench_suite, "FILED_COMMIT", "0" * 40)
     with pytest.raises(RuntimeError, match=f"no commit {'0' * 40} to compare with"):
-        bench_suite.filed_tree(tmp_path)
+        bench_suite.filed_tree(tmp_path, {})
     assert not (tmp_path / "augur").exists()
 
 
@@ -50,17 +52,36 @@ def test_a_failed_filed_run_gives_no_ratio_and_names_the_failures(
     assert bench_suite.run_filed({}, None) is None
 
 
-def test_the_filed_suite_keeps_numbas_cache_beside_its_sources_unless_the_user_chose_one(
-    tmp_path: Path,
+def test_every_suite_runs_in_the_environment_the_bench_started_in(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from kinematics import jit_cache
+    # The baselines import today's kinematics, which names numba's folder for today's
+    # sources in os.environ (jit_cache.configure): no suite may inherit it, the filed one
+    # above all (it compiled into it at its first "warm" run after each change).
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("AUGUR_BENCH_TEST_MARK", "caller")
 
-    tree = tmp_path / "3c75199"
-    # The folder importing today's kinematics set in this process (the baselines do).
-    ours = {jit_cache.ENV: str(jit_cache.cache_dir()), "HOME": "/home/lab"}
-    assert bench_suite.filed_env(ours, tree) == {"HOME": "/home/lab", "PYTHONPATH": str(tree)}
-    mine = {jit_cache.ENV: str(tmp_path / "mine"), "PYTHONPATH": "/elsewhere"}
-    assert bench_suite.filed_env(mine, tree) == {
-        jit_cache.ENV: str(tmp_path / "mine"),
-        "PYTHONPATH": str(tree),
-    }
+    def a_baseline() -> float:
+        os.environ["NUMBA_CACHE_DIR"] = str(tmp_path / "numba-of-today")
+        return 1.0
+
+    runs: list[tuple[str, dict[str, str]]] = []
+
+    def run_suite(env: Mapping[str, str], tree: Path = bench_suite.REPO) -> tuple[float, str]:
+        runs.append(("today" if tree == bench_suite.REPO else "filed", dict(env)))
+        return 1.0, "1 passed"
+
+    filed = tmp_path / "3c75199"
+    filed.mkdir()
+    monkeypatch.setattr(bench_suite, "reference_s", a_baseline)
+    monkeypatch.setattr(bench_suite, "import_s", a_baseline)
+    monkeypatch.setattr(bench_suite, "caches_warm", lambda: True)
+    monkeypatch.setattr(bench_suite, "run_suite", run_suite)
+    monkeypatch.setattr(bench_suite, "filed_tree", lambda home, env: filed)
+    assert bench_suite.main(["--cold"]) == 0
+    assert [kind for kind, _ in runs] == ["filed", "today", "filed"] * 2
+    for _, env in runs:
+        assert "NUMBA_CACHE_DIR" not in env and env["AUGUR_BENCH_TEST_MARK"] == "caller"
+    # The cold runs: the caller's environment with every cache in an empty folder.
+    assert len({env["XDG_CACHE_HOME"] for _, env in runs[3:]}) == 1
+    assert all(env.get("XDG_CACHE_HOME") != runs[3][1]["XDG_CACHE_HOME"] for _, env in runs[:3])
