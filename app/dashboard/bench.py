@@ -24,11 +24,8 @@ import viser
 
 from app.dashboard.compute import DASHBOARD_SAMPLES
 from app.dashboard.controls import DEFAULT_SETTINGS
+from app.dashboard.lab import LEFT_BROWSER_WARNING
 from app.dashboard.rawclient import RawClient
-
-# What viser says of a message to a browser that has left; the benches' raw clients
-# leave with messages still on their way (the STOP bench's flood of report clicks).
-_LEFT_CLIENT_WARNING = r"Queued a \w+ on a closed connection"
 
 
 @contextlib.contextmanager
@@ -37,14 +34,15 @@ def quiet_viser() -> Iterator[None]:
 
     viser prints a banner with its address when a server starts and a line when it stops,
     whatever its ``verbose`` says, and warns of each message queued to a client that has
-    left: on the standard output (captured here and dropped) and as warnings (ignored
-    here), between the bench's own rows. Errors are raised as before.
+    left (the benches' raw clients leave with messages on their way: the STOP bench's
+    flood of report clicks): on the standard output (captured here and dropped) and as
+    warnings (ignored here), between the bench's own rows. Errors are raised as before.
     """
     with (
         contextlib.redirect_stdout(io.StringIO()),
         warnings.catch_warnings(),
     ):
-        warnings.filterwarnings("ignore", message=_LEFT_CLIENT_WARNING, category=UserWarning)
+        warnings.filterwarnings("ignore", message=LEFT_BROWSER_WARNING, category=UserWarning)
         yield
 
 

@@ -4,6 +4,7 @@ message gate, STOP open to every viewer, and one shutdown path that stops what m
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -13,14 +14,31 @@ from app.dashboard.access import Access, open_server
 from app.dashboard.app import Dashboard
 from hardware.base import Backend, BackendError
 
+LEFT_BROWSER_WARNING = r"Queued a \w+ on a closed connection"
+"""What viser warns of each message queued to a browser that has gone (a closed tab, a
+lost network): on a dashboard, any browser may leave while its panels are drawn or an
+update is on its way, and nothing is lost (the server's state is what it was)."""
+
+
+def quiet_left_browsers() -> None:
+    """Keep viser's warnings of messages to a browser that has left out of the terminal.
+
+    Left in, a user of ``augur serve`` saw lines like ``UserWarning: Queued a
+    GuiFolderMessage on a closed connection ...`` with a line of viser's source, each time
+    a tab was closed while the dashboard drew it, as if something had failed.
+    """
+    warnings.filterwarnings("ignore", message=LEFT_BROWSER_WARNING, category=UserWarning)
+
 
 def open_dashboard(
     host: str, port: int, access: Access, backend: Backend, reports_dir: Path, **options: Any
 ) -> tuple[viser.ViserServer, Dashboard]:
     """Serve the dashboard behind ``access`` and the message gate; STOP open to viewers.
 
-    ``options`` go to :class:`app.dashboard.app.Dashboard`.
+    ``options`` go to :class:`app.dashboard.app.Dashboard`. A browser that leaves is not
+    warned of (``quiet_left_browsers``).
     """
+    quiet_left_browsers()
     server, guard = open_server(host, port, access)
     try:
         dashboard = Dashboard(server, backend, reports_dir, **options)

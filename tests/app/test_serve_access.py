@@ -23,6 +23,7 @@ import pytest
 from app.cli import main
 from app.cli.errors import UsageError
 from app.cli.serve import access_for, access_lines
+from app.dashboard.rawclient import RawClient
 from hardware.emulators.zaber import ZaberChainEmulator
 from tests.hardware.emulator_process import wait_for
 
@@ -77,10 +78,14 @@ def test_motion_on_a_lab_address_without_a_token_is_refused(
 
 def _serves_the_page_then_its_first_result(
     proc: subprocess.Popen[str], lines: list[str], deadline: float
-) -> None:
-    """The real port's URL serves the page; then the first analysis is reported, fast."""
+) -> int:
+    """The real port's URL serves the page; then the first analysis is reported, fast.
+
+    Returns:
+        The port served.
+    """
     urls = [re.match(r"augur dashboard: (http://127\.0\.0\.1:(\d+))$", ln) for ln in lines]
-    (url,) = [m.group(1) for m in urls if m is not None and m.group(2) != "0"]
+    ((url, port),) = [m.groups() for m in urls if m is not None and m.group(2) != "0"]
     with urllib.request.urlopen(url, timeout=10.0) as response:
         assert response.status == 200 and b"<html" in response.read(2000).lower()
     assert proc.stdout is not None
@@ -96,6 +101,7 @@ def _serves_the_page_then_its_first_result(
     # compile inside it took 10-30 s on this machine: 5 s is generous and still tells.
     assert first is not None, "augur serve did not report its first analysis"
     assert int(first.group(2)) < 5000
+    return int(port)
 
 
 @pytest.mark.slow
@@ -129,7 +135,13 @@ def test_termination_stops_motion_then_disconnects(
                 break
         assert any(re.match(r"augur dashboard: http://127\.0\.0\.1:\d+$", ln) for ln in lines)
         if sig == signal.SIGINT:  # as a user at the terminal: the page, then Ctrl+C
-            _serves_the_page_then_its_first_result(proc, lines, deadline)
+            port = _serves_the_page_then_its_first_result(proc, lines, deadline)
+            # Tabs closed while their panels are drawn (five: two or three of viser's
+            # "Queued a ... on a closed connection" warnings each run, before they were
+            # quieted); the terminal stays clean (below).
+            for _ in range(5):
+                with RawClient(port) as client:
+                    client.send_camera()
         wait_for(lambda: any("get pos" in text for _, text in events), 10.0, "stage polling")
         signalled = time.monotonic()
         proc.send_signal(sig)
@@ -149,4 +161,5 @@ def test_termination_stops_motion_then_disconnects(
         assert "augur serve: STOP sent to the machine" in out
     else:
         assert not stops  # it never moved anything: no stop to someone else's program
+    assert "Warning" not in out
     assert out.strip().endswith("augur serve: stopped")
