@@ -212,7 +212,7 @@ def linear_spread(ctx: Context) -> Spread:
     """First order, JCGM 100 5.1-5.2: a Gaussian with ``J cov_x J^T``."""
     ctx.warnings.extend(first_order_warnings(ctx.chain, ctx.data, ctx.inputs, ctx.first, ctx.floor))
     mean, cov = ctx.p0, ctx.first.covariance_m2
-    std = np.sqrt(np.maximum(np.diagonal(cov), 0.0))
+    std = statistics.standard_deviations(cov)
     notes = _notes(std, ctx.floor)
     rot_var = np.diagonal(ctx.first.orientation_covariance_rad2)
     return Spread(
@@ -239,7 +239,7 @@ def second_order_spread(ctx: Context) -> Spread:
         )
     so = second_order(ctx.chain, ctx.data, inputs, ctx.first.jacobian[:3])
     mean, cov = ctx.p0 + so.mean_shift_m, so.covariance_m2
-    std = np.sqrt(np.maximum(np.diagonal(cov), 0.0))
+    std = statistics.standard_deviations(cov)
     notes = _notes(std, ctx.floor)
     ctx.warnings.extend(_cornish_fisher_warnings(so.skewness, so.excess_kurtosis, notes))
     return Spread(
@@ -296,7 +296,7 @@ def lotus_spread(ctx: Context) -> Spread:
     return Spread(
         mean=mean,
         cov=cov,
-        std=np.sqrt(np.maximum(np.diagonal(cov), 0.0)),
+        std=statistics.standard_deviations(cov),
         notes=mom.notes,
         skewness=mom.skewness,
         excess_kurtosis=mom.excess_kurtosis,

@@ -28,6 +28,7 @@ from kinematics.parameters import (
     check_names,
     indices,
 )
+from kinematics.statistics import standard_deviations
 
 DISTRIBUTIONS: tuple[str, ...] = ("normal", "uniform", "triangular", "arcsine", "empirical")
 SQRT3 = float(np.sqrt(3.0))
@@ -166,7 +167,7 @@ def check_covariance(cov: ArrayLike, names: Sequence[str]) -> NDArray[np.float64
         raise ValueError("covariance must be symmetric")
     # Judge definiteness on the correlation scale, where the round-off of a valid matrix
     # is ~1e-16 whatever the inputs' units (m^2 next to K^2).
-    d = np.sqrt(np.clip(np.diag(arr), 0.0, None))
+    d = standard_deviations(arr)
     scale = np.where(d > 0.0, d, 1.0)
     eig_min = float(np.linalg.eigvalsh(arr / np.outer(scale, scale)).min())
     if eig_min < -1e-12:
@@ -224,7 +225,7 @@ def make_inputs(
     cov = None
     if covariance is not None:
         cov = check_covariance(covariance, input_names)
-        u = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        u = standard_deviations(cov)
     model = InputModel(
         nominal=nom,
         std=u,

@@ -6,11 +6,13 @@ Positions are of the stage end point in the DH base frame (m); covariances in m^
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.inputs import InputModel
+if TYPE_CHECKING:  # only annotations name it: inputs uses the statistics, which use these
+    from kinematics.inputs import InputModel
 
 METHODS: tuple[str, ...] = ("linear", "second-order", "mc", "lotus")
 

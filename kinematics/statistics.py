@@ -35,6 +35,15 @@ def numerical_floor_m(nominal_m: NDArray[np.float64]) -> float:
     return FLOOR_ULPS * _EPS * max(1.0, reach)
 
 
+def standard_deviations(cov: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return the square roots of a covariance's diagonal (of each of a stack's, last axes).
+
+    A variance that is zero in exact arithmetic can come out a few ulp below it, from a
+    product such as ``J cov J^T``; it is read as 0, not as NaN.
+    """
+    return np.sqrt(np.maximum(np.diagonal(cov, axis1=-2, axis2=-1), 0.0))
+
+
 def undefined_reason(std_m: float, floor_m: float) -> str | None:
     """Return why the higher moments of an axis are undefined, or None when they are defined."""
     if std_m <= floor_m:

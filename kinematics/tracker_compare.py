@@ -207,7 +207,7 @@ def compare_measurements(
         measured_std_m=measured_std,
         predicted_mean_m=mean,
         predicted_covariance_m2=cov_model,
-        predicted_std_m=np.sqrt(np.clip(np.diag(cov_model), 0.0, None)),
+        predicted_std_m=statistics.standard_deviations(cov_model),
         tracker_covariance_m2=cov_tracker,
         combined_covariance_m2=cov,
         combined_std_m=combined_std,

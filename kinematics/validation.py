@@ -9,7 +9,12 @@ from numpy.typing import NDArray
 
 from kinematics.montecarlo import tolerance
 from kinematics.results import Validation
-from kinematics.statistics import COVERAGE, mahalanobis_squared, normal_quantile
+from kinematics.statistics import (
+    COVERAGE,
+    mahalanobis_squared,
+    normal_quantile,
+    standard_deviations,
+)
 
 
 def validate_first_order(
@@ -41,7 +46,7 @@ def validate_first_order(
         floor_m: Numerical floor of the spread, m.
     """
     z = normal_quantile(0.5 + p / 2)
-    u_first = np.sqrt(np.clip(np.diag(cov_first), 0.0, None))
+    u_first = standard_deviations(cov_first)
     interval = np.stack([y - z * u_first, y + z * u_first], axis=1)
     return validate_intervals(
         interval, y, cov_first, mc_positions, mc_symmetric, mc_std, k_first, floor_m, ndig
@@ -76,7 +81,7 @@ def validate_intervals(
         floor_m: Numerical floor of the spread, m.
         method: Name of the method checked, kept in the result.
     """
-    u = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    u = standard_deviations(cov)
     d_low = np.abs(interval[:, 0] - mc_symmetric[:, 0])
     d_high = np.abs(interval[:, 1] - mc_symmetric[:, 1])
     delta = np.full(3, math.nan)

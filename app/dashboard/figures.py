@@ -21,7 +21,7 @@ from app.formats.units import M_TO_UM, RAD_TO_DEG
 from kinematics.inputs import InputModel, input_pdf
 from kinematics.model import AXIS_NAMES, INPUT_NAMES, N_JOINTS
 from kinematics.results import AxisPdf, Budget, UncertaintyResult
-from kinematics.statistics import gaussian_pdfs
+from kinematics.statistics import gaussian_pdfs, standard_deviations
 
 # Colours: the method's PDF in plotly's blue, filled; the first-order overlay in plotly's
 # red, dashed, so the two read apart in greyscale print too; the input PDF in its green.
@@ -226,7 +226,7 @@ def first_order_pdfs(result: UncertaintyResult) -> tuple[AxisPdf, AxisPdf, AxisP
     first = result.first_order
     if result.method == "linear" or first is None:
         return None
-    std = np.sqrt(np.clip(np.diag(first.covariance_m2), 0.0, None))
+    std = standard_deviations(first.covariance_m2)
     return gaussian_pdfs(np.asarray(result.nominal_position_m), std)
 
 

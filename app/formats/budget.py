@@ -49,6 +49,7 @@ from kinematics.parameters import (
     SI_UNITS,
     check_names,
 )
+from kinematics.statistics import standard_deviations
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -620,7 +621,7 @@ def budget_from_estimate(
     cov = check_covariance(covariance, names)
     if vals.shape != (len(names),):
         raise ValueError(f"values must have shape ({len(names)},), got {vals.shape}")
-    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    std = standard_deviations(cov)
     entries = tuple(
         BudgetEntry(
             name=n,

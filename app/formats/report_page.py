@@ -21,6 +21,7 @@ import numpy as np
 from app.formats.request import AnalysisSettings
 from kinematics.model import AXIS_NAMES, INPUT_NAMES
 from kinematics.results import FirstOrder, UncertaintyResult
+from kinematics.statistics import standard_deviations
 
 METHOD_LABELS = {
     "linear": "first order (JCGM 100)",
@@ -175,7 +176,7 @@ def _budget_table(settings: AnalysisSettings, result: UncertaintyResult) -> str:
             f"<td>{g(c)}</td><td>{g(cu)}</td><td>{100 * s:.1f} %</td>" for c, cu, s in cells
         )
         rows.append(f"<tr><td class=l>{name}</td><td>{u}</td>{tds}</tr>")
-    std = np.sqrt(np.clip(np.diag(_first_order(result).covariance_m2), 0.0, None)) * 1e6
+    std = standard_deviations(_first_order(result).covariance_m2) * 1e6
     total = "".join(f"<td></td><td><b>{s:.4g}</b></td><td>100 %</td>" for s in std)
     return (
         f"<table><tr><th class=l>input x<sub>i</sub></th><th>u(x<sub>i</sub>)</th>{head}</tr>"

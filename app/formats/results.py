@@ -34,6 +34,7 @@ from kinematics.model import AXIS_NAMES
 from kinematics.parameters import SI_UNITS
 from kinematics.results import Budget, FirstOrder, UncertaintyResult
 from kinematics.robots import DHTable
+from kinematics.statistics import standard_deviations
 
 FRAME = "DH base frame of the paper's Table 1 (URDF base_link = Rz(pi) of it)"
 
@@ -142,7 +143,7 @@ def shares_by_axis(budget: Budget) -> dict[str, dict[str, float]]:
 def _first_order_to_dict(first: FirstOrder, budget: Budget) -> dict[str, Any]:
     return {
         "covariance_m2": _floats(first.covariance_m2),
-        "std_m": _floats(np.sqrt(np.clip(np.diag(first.covariance_m2), 0.0, None))),
+        "std_m": _floats(standard_deviations(first.covariance_m2)),
         "orientation_covariance_rad2": _floats(first.orientation_covariance_rad2),
         "jacobian": _floats(first.jacobian),
         "budget": budget_to_dict(budget),

@@ -293,7 +293,7 @@ def _planned(
         ell = rc.result.ellipsoid_95
         value = rc.objective
     else:
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        std = statistics.standard_deviations(cov)
         ell, _ = statistics.chi2_ellipsoid(target_m, cov, statistics.numerical_floor_m(target_m))
         value = first
     return Planned(

@@ -40,6 +40,7 @@ from kinematics.planning import (
     vertical_rotation,
     yaw_of,
 )
+from kinematics.statistics import standard_deviations
 from kinematics.workspace import MapValues, map_points
 
 PLANE_AXES: tuple[str, ...] = ("x", "y", "z")
@@ -317,7 +318,7 @@ def _chunk_monte_carlo(
     ok = np.flatnonzero(np.isfinite(values.best))
     if ok.size:
         cov = spec.covariances(values.best_x[ok])
-        first[ok] = np.sqrt(np.clip(np.diagonal(cov, axis1=-2, axis2=-1), 0.0, None))
+        first[ok] = standard_deviations(cov)
     assert request.seed is not None
     for i in ok:
         mc_std[i], mc_obj[i] = point_monte_carlo(
