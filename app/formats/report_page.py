@@ -41,6 +41,7 @@ th { background: #f0f2f5; } td { white-space: nowrap; } td.l, th.l { text-align:
 figure { margin: 10px 0; page-break-inside: avoid; } figcaption { font-size: 12px; color: #444; }
 img { max-width: 100%; border: 1px solid #ddd; } .warn { color: #a33; }
 code { font-size: 12px; word-break: break-all; }
+@page { size: A4; margin: 10mm; }
 @media print { body { margin: 0; max-width: none; } h2 { page-break-after: avoid; } }
 """
 

@@ -94,7 +94,13 @@ def test_bundle_has_report_layout_pngs_a_report_page_and_its_pdf(
     with Image.open(bundle.folder / "pdfs.png") as image:
         # The paper's 2 x 2 layout at the report size, not the side panel's 1-column strip.
         assert image.size == (REPORT_PDF_SIZE[0] * PNG_SCALE, REPORT_PDF_SIZE[1] * PNG_SCALE)
-    assert (bundle.folder / "report.pdf").read_bytes().startswith(b"%PDF")
+    pdf = (bundle.folder / "report.pdf").read_bytes()
+    assert pdf.startswith(b"%PDF")
+    # Every page A4 (210 x 297 mm = 595.3 x 841.9 pt), not Chromium's default Letter.
+    boxes = re.findall(rb"/MediaBox \[0 0 ([\d.]+) ([\d.]+)\]", pdf)
+    assert boxes and all(
+        abs(float(w) - 595.3) < 1.0 and abs(float(h) - 841.9) < 1.0 for w, h in boxes
+    ), boxes
     page = (bundle.folder / "report.html").read_text()
     assert "<title>augur report" in page and "Uncertainty budget with sensitivity" in page
     assert re.search(r"<td class=l>q1</td><td>0 deg</td><td>0.1 deg</td>", page)
