@@ -1,12 +1,14 @@
 """Static exports of reports: figure PNGs through kaleido, page PDFs through Chromium.
 
 Both need a Chrome or Chromium on the machine (kaleido 1.x drives the installed one; no
-browser is downloaded). :func:`chrome_path` finds it the way kaleido does; where there is
-none, the exports return a note saying what was skipped instead of raising.
+browser is downloaded). :func:`chrome_path` finds it, Debian's headless shell first; where
+there is none, the exports return a note saying what was skipped instead of raising.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -17,6 +19,11 @@ import plotly.graph_objects as go
 PNG_SCALE = 2
 """Pixel density of exported PNGs: 2 prints sharply at the figure's layout size."""
 PDF_TIMEOUT_S = 60.0
+HEADLESS_SHELL = "chromium-headless-shell"
+"""Debian's package (and command) of Chromium's rendering engine without a browser's user
+interface around it: what the exports need, and lighter to start. Four figures' PNGs,
+byte for byte the same as through ``chromium``, took 3.0-3.6 s and 0.5 CPU-s in the
+browser instead of 4.2-4.7 s and 1.8 CPU-s (2026-12-22)."""
 
 
 @dataclass(frozen=True)
@@ -33,7 +40,14 @@ class Export:
 
 
 def chrome_path() -> str | None:
-    """Return the Chrome/Chromium kaleido would drive (the system one), None if none."""
+    """Return the Chrome or Chromium the exports drive, None if there is none.
+
+    ``$BROWSER_PATH`` where set (kaleido's own choice of browser, kept), else
+    ``chromium-headless-shell`` where it is on the path, else the browser kaleido finds.
+    """
+    shell = shutil.which(HEADLESS_SHELL)
+    if shell is not None and "BROWSER_PATH" not in os.environ:
+        return shell
     try:
         from choreographer.browsers.chromium import Chromium
     except ImportError:
@@ -97,7 +111,7 @@ def _kaleido_pngs(figures: list[tuple[go.Figure, Path]], scale: float = PNG_SCAL
         }
         for figure, path in figures
     ]
-    kaleido.write_fig_from_object_sync(specs, kopts=dict(KALEIDO_OPTIONS))
+    kaleido.write_fig_from_object_sync(specs, kopts={**KALEIDO_OPTIONS, "path": chrome_path()})
 
 
 def write_png(figure: go.Figure, path: Path, scale: float = 1.0) -> None:

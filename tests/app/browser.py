@@ -3,7 +3,8 @@
 No ``playwright install``: the system Chromium is launched with ``CHROMIUM_ARGS``, with
 which its software WebGL (SwiftShader) renders the scene without a GPU
 (``app.dashboard.bench_browser`` holds them, and the timing that ``augur bench
---dashboard`` reports). Also runnable by hand to take a screenshot:
+--dashboard`` reports). Where Debian's ``chromium-headless-shell`` is installed, the
+tests run that (``browser_executable``). Also runnable by hand to take a screenshot:
 ``python -m tests.app.browser URL OUT.png``.
 
 Chromium's CPU is most of these tests' cost: a page load takes it about 10 CPU-seconds
@@ -16,6 +17,7 @@ pixel density (``page_url``), which about halves the GPU process's share.
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from collections.abc import Iterator
@@ -25,15 +27,32 @@ from typing import Any
 import numpy as np
 
 from app.dashboard.bench_browser import CHROMIUM, CHROMIUM_ARGS, chromium_missing_reason
+from app.formats.export import HEADLESS_SHELL
 
 __all__ = [
     "CHROMIUM",
     "CHROMIUM_ARGS",
+    "browser_executable",
     "canvas_png",
     "chromium",
     "chromium_missing_reason",
     "page_url",
 ]
+
+
+def browser_executable() -> str:
+    """Return the Chromium the tests launch: Debian's ``chromium-headless-shell`` where it
+    is on the path, else ``chromium``.
+
+    The shell is the Blink, V8 and SwiftShader of ``chromium`` without a browser's user
+    interface around them (Chrome's former headless mode, the one playwright itself runs
+    headless; the reports' exports use it too, ``app.formats.export.HEADLESS_SHELL``). The
+    three modules that open pages took 40-45 CPU-s on it where they took 56-58 on
+    ``chromium``, back to back on 2026-12-22. ``augur bench --dashboard`` keeps
+    ``chromium``, whose figures the README lists.
+    """
+    return shutil.which(HEADLESS_SHELL) or CHROMIUM
+
 
 CANVAS = "canvas[data-engine]"
 LOW_DPR = 0.5
@@ -68,7 +87,9 @@ def chromium() -> Iterator[Any]:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        browser = p.chromium.launch(
+            executable_path=browser_executable(), headless=True, args=CHROMIUM_ARGS
+        )
         try:
             yield browser
         finally:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import re
 import time
 from pathlib import Path
@@ -63,6 +64,25 @@ def test_without_chromium_every_skipped_file_is_named(
             for n in ("pdfs", "budget")
         ),
     )
+
+
+def test_the_exports_drive_the_headless_shell_unless_browser_path_names_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from app.formats import export
+
+    def executable(name: str) -> Path:
+        path = tmp_path / name
+        path.write_text("#!/bin/sh\n")
+        path.chmod(0o755)
+        return path
+
+    shell, chosen = executable("chromium-headless-shell"), executable("my-chrome")
+    monkeypatch.setenv("PATH", f"{tmp_path}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.delenv("BROWSER_PATH", raising=False)
+    assert export.chrome_path() == str(shell)
+    monkeypatch.setenv("BROWSER_PATH", str(chosen))  # kaleido's own variable, kept
+    assert export.chrome_path() == str(chosen)
 
 
 @needs_chromium
