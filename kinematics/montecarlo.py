@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import kernels
+from kinematics.hugepages import huge_array
 from kinematics.inputs import InputModel, fill_deviations
 from kinematics.kernel_layout import (
     N_SUMS,
@@ -135,7 +136,7 @@ def draw(
     # Child k of the seed, built directly (what SeedSequence.spawn would return as its
     # k-th): spawning every earlier child again made adaptive batch h cost O(h).
     children = [np.random.SeedSequence(seed, spawn_key=(first_child + k,)) for k in range(n_chunks)]
-    positions = np.empty((trials, 3))
+    positions = huge_array((trials, 3))
     rotvec = np.empty((trials if keep_rotvec and rot_ref is not None else 0, 3))
     ref = np.zeros((0, 3)) if rot_ref is None else np.ascontiguousarray(rot_ref, np.float64)
     chunk_sums = np.zeros((n_chunks, N_SUMS))
@@ -154,7 +155,7 @@ def draw(
         """Return this thread's scratch array ``name`` of ``shape`` (kept between chunks)."""
         buf = getattr(local, name, None)
         if buf is None or buf.shape != shape:
-            buf = np.zeros(shape)
+            buf = huge_array(shape, zero=True)
             setattr(local, name, buf)
         return buf
 

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import kernels
+from kinematics.hugepages import huge_array
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ def summary_pass(
     parts = max(1, min(threads, n // 4096))
     bounds = np.linspace(0, n, parts + 1).astype(np.int64)
     counts = np.zeros((parts, 3, bins))
-    pools = np.empty((parts, 7, room))
+    pools = huge_array((parts, 7, room))
     sizes = np.zeros((parts, 7), dtype=np.int64)
 
     summary_kernel = kernels.monte_carlo().summary_kernel
@@ -90,9 +91,11 @@ def summary_pass(
         if np.any(sizes[:, row] > room):
             gathered.append(None)
             continue
-        gathered.append(
-            np.sort(np.concatenate([pools[j, row, : sizes[j, row]] for j in range(parts)]))
-        )
+        # Sorted where it is joined: a copy less to allocate, and to fault in on a
+        # process's first run (see docs/speed.md).
+        joined = np.concatenate([pools[j, row, : sizes[j, row]] for j in range(parts)])
+        joined.sort()
+        gathered.append(joined)
     return Pools(
         counts=counts.sum(axis=0),
         low=tuple(gathered[0:3]),
