@@ -24,7 +24,7 @@ import viser
 
 from app.dashboard.compute import DASHBOARD_SAMPLES
 from app.dashboard.controls import DEFAULT_SETTINGS
-from app.dashboard.lab import LEFT_BROWSER_WARNING
+from app.dashboard.lab import quiet_left_browsers
 from app.dashboard.rawclient import RawClient
 
 
@@ -42,7 +42,7 @@ def quiet_viser() -> Iterator[None]:
         contextlib.redirect_stdout(io.StringIO()),
         warnings.catch_warnings(),
     ):
-        warnings.filterwarnings("ignore", message=LEFT_BROWSER_WARNING, category=UserWarning)
+        quiet_left_browsers()  # inside catch_warnings: the filter ends with the block
         yield
 
 

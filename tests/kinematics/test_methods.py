@@ -164,7 +164,8 @@ def test_an_input_whose_second_order_effect_nears_its_first_is_named(u: float) -
     # u = 0.2 rad (11.5 deg, beyond the command line's 10 deg; the API takes it).
     robot = make_robot("ur5")
     nominal = np.array([0.3, -1.0, 1.2, -0.5, 1.1, 0.2, 0.01, 0.02, 0.03])
-    _, p = end_pose(build_chain(robot), build_chain(robot).new_data(), nominal)
+    chain = build_chain(robot)
+    _, p = end_pose(chain, chain.new_data(), nominal)
     r = math.hypot(p[0], p[1])
     said = analyze(robot, make_inputs(nominal, [u] + [0.0] * 8), "linear").warnings
     named = [w for w in said if w.startswith("first order is invalid for")]
